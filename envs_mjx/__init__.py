@@ -1,0 +1,42 @@
+"""Robot environments as pure JAX functions; `make(name, **overrides)` builds one by name."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+
+# name -> (module, env class, config class); modules are imported on first use.
+_REGISTRY = {
+    "panda_reach": ("envs_mjx.panda", "PandaReach", "PandaReachConfig"),
+    "acrobot": ("envs_mjx.classic", "Acrobot", "AcrobotConfig"),
+    "cartpole": ("envs_mjx.classic", "CartPole", "CartPoleConfig"),
+}
+
+
+class UnknownEnvError(ValueError):
+    """The registry has no env of that name, or the env has no setting of that name."""
+
+
+def names() -> tuple[str, ...]:
+    return tuple(sorted(_REGISTRY))
+
+
+def make(name: str, **overrides):
+    """The env registered as `name`, with settings of its config dataclass replaced by `overrides`."""
+    if name not in _REGISTRY:
+        raise UnknownEnvError(f"env.name = {name!r}: unknown env; known envs are {', '.join(names())}")
+    module_name, env_cls, config_cls = _REGISTRY[name]
+    module = importlib.import_module(module_name)
+    config_type = getattr(module, config_cls)
+    fields = {f.name: f for f in dataclasses.fields(config_type)}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise UnknownEnvError(f"env.params.{key}: unknown setting of {name!r}; it has {', '.join(fields)}")
+        default = getattr(config_type(), key)
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise UnknownEnvError(f"env.params.{key} = {value!r}: must be a number")
+            if isinstance(default, int) and not isinstance(value, int):
+                raise UnknownEnvError(f"env.params.{key} = {value!r}: must be an integer")
+    config = config_type(**overrides)
+    return getattr(module, env_cls)(config)

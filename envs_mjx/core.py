@@ -1,0 +1,192 @@
+"""The env protocol: specs, the `State` pytree, and the auto-reset / episode-statistics wrapper.
+
+An env is an object with a static `spec` and two pure, jittable, per-example functions
+(the caller vmaps):
+
+    reset(key) -> State
+    step(state, action) -> State
+
+and optionally `reset_from(state, key) -> State`, which starts the next episode from the state an
+episode ended in (the Panda task keeps the arm pose and draws a new target); the default is
+`reset(key)`.
+
+`terminated` (the task ended: reached, fell, left the workspace) and `truncated` (time limit)
+are kept apart, so a learner bootstraps on truncation. `AutoReset` restarts ended episodes
+inside `step` and keeps the observation the episode ended at in `State.final_obs`, which is
+what a learner must bootstrap from; it also keeps episode statistics in `State.metrics`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+Key = jax.Array
+
+
+def pytree_dataclass(cls=None, **kwargs):
+    """A frozen dataclass registered as a pytree; `field(metadata={'static': True})` is static."""
+
+    def wrap(c):
+        c = dataclasses.dataclass(frozen=True, **kwargs)(c)
+        data, meta = [], []
+        for f in dataclasses.fields(c):
+            (meta if f.metadata.get("static", False) else data).append(f.name)
+        return jax.tree_util.register_dataclass(c, data_fields=data, meta_fields=meta)
+
+    return wrap if cls is None else wrap(cls)
+
+
+def static_field(**kwargs):
+    """A dataclass field that is static (hashable, part of the jit cache key)."""
+    return dataclasses.field(metadata={"static": True}, **kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class Discrete:
+    """`n` actions, indices 0 .. n-1 (int32 scalars)."""
+
+    n: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Box:
+    """Continuous actions of `shape`, each in [low, high] (float32)."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (len(self.low),)
+
+
+ActionSpace = Discrete | Box
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    """Static description of an env: observation shape, action space, episode time limit."""
+
+    obs_shape: tuple[int, ...]
+    action: ActionSpace
+    max_steps: int
+
+
+@pytree_dataclass
+class State:
+    """One env instance after a reset or a step.
+
+    obs:        obs_shape float32, the observation the next action is chosen from
+    reward:     () float32, reward of the step that led here (0 after a reset)
+    terminated: () bool, the task ended at this step (no bootstrap)
+    truncated:  () bool, the time limit ended the episode at this step (bootstrap)
+    final_obs:  obs_shape float32, the observation this step ended at, before any auto-reset;
+                equal to `obs` unless the episode ended and `AutoReset` started a new one
+    physics:    env-specific pytree (joint angles, MJX data, ...)
+    info:       env-specific pytree dataclass (target, step counter, ...)
+    metrics:    flat dict of () float32 scalars for logging
+    key:        PRNG key owned by this env instance
+    """
+
+    obs: Array
+    reward: Array
+    terminated: Array
+    truncated: Array
+    final_obs: Array
+    physics: Any
+    info: Any
+    metrics: dict
+    key: Key
+
+
+class Env(Protocol):
+    spec: EnvSpec
+
+    def reset(self, key: Key) -> State: ...
+
+    def step(self, state: State, action: Array) -> State: ...
+
+
+def reset_from(env: Env, state: State, key: Key) -> State:
+    """Start a new episode after `state`: `env.reset_from` if the env keeps something, else reset."""
+    keep = getattr(env, "reset_from", None)
+    return keep(state, key) if keep is not None else env.reset(key)
+
+
+# Keys every wrapped env carries in `metrics`. `episode_*` are running values of the episode in
+# progress; `done_*` are those of the episode that ended at this step (valid where `done` is 1).
+EPISODE_METRICS = (
+    "episode_return",
+    "episode_length",
+    "done",
+    "done_return",
+    "done_length",
+    "done_success",
+)
+
+
+def _tree_where(cond: Array, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(cond, x, y), a, b)
+
+
+@dataclasses.dataclass(frozen=True)
+class AutoReset:
+    """Wrap an env so that `step` restarts ended episodes and keeps episode statistics.
+
+    The env's own `metrics` may hold `success` (() float32, 1 where the task was achieved at this
+    step); it is reported per ended episode as `done_success`.
+    """
+
+    env: Env
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self.env.spec
+
+    def _with_episode_metrics(self, state: State, **values: Array) -> State:
+        return dataclasses.replace(state, metrics={**state.metrics, **values})
+
+    def reset(self, key: Key) -> State:
+        state = self.env.reset(key)
+        zero = jnp.zeros((), jnp.float32)
+        return self._with_episode_metrics(state, **{k: zero for k in EPISODE_METRICS})
+
+    def step(self, state: State, action: Array) -> State:
+        ret = state.metrics["episode_return"]
+        length = state.metrics["episode_length"]
+        inner = dataclasses.replace(
+            state, metrics={k: v for k, v in state.metrics.items() if k not in EPISODE_METRICS}
+        )
+        stepped = self.env.step(inner, action)
+        done = jnp.logical_or(stepped.terminated, stepped.truncated)
+        ret = ret + stepped.reward
+        length = length + 1.0
+        success = stepped.metrics.get("success", jnp.zeros((), jnp.float32))
+
+        key_reset, key_next = jax.random.split(stepped.key)
+        restarted = reset_from(self.env, dataclasses.replace(stepped, key=key_next), key_reset)
+        # The restarted state keeps the stepped reward and flags: they describe the step taken.
+        restarted = dataclasses.replace(
+            restarted,
+            reward=stepped.reward,
+            terminated=stepped.terminated,
+            truncated=stepped.truncated,
+            final_obs=stepped.obs,
+            metrics=stepped.metrics,
+        )
+        out = _tree_where(done, restarted, dataclasses.replace(stepped, final_obs=stepped.obs))
+        done_f = done.astype(jnp.float32)
+        return self._with_episode_metrics(
+            out,
+            episode_return=jnp.where(done, 0.0, ret),
+            episode_length=jnp.where(done, 0.0, length),
+            done=done_f,
+            done_return=ret * done_f,
+            done_length=length * done_f,
+            done_success=success * done_f,
+        )

@@ -1,0 +1,225 @@
+"""Franka Panda reaching task: pure-JAX Denavit-Hartenberg kinematics, 12 discrete joint actions.
+
+Source: `seeds/000` ("Double Deep Q-Network for Trajectory Generation of a Commercial 7DOF
+Redundant Manipulator"), sections II and III.
+
+Kinematics: Franka Emika's published modified (Craig) Denavit-Hartenberg parameters
+(Franka Control Interface documentation, "Robot and interface specifications"): for joint i the
+link transform is Rot_x(alpha_{i-1}) Trans_x(a_{i-1}) Rot_z(theta_i) Trans_z(d_i), followed by the
+fixed flange transform Trans_z(0.107). At q = 0 the flange is at (0.088, 0, 0.926) m.
+
+The task (paper section II and eq. 2):
+
+    Observation, (9,) float32:  [0:6] joint angles q1..q6, rad   [6:9] target x, y, z, m, base frame
+    Action, Discrete(12):       a = 2 i + s moves joint i (0-based, i < 6) by +omega (s = 0)
+                                or -omega (s = 1); joint 7 is held at 0
+    Reward (eq. 2):             +1 when the flange is within `tolerance_m` of the target (terminated),
+                                -1 when a joint leaves the +-120 deg workspace (terminated),
+                                -1 on timeout after `timeout_steps` steps (terminated, see below), else 0
+
+Modelling choices the paper leaves open (docs/envs.md):
+  * omega = 1 deg per step: the flange then moves at most about 1.5 cm per step, so the 2 cm
+    tolerance ball can be hit; the paper generalises over the step size without giving it.
+  * Targets are flange positions of joint vectors inside the workspace, so every target is
+    reachable. The joint vector is the current pose plus s * u, u uniform in +-`target_span_deg`
+    on each joint, s ~ U(0, 1) per episode, clipped to the workspace; targets closer than
+    `min_target_distance_m` to the flange are redrawn. The paper says only "random target
+    positions"; drawing around the current pose keeps a carried-over pose meaningful, and the
+    scale s gives a spread of reach distances, from a few steps to the whole span.
+  * The arm is not reset between episodes, except after a workspace violation: that pose is
+    infeasible, and the next episode starts from a random pose in the workspace (a supervisor
+    bringing the arm back). Starting it from the pose clipped back onto the limit made a trap:
+    a policy that steps out once steps out again from the same edge in every following
+    one-step episode, and consecutive-episode evaluation counted nothing but those.
+  * A timeout is a failure of the task, as in the paper: reward -1 and `terminated`, so the
+    learner does not bootstrap past it. The observation has no clock, so this is not Markov, but
+    it is the paper's MDP, and it is what makes dawdling and cycling between two poses cost
+    value; with bootstrapping a greedy policy settled into such cycles (bench/panda_tune.py,
+    docs/results.md). `timeout_terminates = False` makes it a truncation instead.
+  * A step that leaves the workspace is a failure even if the flange is then within tolerance.
+  * Actions outside [0, 12) are clipped into it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass
+
+# Modified DH rows (a_{i-1} m, d_i m, alpha_{i-1} rad) for joints 1..7, Franka FCI documentation.
+PANDA_MDH = (
+    (0.0, 0.333, 0.0),
+    (0.0, 0.0, -np.pi / 2),
+    (0.0, 0.316, np.pi / 2),
+    (0.0825, 0.0, np.pi / 2),
+    (-0.0825, 0.384, -np.pi / 2),
+    (0.0, 0.0, np.pi / 2),
+    (0.088, 0.0, np.pi / 2),
+)
+FLANGE_D_M = 0.107
+NUM_CONTROLLED = 6
+TARGET_CANDIDATES = 8
+# Joint angles accumulate float32 rounding over hundreds of 1-degree steps (about 2e-6 rad after
+# 240); the workspace test allows this much before a pose counts as outside.
+WORKSPACE_SLACK_RAD = 1e-4
+
+
+def _mdh_transform(a: Array, d: Array, alpha: Array, theta: Array) -> Array:
+    """Rot_x(alpha) Trans_x(a) Rot_z(theta) Trans_z(d); scalars or (...,) -> (..., 4, 4)."""
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
+    zero, one = jnp.zeros_like(theta), jnp.ones_like(theta)
+    ca, sa, a, d = (jnp.broadcast_to(v, theta.shape) for v in (ca, sa, a, d))
+    rows = [
+        [ct, -st, zero, a],
+        [st * ca, ct * ca, -sa, -d * sa],
+        [st * sa, ct * sa, ca, d * ca],
+        [zero, zero, zero, one],
+    ]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def flange_transform(q: Array) -> Array:
+    """Homogeneous transform of the flange in the base frame.
+
+    q: (..., 7) joint angles, rad. Returns (..., 4, 4), metres. Batched over leading axes.
+    """
+    q = jnp.asarray(q)
+    pose = jnp.broadcast_to(jnp.eye(4, dtype=q.dtype), q.shape[:-1] + (4, 4))
+    for i, (a, d, alpha) in enumerate(PANDA_MDH):
+        pose = pose @ _mdh_transform(
+            jnp.asarray(a, q.dtype), jnp.asarray(d, q.dtype), jnp.asarray(alpha, q.dtype), q[..., i]
+        )
+    flange = jnp.eye(4, dtype=q.dtype).at[2, 3].set(FLANGE_D_M)
+    return pose @ flange
+
+
+def forward_kinematics(q: Array) -> Array:
+    """Flange position in the base frame: q (..., 7) rad -> (..., 3) m."""
+    return flange_transform(q)[..., :3, 3]
+
+
+@dataclasses.dataclass(frozen=True)
+class PandaReachConfig:
+    """Static settings of the reaching task (changing one recompiles)."""
+
+    omega_deg: float = 1.0  # joint increment per action, degrees
+    tolerance_m: float = 0.02  # success radius around the target, metres
+    timeout_steps: int = 200  # steps before a timeout (reward -1)
+    timeout_terminates: bool = True  # a timeout ends the task as a failure (paper eq. 2); False: truncation
+    workspace_deg: float = 120.0  # |q_i| limit on joints 1-6, degrees
+    target_span_deg: float = 60.0  # largest target joint offset from the current pose, degrees
+    min_target_distance_m: float = 0.05  # targets start at least this far from the flange, metres
+
+
+@pytree_dataclass
+class ReachInfo:
+    target: Array  # (3,) float32, metres, base frame
+    steps: Array  # () int32, steps taken in this episode
+
+
+@dataclasses.dataclass(frozen=True)
+class PandaReach:
+    """The paper's reaching task as a pure-JAX env; see the module docstring for the spec."""
+
+    config: PandaReachConfig = PandaReachConfig()
+
+    @property
+    def spec(self) -> EnvSpec:
+        return EnvSpec(obs_shape=(9,), action=Discrete(2 * NUM_CONTROLLED), max_steps=self.config.timeout_steps)
+
+    @property
+    def _limit_rad(self) -> float:
+        return float(np.deg2rad(self.config.workspace_deg))
+
+    def target_candidates(self, key: Key, q: Array) -> Array:
+        """`TARGET_CANDIDATES` joint vectors near `q` inside the workspace: (7,) -> (K, 7).
+
+        Each is q + s * u, u uniform in +-target_span_deg on joints 1-6 and s ~ U(0, 1), clipped
+        to the workspace, joint 7 at 0; the scale s spreads reach distances from short to long.
+        """
+        span = float(np.deg2rad(self.config.target_span_deg))
+        key_scale, key_offset = jax.random.split(key)
+        scale = jax.random.uniform(key_scale, (TARGET_CANDIDATES, 1))
+        offset = jax.random.uniform(key_offset, (TARGET_CANDIDATES, NUM_CONTROLLED), minval=-span, maxval=span)
+        q6 = jnp.clip(q[:NUM_CONTROLLED] + scale * offset, -self._limit_rad, self._limit_rad)
+        return jnp.concatenate([q6, jnp.zeros((TARGET_CANDIDATES, 1), q6.dtype)], axis=-1)
+
+    def _draw_target(self, key: Key, q: Array) -> Array:
+        """The flange position of the first candidate at least `min_target_distance_m` from the
+        flange (the last if none is), so an episode does not start solved: (7,) -> (3,) m."""
+        targets = forward_kinematics(self.target_candidates(key, q))
+        far = jnp.linalg.norm(targets - forward_kinematics(q), axis=-1) >= self.config.min_target_distance_m
+        first = jnp.where(jnp.any(far), jnp.argmax(far), TARGET_CANDIDATES - 1)
+        return targets[first]
+
+    def _observe(self, q: Array, target: Array) -> Array:
+        return jnp.concatenate([q[:NUM_CONTROLLED], target]).astype(jnp.float32)
+
+    def _start(self, key: Key, q: Array) -> State:
+        key_target, key_next = jax.random.split(key)
+        target = self._draw_target(key_target, q)
+        obs = self._observe(q, target)
+        zero = jnp.zeros((), jnp.float32)
+        return State(
+            obs=obs,
+            reward=zero,
+            terminated=jnp.zeros((), bool),
+            truncated=jnp.zeros((), bool),
+            final_obs=obs,
+            physics=q,
+            info=ReachInfo(target=target, steps=jnp.zeros((), jnp.int32)),
+            metrics={"success": zero, "distance_m": jnp.linalg.norm(forward_kinematics(q) - target)},
+            key=key_next,
+        )
+
+    def _random_pose(self, key: Key) -> Array:
+        q6 = jax.random.uniform(key, (NUM_CONTROLLED,), minval=-self._limit_rad, maxval=self._limit_rad)
+        return jnp.concatenate([q6, jnp.zeros((1,))])
+
+    def reset(self, key: Key) -> State:
+        """A random pose in the workspace and a target near it. Per-example."""
+        key_pose, key_start = jax.random.split(key)
+        return self._start(key_start, self._random_pose(key_pose))
+
+    def reset_from(self, state: State, key: Key) -> State:
+        """Next episode from the pose the last one ended in, or from a random pose if that one
+        left the workspace (see the module docstring)."""
+        key_pose, key_start = jax.random.split(key)
+        left = jnp.any(jnp.abs(state.physics[:NUM_CONTROLLED]) > self._limit_rad + WORKSPACE_SLACK_RAD)
+        q = jnp.where(left, self._random_pose(key_pose), state.physics)
+        return self._start(key_start, q)
+
+    def step(self, state: State, action: Array) -> State:
+        """Apply one joint increment. action: () int32 in [0, 12). Per-example."""
+        omega = float(np.deg2rad(self.config.omega_deg))
+        action = jnp.clip(action, 0, 2 * NUM_CONTROLLED - 1)  # out-of-range actions never move joint 7
+        joint = action // 2
+        sign = 1.0 - 2.0 * (action % 2)
+        q = state.physics + omega * sign * jax.nn.one_hot(joint, 7, dtype=state.physics.dtype)
+        steps = state.info.steps + 1
+        distance = jnp.linalg.norm(forward_kinematics(q) - state.info.target)
+        left = jnp.any(jnp.abs(q[:NUM_CONTROLLED]) > self._limit_rad + WORKSPACE_SLACK_RAD)
+        reached = (distance <= self.config.tolerance_m) & ~left  # a pose outside the workspace never counts
+        timeout = (steps >= self.config.timeout_steps) & ~(reached | left)
+        if self.config.timeout_terminates:
+            terminated, truncated = reached | left | timeout, jnp.zeros((), bool)
+        else:
+            terminated, truncated = reached | left, timeout
+        reward = jnp.where(reached, 1.0, jnp.where(left | timeout, -1.0, 0.0)).astype(jnp.float32)
+        obs = self._observe(q, state.info.target)
+        return dataclasses.replace(
+            state,
+            obs=obs,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+            final_obs=obs,
+            physics=q,
+            info=ReachInfo(target=state.info.target, steps=steps),
+            metrics={"success": reached.astype(jnp.float32), "distance_m": distance},
+        )

@@ -1,0 +1,354 @@
+"""Acrobot and CartPole against gymnasium 1.4.0's Acrobot-v1 and CartPole-v1, step for step.
+
+Each env is checked on 20 gymnasium episodes (`gym.make`, so `TimeLimit` truncates at 500): 10
+with uniformly random actions and 10 with a simple feedback policy taking a random action 10 %
+of the time, so that both endings occur (random Acrobot always reaches the time limit, the
+policy swings it up in about 100 steps; random CartPole falls within 40 steps, the policy
+balances it to the time limit).
+
+Two kinds of comparison:
+  * one step from gymnasium's state, every recorded transition (float32, as trained);
+  * free runs from gymnasium's start state with the same exploration draws, the policy acting on
+    our own observations. With float64 and no fused multiply-adds they equal gymnasium's whole
+    episodes; compiled as usual they agree for the first `FREE_RUN_STEPS` steps, after which
+    the dynamics amplify rounding (Acrobot is chaotic; CartPole's upright is unstable, errors grow
+    about 8 % a step, and the bang-bang policy then flips a push).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import operator
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_mjx.classic import Acrobot, AcrobotConfig, CartPole, physics_dtype
+from envs_mjx.core import AutoReset
+
+NUM_EPISODES = 10  # per policy, so 20 per env
+MAX_STEPS = 500  # gymnasium's max_episode_steps for both
+EXPLORE = 0.1  # chance of a random action under the feedback policy
+OBS_ATOL = 1e-5  # agreement asked of observations, absolute
+
+# Steps a compiled free run (XLA contracts multiply-adds on CPU) stays within OBS_ATOL of
+# gymnasium in all 20 episodes. Measured first step beyond it, earliest episode: float32 Acrobot
+# 61 (swing-up episodes; random ones 159), float32 CartPole 71, float64 Acrobot 224 (one episode,
+# the others never), float64 CartPole 348.
+FREE_RUN_STEPS = {
+    ("Acrobot-v1", "float32"): 60,
+    ("CartPole-v1", "float32"): 70,
+    ("Acrobot-v1", "float64"): 200,
+    ("CartPole-v1", "float64"): 300,
+}
+
+
+# The policies take a float32 observation, numpy or JAX, and return an integer action array.
+def acrobot_policy(obs):
+    """Torque along the elbow's motion pumps energy in: swing-up in about 100 steps."""
+    return 2 * (obs[5] > 0)
+
+
+def cartpole_policy(obs):
+    """Push under the pole where it is falling: proportional-derivative on the pole angle."""
+    return 1 * (obs[2] + 0.5 * obs[3] > 0)
+
+
+ENVS = {
+    "Acrobot-v1": (Acrobot(), acrobot_policy),
+    "CartPole-v1": (CartPole(), cartpole_policy),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """One gymnasium episode of T steps, ended by termination or truncation at the last."""
+
+    states: np.ndarray  # (T + 1, 4) float64, env.unwrapped.state before each step and after the last
+    actions: np.ndarray  # (T,) int, the actions taken
+    explore: np.ndarray  # (T,) bool, the step took its random action rather than the policy's
+    random_actions: np.ndarray  # (T,) int, the random action drawn for each step
+    obs: np.ndarray  # (T + 1, obs_dim) float32, reset observation then one per step
+    rewards: np.ndarray  # (T,) float64
+    terminated: np.ndarray  # (T,) bool
+    truncated: np.ndarray  # (T,) bool
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+def record_episode(env_id: str, seed: int, use_policy: bool, max_steps: int = MAX_STEPS) -> Episode:
+    """Run gymnasium from `reset(seed=seed)` until the episode ends, recording everything."""
+    env = gym.make(env_id, max_episode_steps=max_steps)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    policy = ENVS[env_id][1]
+    names = ("states", "actions", "explore", "random_actions", "obs", "rewards", "terminated", "truncated")
+    rows = {name: [] for name in names}
+    rows["states"].append(np.array(env.unwrapped.state, np.float64))
+    rows["obs"].append(obs)
+    while True:
+        explore = not use_policy or rng.random() < EXPLORE
+        random_action = int(rng.integers(env.action_space.n))
+        action = random_action if explore else int(policy(obs))
+        obs, reward, terminated, truncated, _ = env.step(action)
+        state = np.array(env.unwrapped.state, np.float64)
+        values = (state, action, explore, random_action, obs, reward, terminated, truncated)
+        for name, value in zip(names, values, strict=True):
+            rows[name].append(value)
+        if terminated or truncated:
+            break
+    return Episode(**{name: np.stack(rows[name]) for name in names})
+
+
+_EPISODES: dict[str, list[Episode]] = {}
+
+
+def episodes(env_id: str) -> list[Episode]:
+    """The 20 recorded episodes of `env_id`, random ones first (recorded once per process)."""
+    if env_id not in _EPISODES:
+        _EPISODES[env_id] = [
+            record_episode(env_id, seed, use_policy) for use_policy in (False, True) for seed in range(NUM_EPISODES)
+        ]
+    return _EPISODES[env_id]
+
+
+def make_resynced_step(env):
+    """Batched: (B, 4) gymnasium states, (B,) step counts, (B,) actions -> State after one step."""
+
+    def one(physics, steps, action):
+        state = env.reset_to(physics, jax.random.key(0))
+        state = dataclasses.replace(state, info=dataclasses.replace(state.info, steps=steps))
+        return env.step(state, action)
+
+    return jax.jit(jax.vmap(one))
+
+
+def make_free_run(env, policy):
+    """Batched over E episodes: (E, 4) start states, (E, MAX_STEPS) explore flags and random
+    actions -> obs, reward, terminated, truncated per step, each (E, MAX_STEPS, ...). Where a step
+    does not explore, the policy acts on our own observation."""
+
+    def one(physics, explore, random_actions):
+        def body(state, draws):
+            explore_t, random_action_t = draws
+            action = jnp.where(explore_t, random_action_t, policy(state.obs).astype(jnp.int32))
+            state = env.step(state, action)
+            return state, (state.obs, state.reward, state.terminated, state.truncated)
+
+        return jax.lax.scan(body, env.reset_to(physics, jax.random.key(0)), (explore, random_actions))[1]
+
+    return jax.jit(jax.vmap(one))
+
+
+def free_run(env_id: str, eps: list[Episode], env=None):
+    """Run our env (default: ENVS') from each episode's start with its exploration draws."""
+    explore = np.ones((len(eps), MAX_STEPS), bool)  # past an episode's end: action 0, ignored
+    random_actions = np.zeros((len(eps), MAX_STEPS), np.int32)
+    for i, ep in enumerate(eps):
+        explore[i, : ep.length] = ep.explore
+        random_actions[i, : ep.length] = ep.random_actions
+    starts = jnp.asarray(np.stack([ep.states[0] for ep in eps]), physics_dtype())
+    run = make_free_run(env if env is not None else ENVS[env_id][0], ENVS[env_id][1])
+    return jax.device_get(run(starts, jnp.asarray(explore), jnp.asarray(random_actions)))
+
+
+def assert_episode_matches(ep: Episode, obs, reward, terminated, truncated, steps: int) -> None:
+    """Our per-step outputs (leading axis >= steps) agree with the episode's first `steps` steps."""
+    np.testing.assert_allclose(obs[:steps], ep.obs[1 : steps + 1], rtol=0, atol=OBS_ATOL)
+    np.testing.assert_array_equal(reward[:steps], ep.rewards[:steps])
+    np.testing.assert_array_equal(terminated[:steps], ep.terminated[:steps])
+    np.testing.assert_array_equal(truncated[:steps], ep.truncated[:steps])
+
+
+def whole_episode_gaps() -> dict:
+    """Per env: the largest obs gap to gymnasium over whole free-run episodes, and whether every
+    reward and flag agreed. Run by the no-FMA test in a subprocess; prints JSON."""
+    report = {}
+    for env_id in ENVS:
+        eps = episodes(env_id)
+        obs, reward, terminated, truncated = free_run(env_id, eps)
+        report[env_id] = {
+            "dtype": str(physics_dtype()),
+            "max_obs_gap": max(float(np.abs(obs[i][: ep.length] - ep.obs[1:]).max()) for i, ep in enumerate(eps)),
+            "rewards_and_flags_agree": all(
+                np.array_equal(reward[i][: ep.length], ep.rewards)
+                and np.array_equal(terminated[i][: ep.length], ep.terminated)
+                and np.array_equal(truncated[i][: ep.length], ep.truncated)
+                for i, ep in enumerate(eps)
+            ),
+        }
+    print(json.dumps(report))
+    return report
+
+
+def test_episodes_cover_termination_and_truncation():
+    for env_id in ENVS:
+        endings = {(bool(ep.terminated[-1]), bool(ep.truncated[-1])) for ep in episodes(env_id)}
+        assert {(True, False), (False, True)} <= endings, env_id
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_step_from_gymnasium_state_matches_gymnasium(env_id):
+    """Every recorded transition, our float32 step started from gymnasium's state and step count."""
+    env = ENVS[env_id][0]
+    eps = episodes(env_id)
+    physics = np.concatenate([ep.states[:-1] for ep in eps])
+    steps = np.concatenate([np.arange(ep.length, dtype=np.int32) for ep in eps])
+    actions = np.concatenate([ep.actions for ep in eps])
+    out = make_resynced_step(env)(jnp.asarray(physics, jnp.float32), jnp.asarray(steps), jnp.asarray(actions))
+    # Measured: max |obs - gymnasium obs| = 4.8e-7 (Acrobot), 2.4e-7 (CartPole).
+    np.testing.assert_allclose(np.asarray(out.obs), np.concatenate([ep.obs[1:] for ep in eps]), rtol=0, atol=OBS_ATOL)
+    np.testing.assert_array_equal(np.asarray(out.reward), np.concatenate([ep.rewards for ep in eps]))
+    np.testing.assert_array_equal(np.asarray(out.terminated), np.concatenate([ep.terminated for ep in eps]))
+    np.testing.assert_array_equal(np.asarray(out.truncated), np.concatenate([ep.truncated for ep in eps]))
+    success = np.asarray(out.terminated) & (env_id == "Acrobot-v1")
+    np.testing.assert_array_equal(np.asarray(out.metrics["success"]), success.astype(np.float32))
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="--xla_cpu_max_isa=AVX is x86's")
+def test_float64_free_run_without_fma_matches_whole_gymnasium_episodes():
+    """Float64 with XLA's CPU code held to AVX (no fused multiply-add): every step of all 40
+    episodes, 500-step ones included, within OBS_ATOL (measured gap 0: bit for bit).
+
+    The flags are process-wide, hence the subprocess. This is also why the compiled runs below
+    part from gymnasium: the arithmetic is gymnasium's, only the rounding of fused ops differs.
+    """
+    tests_dir = pathlib.Path(__file__).resolve().parent
+    env = {
+        **os.environ,
+        "JAX_ENABLE_X64": "1",
+        "JAX_PLATFORMS": "cpu",
+        "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_cpu_max_isa=AVX".strip(),
+        "PYTHONPATH": os.pathsep.join([str(tests_dir.parent), str(tests_dir), os.environ.get("PYTHONPATH", "")]),
+    }
+    done = subprocess.run(
+        [sys.executable, "-c", "import test_classic; test_classic.whole_episode_gaps()"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    for env_id, result in report.items():
+        assert result["dtype"] == "float64", env_id
+        assert result["max_obs_gap"] <= OBS_ATOL, (env_id, result)
+        assert result["rewards_and_flags_agree"], env_id
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+@pytest.mark.parametrize("env_id", ENVS)
+def test_compiled_free_run_matches_gymnasium_until_rounding_is_amplified(env_id, dtype):
+    """Compiled as usual, a free run agrees for the first FREE_RUN_STEPS steps of every episode."""
+    eps = episodes(env_id)
+    with jax.enable_x64(dtype == "float64"):
+        assert physics_dtype() == dtype
+        obs, reward, terminated, truncated = free_run(env_id, eps)
+    steps = FREE_RUN_STEPS[env_id, dtype]
+    for i, ep in enumerate(eps):
+        assert_episode_matches(ep, obs[i], reward[i], terminated[i], truncated[i], min(ep.length, steps))
+
+
+def test_gymnasium_acrobot_departs_from_itself_under_float32_rounding():
+    """Why float32 cannot hold 1e-5 over 500 Acrobot steps: rounding the state is enough.
+
+    gymnasium's own AcrobotEnv with its state rounded to float32 after every step leaves the
+    float64 run by more than 1e-5 within 500 steps in 16 of 20 random-action episodes (by 6.9 in
+    the worst), as our float32 env does.
+    """
+    from gymnasium.envs.classic_control.acrobot import AcrobotEnv
+
+    departed = 0
+    for seed in range(2 * NUM_EPISODES):
+        actions = np.random.default_rng(seed).integers(3, size=MAX_STEPS)
+        exact, rounded = AcrobotEnv(), AcrobotEnv()
+        exact.reset(seed=seed)
+        rounded.reset(seed=seed)
+        gap = 0.0
+        for action in actions:
+            gap = max(gap, float(np.abs(exact.step(int(action))[0] - rounded.step(int(action))[0]).max()))
+            rounded.state = rounded.state.astype(np.float32).astype(np.float64)
+        departed += gap > OBS_ATOL
+    assert departed >= NUM_EPISODES
+
+
+def test_time_limit_on_the_terminating_step_sets_both_flags_like_gymnasium():
+    """gymnasium's TimeLimit truncates even when the same step terminates; so do we."""
+    policy_episodes = episodes("Acrobot-v1")[NUM_EPISODES:]
+    seed = next(seed for seed, ep in enumerate(policy_episodes) if ep.terminated[-1])
+    # The same episode under a time limit equal to its length: step `length` does both.
+    ep = record_episode("Acrobot-v1", seed, True, max_steps=policy_episodes[seed].length)
+    assert ep.terminated[-1] and ep.truncated[-1]
+    step = make_resynced_step(Acrobot(AcrobotConfig(max_steps=ep.length)))
+    steps = jnp.arange(ep.length, dtype=jnp.int32)
+    out = step(jnp.asarray(ep.states[:-1], jnp.float32), steps, jnp.asarray(ep.actions))
+    np.testing.assert_array_equal(np.asarray(out.terminated), ep.terminated)
+    np.testing.assert_array_equal(np.asarray(out.truncated), ep.truncated)
+    np.testing.assert_array_equal(np.asarray(out.reward), ep.rewards)
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_vmapped_reset_and_step_match_per_example_calls(env_id):
+    env = ENVS[env_id][0]
+    keys = jax.random.split(jax.random.key(3), 8)
+    batch = jax.jit(jax.vmap(env.reset))(keys)
+    assert batch.obs.shape == (8, *env.spec.obs_shape) and batch.obs.dtype == jnp.float32
+    assert np.all(np.abs(np.asarray(batch.physics)) <= env.config.reset_bound)
+    assert len(np.unique(np.asarray(batch.physics)[:, 0])) == 8
+    actions = jnp.arange(8, dtype=jnp.int32) % env.spec.action.n
+    stepped = jax.jit(jax.vmap(env.step))(batch, actions)
+    step = jax.jit(env.step)
+    for i in range(8):
+        single = step(jax.tree.map(operator.itemgetter(i), batch), actions[i])
+        np.testing.assert_allclose(np.asarray(stepped.obs[i]), np.asarray(single.obs), rtol=0, atol=1e-6)
+        assert int(stepped.info.steps[i]) == 1 == int(single.info.steps)
+        assert bool(stepped.terminated[i]) == bool(single.terminated)
+
+
+def test_autoreset_restarts_cartpole_and_keeps_final_obs():
+    """Constant right pushes: CartPole falls about every 10 steps and restarts each time."""
+    env = AutoReset(CartPole())
+    num_steps = 100
+
+    def body(state, _):
+        state = env.step(state, jnp.ones((), jnp.int32))
+        return state, state
+
+    last, trace = jax.jit(lambda key: jax.lax.scan(body, env.reset(key), None, num_steps))(jax.random.key(0))
+    done = np.asarray(trace.metrics["done"]) == 1.0
+    np.testing.assert_array_equal(done, np.asarray(trace.terminated | trace.truncated))
+    assert done.sum() >= 5
+    # Every step belongs to one episode: those that ended plus the one in progress.
+    lengths = np.asarray(trace.metrics["done_length"])[done]
+    assert lengths.sum() + float(last.metrics["episode_length"]) == num_steps
+    np.testing.assert_array_equal(np.asarray(trace.metrics["done_return"])[done], lengths)  # +1 per step
+    # At an episode end final_obs is where the pole fell, obs a fresh reset, the step count 0.
+    assert np.all(np.abs(np.asarray(trace.final_obs)[done, 2]) > CartPole().config.theta_threshold_rad)
+    assert np.all(np.abs(np.asarray(trace.obs)[done]) <= CartPole().config.reset_bound)
+    np.testing.assert_array_equal(np.asarray(trace.info.steps)[done], 0)
+    np.testing.assert_array_equal(np.asarray(trace.final_obs)[~done], np.asarray(trace.obs)[~done])
+    np.testing.assert_array_equal(np.asarray(trace.metrics["done_success"]), 0.0)
+
+
+def test_autoreset_reports_acrobot_swing_up_as_success():
+    """The step that swings the tip up ends the episode with done_success 1."""
+    ep = next(ep for ep in episodes("Acrobot-v1") if ep.terminated[-1])
+    env = AutoReset(Acrobot())
+    state = env.reset(jax.random.key(0))
+    state = dataclasses.replace(state, physics=jnp.asarray(ep.states[-2], physics_dtype()))
+    after = jax.jit(env.step)(state, jnp.asarray(ep.actions[-1]))
+    assert bool(after.terminated) and float(after.metrics["done"]) == 1.0
+    assert float(after.metrics["done_success"]) == 1.0 and float(after.reward) == 0.0
+    np.testing.assert_allclose(np.asarray(after.final_obs), ep.obs[-1], rtol=0, atol=OBS_ATOL)
+    assert int(after.info.steps) == 0 and float(after.metrics["episode_length"]) == 0.0
