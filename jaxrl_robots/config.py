@@ -1,0 +1,275 @@
+"""Experiment configuration: frozen dataclasses, TOML loading, `--set a.b=value` overrides, validation.
+
+One TOML file per experiment, with the sections below; anything not given takes its default.
+Every error names the field and what is allowed (`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config value is unknown, of the wrong type or out of range; the message names the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    name: str = "panda_reach"  # registry name, see envs_mjx.make
+    params: tuple = ()  # env setting overrides as (name, value) pairs; TOML: a table [env.params]
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    algo: str = "dqn"  # "dqn" (discrete actions)
+    double: bool = True  # Double DQN target (online argmax, target value) instead of max
+    hidden: tuple = (64, 64, 64)  # hidden layer widths
+    layer_norm: bool = False  # layer norm after each hidden affine
+    loss: str = "huber"  # "huber" or "mse" on the TD error
+    huber_delta: float = 1.0  # Huber transition point, in reward units
+    lr: float = 1e-3  # Adam learning rate
+    gamma: float = 0.99  # discount per env step
+    max_grad_norm: float = 10.0  # global-norm gradient clip; 0 turns clipping off
+    target_update: str = "hard"  # "hard" (copy every target_period updates) or "soft" (Polyak)
+    target_period: int = 500  # gradient updates between hard target copies
+    tau: float = 0.005  # Polyak factor per update for soft target updates
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreConfig:
+    eps_start: float = 1.0  # epsilon at the first env step
+    eps_end: float = 0.05  # epsilon after the decay
+    eps_decay_steps: int = 1_000_000  # env steps (all envs together) over which epsilon falls
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    kind: str = "two_bucket"  # "uniform" or "two_bucket" (win/lose, seeds/000 section II)
+    capacity: int = 200_000  # transitions kept (the "lose" bucket for two_bucket)
+    win_capacity: int = 50_000  # transitions kept in the "win" bucket
+    batch_size: int = 256  # transitions per gradient update
+    n_step: int = 1  # n-step returns (1: the one-step target of DQN)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0  # PRNG seed of the run
+    num_envs: int = 64  # envs stepped in parallel (N)
+    total_env_steps: int = 2_048_000  # env steps of the whole run, all envs together
+    chunk_env_steps: int = 128_000  # env steps per compiled chunk (logging, checkpoint, eval)
+    learning_starts: int = 10_000  # env steps before the first gradient update
+    train_every: int = 1  # iterations (N env steps each) between update rounds
+    updates_per_train: int = 1  # gradient updates per round
+    eval_envs: int = 10  # parallel greedy evaluation envs after each chunk
+    eval_episodes: int = 10  # consecutive greedy episodes per evaluation env
+    stop_success: float = 0.0  # stop after a chunk whose greedy success is at least this; 0 never
+
+    @property
+    def iterations(self) -> int:
+        return self.total_env_steps // self.num_envs
+
+    @property
+    def chunk_iterations(self) -> int:
+        return self.chunk_env_steps // self.num_envs
+
+    @property
+    def num_chunks(self) -> int:
+        return self.total_env_steps // self.chunk_env_steps
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    episodes: int = 100  # consecutive greedy episodes (state carried over, as in seeds/000)
+    seed_offset: int = 1000  # evaluation seed = train.seed + this, so it differs from training's
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    env: EnvConfig = EnvConfig()
+    agent: AgentConfig = AgentConfig()
+    explore: ExploreConfig = ExploreConfig()
+    replay: ReplayConfig = ReplayConfig()
+    train: TrainConfig = TrainConfig()
+    eval: EvalConfig = EvalConfig()
+
+    @property
+    def env_params(self) -> dict:
+        return dict(self.env.params)
+
+
+# What each choice-valued field allows.
+CHOICES = {
+    "agent.algo": ("dqn",),
+    "agent.loss": ("huber", "mse"),
+    "agent.target_update": ("hard", "soft"),
+    "replay.kind": ("uniform", "two_bucket"),
+}
+
+
+def _range_errors(cfg: Config) -> list[str]:
+    """Messages for values of the right type but out of range."""
+    a, e, r, t = cfg.agent, cfg.explore, cfg.replay, cfg.train
+    checks = [
+        ("agent.hidden", len(a.hidden) >= 1 and all(h >= 1 for h in a.hidden), "a list of positive widths"),
+        ("agent.huber_delta", a.huber_delta > 0, "> 0"),
+        ("agent.lr", a.lr > 0, "> 0"),
+        ("agent.gamma", 0 <= a.gamma <= 1, "in [0, 1]"),
+        ("agent.max_grad_norm", a.max_grad_norm >= 0, ">= 0 (0 = no clipping)"),
+        ("agent.target_period", a.target_period >= 1, ">= 1"),
+        ("agent.tau", 0 < a.tau <= 1, "in (0, 1]"),
+        ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
+        ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),
+        ("explore.eps_decay_steps", e.eps_decay_steps >= 0, ">= 0"),
+        ("replay.batch_size", r.batch_size >= 2, ">= 2"),
+        ("replay.capacity", r.capacity >= r.batch_size, f">= replay.batch_size ({r.batch_size})"),
+        ("replay.win_capacity", r.win_capacity >= 1, ">= 1"),
+        ("replay.n_step", r.n_step >= 1, ">= 1"),
+        ("train.num_envs", t.num_envs >= 1, ">= 1"),
+        ("train.chunk_env_steps", t.chunk_env_steps >= t.num_envs and t.chunk_env_steps % t.num_envs == 0,
+         f"a positive multiple of train.num_envs ({t.num_envs})"),
+        ("train.total_env_steps", t.total_env_steps >= t.chunk_env_steps and t.total_env_steps % t.chunk_env_steps == 0,
+         f"a positive multiple of train.chunk_env_steps ({t.chunk_env_steps})"),
+        ("train.learning_starts", t.learning_starts >= 0, ">= 0"),
+        ("train.train_every", t.train_every >= 1, ">= 1"),
+        ("train.updates_per_train", t.updates_per_train >= 1, ">= 1"),
+        ("train.eval_envs", t.eval_envs >= 1, ">= 1"),
+        ("train.eval_episodes", t.eval_episodes >= 1, ">= 1"),
+        ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
+        ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
+    ]
+    errors = [f"{name} = {_value_of(cfg, name)!r}: must be {allowed}" for name, ok, allowed in checks if not ok]
+    for name, allowed in CHOICES.items():
+        value = _value_of(cfg, name)
+        if value not in allowed:
+            errors.append(f"{name} = {value!r}: must be one of {', '.join(map(repr, allowed))}")
+    return errors
+
+
+def _value_of(cfg: Config, dotted: str) -> Any:
+    section, field = dotted.split(".")
+    return getattr(getattr(cfg, section), field)
+
+
+def _coerce(value: Any, annotation: Any, name: str) -> Any:
+    """Check a TOML value against a field's type; ints are accepted for floats, lists for tuples."""
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name} = {value!r}: must be true or false")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name} = {value!r}: must be an integer")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name} = {value!r}: must be a number")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name} = {value!r}: must be a string")
+        return value
+    if annotation is tuple:
+        if name == "env.params":
+            if not isinstance(value, (dict, tuple)):
+                raise ConfigError(f"{name}: must be a table of env settings")
+            return tuple(sorted(dict(value).items()))
+        is_int = lambda v: isinstance(v, int) and not isinstance(v, bool)  # noqa: E731
+        if not isinstance(value, (list, tuple)) or not all(is_int(v) for v in value):
+            raise ConfigError(f"{name} = {value!r}: must be a list of integers")
+        return tuple(value)
+    raise TypeError(f"unsupported config annotation {annotation!r} for {name}")
+
+
+def _section_from_dict(cls: type, table: Any, section: str):
+    if not isinstance(table, dict):
+        raise ConfigError(f"{section}: must be a table")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"{section}.{key}: unknown field; {section} has {', '.join(sorted(known))}")
+    values = {k: _coerce(v, hints[k], f"{section}.{k}") for k, v in table.items()}
+    return cls(**values)
+
+
+def from_dict(raw: dict) -> Config:
+    """A validated `Config` from a nested dict (as parsed from TOML)."""
+    hints = typing.get_type_hints(Config)
+    for key in raw:
+        if key not in hints:
+            raise ConfigError(f"{key}: unknown section; sections are {', '.join(hints)}")
+    cfg = Config(**{k: _section_from_dict(hints[k], v, k) for k, v in raw.items()})
+    errors = _range_errors(cfg)
+    if errors:
+        raise ConfigError(errors[0])
+    return cfg
+
+
+def to_dict(cfg: Config) -> dict:
+    """Nested plain dict of a config (tuples as lists, env params as a table)."""
+    out = {}
+    for section in dataclasses.fields(cfg):
+        values = dataclasses.asdict(getattr(cfg, section.name))
+        out[section.name] = {
+            k: (dict(v) if (section.name, k) == ("env", "params") else list(v) if isinstance(v, tuple) else v)
+            for k, v in values.items()
+        }
+    return out
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """'section.field=value' -> (section, field, value); the value is read as TOML, else a string.
+
+    `env.params.NAME=value` sets one env setting.
+    """
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.field=value")
+    dotted, raw = text.split("=", 1)
+    parts = dotted.strip().split(".")
+    if len(parts) not in (2, 3) or (len(parts) == 3 and parts[:2] != ["env", "params"]):
+        raise ConfigError(f"--set {text!r}: expected section.field=value (or env.params.NAME=value)")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word is a string; spaces around "=" are not part of it
+    return parts[0], ".".join(parts[1:]), value
+
+
+def load(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
+    """Read a TOML experiment file (or the defaults if None) and apply `--set` overrides."""
+    raw: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file {str(path)!r} does not exist")
+        try:
+            raw = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{path}: not valid TOML ({err})") from None
+    for text in overrides:
+        section, field, value = parse_override(text)
+        table = raw.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{section}: must be a table")
+        if field.startswith("params."):
+            params = table.setdefault("params", {})
+            if not isinstance(params, dict):
+                raise ConfigError(f"{section}.params: must be a table of env settings")
+            params[field.split(".", 1)[1]] = value
+        else:
+            table[field] = value
+    return from_dict(raw)
+
+
+def replace(cfg: Config, **sections: dict) -> Config:
+    """A copy of `cfg` with fields of sections changed, validated: replace(cfg, train={'seed': 3})."""
+    raw = to_dict(cfg)
+    for section, values in sections.items():
+        raw.setdefault(section, {}).update(values)
+    return from_dict(raw)
+
+

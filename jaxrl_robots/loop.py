@@ -1,0 +1,190 @@
+"""The generic off-policy training step and `make_train(env, agent, cfg)`.
+
+One iteration, for all N envs at once: act (policy + exploration), step the envs, insert the N
+transitions, and every `train_every` iterations run `updates_per_train` gradient updates. A chunk
+is a `lax.scan` of iterations followed by a greedy evaluation; the host touches the program only
+between chunks. Nothing here knows which robot it trains.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from envs_mjx.core import AutoReset, Env, pytree_dataclass
+from jaxrl_robots import replay
+from jaxrl_robots.config import Config
+from jaxrl_robots.evaluate import make_evaluate
+from jaxrl_robots.replay import Transition
+
+
+@pytree_dataclass
+class TrainState:
+    agent: Any  # the agent's state (params, target params, optimiser state)
+    replay: Any  # replay.Buffer or replay.TwoBucket
+    env_state: Any  # envs_mjx.core.State with leaves (N, ...)
+    key: jax.Array  # PRNG key of the run
+    iteration: jax.Array  # () int32, iterations done (each N env steps)
+    window: Any = None  # replay.NStepWindow when replay.n_step > 1, else None
+
+
+# Per-iteration sums, accumulated over a chunk.
+STEP_METRICS = ("episodes", "successes", "return_sum", "length_sum", "updates", "loss_sum")
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The compiled pieces of a run; build with `make_train`. All methods are pure (jit at the top)."""
+
+    env: AutoReset
+    agent: Any
+    cfg: Config
+
+    # ---- initial state -------------------------------------------------------------------
+    def init(self, key: jax.Array, hparams: Any) -> TrainState:
+        del hparams
+        key_agent, key_env, key_run = jax.random.split(key, 3)
+        env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, self.cfg.train.num_envs))
+        agent_state = self.agent.init(key_agent)
+        example = Transition(
+            obs_tm1=env_state.obs[0],
+            action=jnp.zeros(jnp.shape(self.agent.greedy(agent_state, env_state.obs[:1]))[1:], jnp.int32),
+            reward_t=jnp.zeros((), jnp.float32),
+            obs_t=env_state.obs[0],
+            discount_t=jnp.zeros((), jnp.float32),
+        )
+        r = self.cfg.replay
+        if r.kind == "two_bucket":
+            buffer = replay.init_two_bucket(example, r.capacity, r.win_capacity)
+        else:
+            buffer = replay.init_buffer(example, r.capacity)
+        window = None
+        if r.n_step > 1:
+            example_batch = jax.tree.map(lambda x: jnp.zeros((self.cfg.train.num_envs,) + x.shape, x.dtype), example)
+            window = replay.init_nstep(example_batch, r.n_step)
+        return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
+                          iteration=jnp.zeros((), jnp.int32), window=window)
+
+    # ---- one iteration -------------------------------------------------------------------
+    def env_steps(self, state: TrainState) -> jax.Array:
+        return state.iteration * self.cfg.train.num_envs
+
+    def act_and_step(self, state: TrainState, hparams: Any) -> tuple[TrainState, Transition, jax.Array]:
+        """Act in all N envs; returns the new state, the (N,) transitions and whether each ended."""
+        key, key_act = jax.random.split(state.key)
+        obs = state.env_state.obs
+        action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams)
+        env_state = jax.vmap(self.env.step)(state.env_state, action)
+        batch = Transition(
+            obs_tm1=obs,
+            action=action,
+            reward_t=env_state.reward,
+            obs_t=env_state.final_obs,
+            discount_t=1.0 - env_state.terminated.astype(jnp.float32),
+        )
+        done = env_state.terminated | env_state.truncated
+        return dataclasses.replace(state, env_state=env_state, key=key), batch, done
+
+    def insert(self, state: TrainState, batch: Transition, done: jax.Array, hparams: Any) -> TrainState:
+        """Store the N transitions (as n-step transitions once the window is full, if n_step > 1)."""
+        mask = None
+        window = state.window
+        if window is not None:
+            window, batch, mask = replay.push_nstep(window, batch, done, hparams.gamma)
+        if isinstance(state.replay, replay.TwoBucket):
+            buffer = replay.add_two_bucket(state.replay, batch, mask)
+        else:
+            buffer = replay.add_batch(state.replay, batch, mask)
+        return dataclasses.replace(state, replay=buffer, window=window)
+
+    def sample(self, buffer: Any, key: jax.Array) -> Transition:
+        if isinstance(buffer, replay.TwoBucket):
+            return replay.sample_two_bucket(buffer, key, self.cfg.replay.batch_size)
+        return replay.sample_uniform(buffer, key, self.cfg.replay.batch_size)
+
+    def learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array]:
+        """`updates_per_train` gradient updates; returns the new state and the summed loss."""
+
+        def one_update(_, carry):
+            agent_state, key, loss_sum = carry
+            key, key_sample, key_update = jax.random.split(key, 3)
+            batch = self.sample(state.replay, key_sample)
+            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams)
+            return agent_state, key, loss_sum + info["loss"]
+
+        carry = (state.agent, state.key, jnp.zeros((), jnp.float32))
+        agent_state, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
+        return dataclasses.replace(state, agent=agent_state, key=key), loss_sum
+
+    def maybe_learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array, jax.Array]:
+        t = self.cfg.train
+        due = (state.iteration % t.train_every == 0) & (self.env_steps(state) >= t.learning_starts)
+        due = due & replay.can_sample(state.replay, self.cfg.replay.batch_size)
+        skip = lambda s, h: (s, jnp.zeros((), jnp.float32))  # noqa: E731
+        state, loss_sum = jax.lax.cond(due, self.learn, skip, state, hparams)
+        return state, loss_sum, due
+
+    def train_step(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict]:
+        state, batch, done = self.act_and_step(state, hparams)
+        state = self.insert(state, batch, done, hparams)
+        state, loss_sum, learned = self.maybe_learn(state, hparams)
+        state = dataclasses.replace(state, iteration=state.iteration + 1)
+        m = state.env_state.metrics
+        return state, {
+            "episodes": jnp.sum(m["done"]),
+            "successes": jnp.sum(m["done_success"]),
+            "return_sum": jnp.sum(m["done_return"]),
+            "length_sum": jnp.sum(m["done_length"]),
+            "updates": learned.astype(jnp.float32) * self.cfg.train.updates_per_train,
+            "loss_sum": loss_sum,
+        }
+
+    # ---- chunks and whole runs -----------------------------------------------------------
+    def greedy_policy(self, agent_state: Any, obs: jax.Array) -> jax.Array:
+        return self.agent.greedy(agent_state, obs)
+
+    def evaluate(self, agent_state: Any, key: jax.Array):
+        t = self.cfg.train
+        return make_evaluate(self.env, self.greedy_policy, t.eval_envs, t.eval_episodes)(agent_state, key)
+
+    def run_chunk(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict]:
+        """`chunk_iterations` iterations, then a greedy evaluation; returns chunk-level metrics."""
+
+        def body(s, _):
+            return self.train_step(s, hparams)
+
+        state, per_step = jax.lax.scan(body, state, None, length=self.cfg.train.chunk_iterations)
+        sums = {k: jnp.sum(v) for k, v in per_step.items()}
+        key, key_eval = jax.random.split(state.key)
+        state = dataclasses.replace(state, key=key)
+        result = self.evaluate(state.agent, key_eval)
+        episodes = jnp.maximum(sums["episodes"], 1.0)
+        metrics = {
+            "env_steps": self.env_steps(state).astype(jnp.float32),
+            "episodes": sums["episodes"],
+            "train_success_rate": sums["successes"] / episodes,
+            "train_mean_return": sums["return_sum"] / episodes,
+            "train_mean_length": sums["length_sum"] / episodes,
+            "updates": sums["updates"],
+            "loss": sums["loss_sum"] / jnp.maximum(sums["updates"], 1.0),
+            **{f"eval_{k}": v for k, v in result.as_dict().items()},
+        }
+        return state, metrics
+
+    def train(self, key: jax.Array, hparams: Any) -> tuple[TrainState, dict]:
+        """The whole run as one program: metrics leaves have a leading (num_chunks,) axis."""
+        state = self.init(key, hparams)
+
+        def body(s, _):
+            return self.run_chunk(s, hparams)
+
+        return jax.lax.scan(body, state, None, length=self.cfg.train.num_chunks)
+
+
+def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
+    """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`."""
+    wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
+    return Trainer(env=wrapped, agent=agent, cfg=cfg)

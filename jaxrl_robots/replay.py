@@ -1,0 +1,183 @@
+"""Fixed-capacity ring-buffer replay as pytrees, with uniform and two-bucket (win/lose) sampling.
+
+A `Buffer` holds any pytree of transitions; every leaf has a leading axis of `capacity`. Inserts
+take a batch of N transitions at once (one per env) and wrap around, overwriting the oldest.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from envs_mjx.core import pytree_dataclass, static_field
+
+
+@pytree_dataclass
+class Transition:
+    """One step of experience; leaves carry a leading batch axis where batched.
+
+    obs_tm1: obs_shape float32; action: () int32 or (d,) float32; reward_t: () float32;
+    obs_t: obs_shape float32 (the pre-reset observation, `State.final_obs`);
+    discount_t: () float32, 0 where the episode terminated (no bootstrap), else 1.
+    """
+
+    obs_tm1: jax.Array
+    action: jax.Array
+    reward_t: jax.Array
+    obs_t: jax.Array
+    discount_t: jax.Array
+
+
+@pytree_dataclass
+class Buffer:
+    data: Any  # pytree, leaves (capacity, ...)
+    position: jax.Array  # () int32, next slot to write
+    size: jax.Array  # () int32, filled slots, <= capacity
+    capacity: int = static_field()
+
+
+def init_buffer(example: Any, capacity: int) -> Buffer:
+    """An empty buffer for transitions shaped like `example` (one transition, no batch axis)."""
+    data = jax.tree.map(lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example)
+    zero = jnp.zeros((), jnp.int32)
+    return Buffer(data=data, position=zero, size=zero, capacity=capacity)
+
+
+def add_batch(buffer: Buffer, batch: Any, mask: jax.Array | None = None) -> Buffer:
+    """Insert the transitions of `batch` (leaves (N, ...)) where `mask` (N,) bool is set (all if None).
+
+    Kept transitions go to consecutive slots from `position` in batch order, wrapping at capacity;
+    masked-out ones are dropped by scattering them out of bounds.
+    """
+    n = jax.tree.leaves(batch)[0].shape[0]
+    keep = jnp.ones((n,), bool) if mask is None else mask
+    rank = jnp.cumsum(keep.astype(jnp.int32)) - 1
+    num_new = jnp.sum(keep.astype(jnp.int32))
+    slot = jnp.where(keep, (buffer.position + rank) % buffer.capacity, buffer.capacity)
+    if n > buffer.capacity:
+        # With more kept rows than slots, only the last `capacity` may land (no double writes).
+        slot = jnp.where(rank >= num_new - buffer.capacity, slot, buffer.capacity)
+    data = jax.tree.map(lambda d, x: d.at[slot].set(x, mode="drop"), buffer.data, batch)
+    return Buffer(
+        data=data,
+        position=(buffer.position + num_new) % buffer.capacity,
+        size=jnp.minimum(buffer.size + num_new, buffer.capacity),
+        capacity=buffer.capacity,
+    )
+
+
+def sample_indices(buffer: Buffer, key: jax.Array, batch_size: int) -> jax.Array:
+    """(batch_size,) int32 slots drawn uniformly from the filled ones (slot 0 if empty)."""
+    return jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1), jnp.int32)
+
+
+def gather(buffer: Buffer, indices: jax.Array) -> Any:
+    return jax.tree.map(lambda d: d[indices], buffer.data)
+
+
+def sample_uniform(buffer: Buffer, key: jax.Array, batch_size: int) -> Any:
+    """A batch of `batch_size` transitions drawn uniformly with replacement from the filled slots."""
+    return gather(buffer, sample_indices(buffer, key, batch_size))
+
+
+@pytree_dataclass
+class TwoBucket:
+    """The paper's two-bucket replay (seeds/000, section II, "Priority Experience Replay").
+
+    Transitions with reward +1 go to `win`, the rest to `lose`; a batch draws half from each,
+    and all from `lose` while `win` is empty.
+    """
+
+    win: Buffer
+    lose: Buffer
+
+
+def init_two_bucket(example: Any, capacity: int, win_capacity: int) -> TwoBucket:
+    return TwoBucket(win=init_buffer(example, win_capacity), lose=init_buffer(example, capacity))
+
+
+def add_two_bucket(buckets: TwoBucket, batch: Transition, mask: jax.Array | None = None) -> TwoBucket:
+    """Rows with a positive reward (the paper's reward +1; with n-step returns, a success inside
+    the window) go to `win`, the others to `lose`; rows where `mask` (N,) is False are dropped."""
+    keep = jnp.ones(batch.reward_t.shape, bool) if mask is None else mask
+    is_win = batch.reward_t > 0.0
+    return TwoBucket(
+        win=add_batch(buckets.win, batch, keep & is_win), lose=add_batch(buckets.lose, batch, keep & ~is_win)
+    )
+
+
+def sample_two_bucket(buckets: TwoBucket, key: jax.Array, batch_size: int) -> Any:
+    """`batch_size` // 2 from each bucket (the rest from `lose`); all from `lose` while `win` is
+    empty, and all from `win` while `lose` is (a task whose every reward is positive)."""
+    key_first, key_second, key_lose, key_win = jax.random.split(key, 4)
+    half = batch_size // 2
+
+    def draw(k_primary, k_other, primary: Buffer, other: Buffer, size: int):
+        a, b = sample_uniform(primary, k_primary, size), sample_uniform(other, k_other, size)
+        return jax.tree.map(lambda x, y: jnp.where(primary.size > 0, x, y), a, b)
+
+    first = draw(key_first, key_win, buckets.lose, buckets.win, batch_size - half)
+    second = draw(key_second, key_lose, buckets.win, buckets.lose, half)
+    return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), first, second)
+
+
+def can_sample(buffer: Buffer | TwoBucket, batch_size: int) -> jax.Array:
+    """() bool: enough transitions stored (in both buckets together for two buckets) for a batch."""
+    if isinstance(buffer, TwoBucket):
+        return buffer.win.size + buffer.lose.size >= batch_size
+    return buffer.size >= batch_size
+
+
+@pytree_dataclass
+class NStepWindow:
+    """The last n one-step transitions of each of N envs, oldest first: leaves (n, N, ...).
+
+    `done` (n, N) bool marks steps where an episode ended (terminated or truncated); `pushed`
+    counts steps pushed, so the first n - 1 iterations emit nothing.
+    """
+
+    steps: Transition
+    done: jax.Array
+    pushed: jax.Array  # () int32
+
+
+def init_nstep(example_batch: Transition, n: int) -> NStepWindow:
+    """An empty window for batches shaped like `example_batch` (leaves (N, ...))."""
+    steps = jax.tree.map(lambda x: jnp.zeros((n,) + x.shape, x.dtype), example_batch)
+    done = jnp.zeros((n,) + example_batch.reward_t.shape, bool)
+    return NStepWindow(steps=steps, done=done, pushed=jnp.zeros((), jnp.int32))
+
+
+def push_nstep(
+    window: NStepWindow, batch: Transition, done: jax.Array, gamma: jax.Array
+) -> tuple[NStepWindow, Transition, jax.Array]:
+    """Push one batch of one-step transitions; return the window, the n-step transitions that
+    start at the oldest step, and a (N,) bool mask of which are valid.
+
+    For a window of steps k = 0 .. n-1 the return is sum_{k <= m} gamma^k r_k, where m is the
+    first step whose episode ended (n - 1 if none). It bootstraps from that step's `obs_t` with
+    `discount_t` = gamma^m d_m, so a learner's gamma * discount_t is gamma^(m+1) d_m: zero after a
+    termination, a bootstrap from the final observation after a truncation.
+    """
+    n = window.done.shape[0]
+    steps = jax.tree.map(lambda w, x: jnp.concatenate([w[1:], x[None]]), window.steps, batch)
+    dones = jnp.concatenate([window.done[1:], done[None]])
+    # alive[k]: no episode end before step k, so step k belongs to the oldest step's episode.
+    ended_before = jnp.cumsum(dones.astype(jnp.int32), axis=0) - dones.astype(jnp.int32)
+    alive = (ended_before == 0).astype(jnp.float32)  # (n, N)
+    powers = gamma ** jnp.arange(n, dtype=jnp.float32)
+    ret = jnp.sum(alive * powers[:, None] * steps.reward_t, axis=0)
+    last = jnp.sum(alive, axis=0).astype(jnp.int32) - 1  # m, the last step counted, (N,)
+    pick = lambda x: jnp.take_along_axis(x, last.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0)[0]
+    out = Transition(
+        obs_tm1=steps.obs_tm1[0],
+        action=steps.action[0],
+        reward_t=ret,
+        obs_t=pick(steps.obs_t),
+        discount_t=pick(steps.discount_t) * gamma ** last.astype(jnp.float32),
+    )
+    pushed = window.pushed + 1
+    valid = jnp.broadcast_to(pushed >= n, done.shape)
+    return NStepWindow(steps=steps, done=dones, pushed=jnp.minimum(pushed, n)), out, valid

@@ -1,0 +1,252 @@
+"""DQN and Double DQN: targets and losses on tiny hand-built arrays, the loss of the agent on a
+linear Q with hand-set weights, the gradient update, target updates, and `make_dqn`'s checks.
+
+Expected values are worked out in the comments; the Double DQN cases make the online argmax and
+the target max point at different actions, so taking the wrong one changes the answer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_mjx.core import Box, Discrete, EnvSpec
+from jaxrl_robots import config
+from jaxrl_robots.agents import make_agent
+from jaxrl_robots.agents.dqn import (
+    DQN,
+    DQNHParams,
+    double_q_learning_target,
+    make_dqn,
+    q_learning_target,
+    td_loss,
+)
+from jaxrl_robots.config import ConfigError
+from jaxrl_robots.replay import Transition
+
+
+def _hparams(lr: float = 1e-2, gamma: float = 0.5, tau: float = 0.25) -> DQNHParams:
+    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    return DQNHParams(lr=f32(lr), gamma=f32(gamma), tau=f32(tau), eps_start=f32(1.0), eps_end=f32(0.1),
+                      eps_decay_steps=f32(100.0))
+
+
+def _agent(**changes) -> DQN:
+    base = DQN(obs_dim=2, num_actions=2, hidden=(), layer_norm=False, double=False, loss="mse", huber_delta=1.0,
+               max_grad_norm=0.0, target_update="hard", target_period=1000)
+    return dataclasses.replace(base, **changes)
+
+
+# ---- targets -------------------------------------------------------------------------------
+
+# Three rows, three actions. Online argmax and target max disagree on rows 0 and 1.
+Q_T_TARGET = jnp.asarray([[1.0, 4.0, 2.0], [0.5, -1.0, 3.0], [2.0, 6.0, 1.0]])
+Q_T_ONLINE = jnp.asarray([[9.0, 0.0, 1.0], [0.0, 5.0, 1.0], [0.0, 7.0, 0.0]])
+R_T = jnp.asarray([1.0, -0.5, 2.0])
+DISCOUNT_T = jnp.asarray([1.0, 1.0, 0.0])  # row 2 is terminal
+GAMMA = jnp.float32(0.9)
+
+
+def test_q_learning_target_is_reward_plus_discounted_target_max():
+    # row 0: 1 + 0.9 * max(1, 4, 2) = 4.6; row 1: -0.5 + 0.9 * 3 = 2.2; row 2 terminal: 2.
+    target = q_learning_target(Q_T_TARGET, R_T, DISCOUNT_T, GAMMA)
+    np.testing.assert_allclose(np.asarray(target), [4.6, 2.2, 2.0], rtol=1e-6)
+
+
+def test_double_q_learning_target_values_the_online_argmax_with_the_target_net():
+    # Online argmax: row 0 -> action 0, row 1 -> action 1, row 2 -> action 1.
+    # row 0: 1 + 0.9 * Q_target[0, 0] = 1 + 0.9 * 1 = 1.9   (the target max would give 4.6)
+    # row 1: -0.5 + 0.9 * Q_target[1, 1] = -0.5 - 0.9 = -1.4 (the target max would give 2.2)
+    # row 2: terminal, 2 (Q_target[2, 1] = 6 would add 5.4 if the discount were ignored)
+    target = double_q_learning_target(Q_T_TARGET, Q_T_ONLINE, R_T, DISCOUNT_T, GAMMA)
+    np.testing.assert_allclose(np.asarray(target), [1.9, -1.4, 2.0], rtol=1e-6)
+
+
+def test_targets_are_the_reward_on_terminal_rows():
+    discount = jnp.zeros((3,))
+    for target in (
+        q_learning_target(Q_T_TARGET, R_T, discount, GAMMA),
+        double_q_learning_target(Q_T_TARGET, Q_T_ONLINE, R_T, discount, GAMMA),
+    ):
+        np.testing.assert_array_equal(np.asarray(target), np.asarray(R_T))
+
+
+# ---- losses --------------------------------------------------------------------------------
+
+TD = jnp.asarray([0.5, -2.0, 3.0])
+
+
+def test_td_loss_mse_is_half_mean_square():
+    # 0.5 * (0.25 + 4 + 9) / 3 = 6.625 / 3
+    np.testing.assert_allclose(float(td_loss(TD, "mse", 1.0)), 6.625 / 3, rtol=1e-6)
+
+
+def test_td_loss_huber_is_quadratic_inside_delta_and_linear_outside():
+    # delta 1: 0.5 * 0.25 = 0.125; 0.5 + 1 * (2 - 1) = 1.5; 0.5 + 1 * (3 - 1) = 2.5 -> 4.125 / 3
+    np.testing.assert_allclose(float(td_loss(TD, "huber", 1.0)), 4.125 / 3, rtol=1e-6)
+    # delta 2: 0.125; |td| = 2 sits on the boundary: 0.5 * 4 = 2; 0.5 * 4 + 2 * (3 - 2) = 4 -> 6.125 / 3
+    np.testing.assert_allclose(float(td_loss(TD, "huber", 2.0)), 6.125 / 3, rtol=1e-6)
+    # delta above every |td|: equal to the squared loss.
+    np.testing.assert_allclose(float(td_loss(TD, "huber", 10.0)), float(td_loss(TD, "mse", 1.0)), rtol=1e-6)
+
+
+# ---- the agent's loss on a linear Q with hand-set weights -----------------------------------
+
+# hidden = (): Q(s) = s @ w + b. Online: identity, Q(s) = s. Target: swap and double,
+# Q_target(s) = (2 s[1], 2 s[0]).
+ONLINE = [{"w": jnp.eye(2), "b": jnp.zeros((2,))}]
+TARGET = [{"w": jnp.asarray([[0.0, 2.0], [2.0, 0.0]]), "b": jnp.zeros((2,))}]
+BATCH = Transition(
+    obs_tm1=jnp.asarray([[3.0, 1.0], [0.0, 2.0]]),
+    action=jnp.asarray([1, 0], jnp.int32),  # Q(s_tm1, a) = [1, 0]
+    reward_t=jnp.asarray([0.5, 1.0]),
+    # row 0: online Q = (1, 0.5) -> argmax 0; target Q = (1, 2) -> max 2 at action 1.
+    # row 1: terminal; its next state (target Q = (10, 10)) must not count.
+    obs_t=jnp.asarray([[1.0, 0.5], [5.0, 5.0]]),
+    discount_t=jnp.asarray([1.0, 0.0]),
+)
+
+
+@pytest.mark.parametrize(
+    "double, loss, mean_abs_td",
+    [
+        # DQN: targets 0.5 + 0.5 * 2 = 1.5 and 1; td = (0.5, 1); 0.5 * (0.25 + 1) / 2 = 0.3125.
+        (False, 0.3125, 0.75),
+        # Double: targets 0.5 + 0.5 * Q_target(s, 0) = 0.5 + 0.5 * 1 = 1 and 1; td = (0, 1): 0.25.
+        (True, 0.25, 0.5),
+    ],
+    ids=["dqn", "double"],
+)
+def test_loss_fn_on_hand_set_linear_q(double, loss, mean_abs_td):
+    agent = _agent(double=double)
+    value, abs_td = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5))
+    np.testing.assert_allclose(float(value), loss, rtol=1e-6)
+    np.testing.assert_allclose(float(abs_td), mean_abs_td, rtol=1e-6)
+
+
+def test_loss_fn_uses_the_configured_huber_delta():
+    # DQN td = (0.5, 1) with delta 0.5: 0.5 * 0.25 = 0.125; 0.125 + 0.5 * 0.5 = 0.375 -> mean 0.25.
+    agent = _agent(loss="huber", huber_delta=0.5)
+    value, _ = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5))
+    np.testing.assert_allclose(float(value), 0.25, rtol=1e-6)
+
+
+@pytest.mark.parametrize("double", [False, True], ids=["dqn", "double"])
+def test_loss_gradient_is_the_semi_gradient(double):
+    """With target params equal to the online ones, the gradient still treats the target as fixed.
+
+    For Q(s, a) = s @ w[:, a] + b[a] and loss mean_i 0.5 td_i^2, the semi-gradient is
+    dL/dw[:, a] = -mean_i [a_i = a] td_i s_i and dL/db[a] = -mean_i [a_i = a] td_i.
+    With reward 1.5 on row 0 and the online Q at obs_t = (1, 0.5), both rules bootstrap from
+    max = argmax-value = 1: targets 1.5 + 0.5 * 1 = 2 and 1 (terminal), and
+    td = (2 - Q(s0, 1), 1 - Q(s1, 0)) = (1, 1). The non-terminal row has td != 0, so a gradient
+    through the target would add -0.5 td_0 obs_t[0] to dL/dw[:, 0].
+    """
+    agent = _agent(double=double)
+    batch = dataclasses.replace(BATCH, reward_t=jnp.asarray([1.5, 1.0]))
+    grads = jax.jit(jax.grad(lambda p: agent.loss_fn(p, p, batch, _hparams(gamma=0.5))[0]))(ONLINE)
+    td = np.asarray([1.0, 1.0])
+    obs = np.asarray(BATCH.obs_tm1)
+    action = np.asarray(BATCH.action)
+    expected_w = np.zeros((2, 2))
+    expected_b = np.zeros(2)
+    for i in range(2):
+        expected_w[:, action[i]] -= td[i] * obs[i] / 2
+        expected_b[action[i]] -= td[i] / 2
+    np.testing.assert_allclose(np.asarray(grads[0]["w"]), expected_w, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(grads[0]["b"]), expected_b, atol=1e-6)
+
+
+# ---- updates -------------------------------------------------------------------------------
+
+
+@jax.jit
+def _random_batch(key: jax.Array) -> Transition:
+    batch_size, obs_dim, num_actions = 32, 3, 3
+    keys = jax.random.split(key, 5)
+    return Transition(
+        obs_tm1=jax.random.normal(keys[0], (batch_size, obs_dim)),
+        action=jax.random.randint(keys[1], (batch_size,), 0, num_actions, jnp.int32),
+        reward_t=jax.random.normal(keys[2], (batch_size,)),
+        obs_t=jax.random.normal(keys[3], (batch_size, obs_dim)),
+        discount_t=(jax.random.uniform(keys[4], (batch_size,)) > 0.3).astype(jnp.float32),
+    )
+
+
+def _mlp_agent(**changes) -> DQN:
+    return _agent(obs_dim=3, num_actions=3, hidden=(16,), loss="huber", max_grad_norm=10.0, **changes)
+
+
+def test_update_decreases_the_loss_on_a_fixed_batch():
+    agent = _mlp_agent()  # DQN rule and target_period 1000: a fixed regression target here
+    batch = _random_batch(jax.random.key(1))
+    hp = _hparams(lr=1e-2, gamma=0.9)
+    update = jax.jit(agent.update)
+    state = jax.jit(agent.init)(jax.random.key(0))
+    losses = []
+    for _ in range(50):
+        state, info = update(state, jax.random.key(2), batch, hp)
+        losses.append(float(info["loss"]))
+    assert int(state.updates) == 50 and int(state.opt_state.count) == 50
+    assert losses[-1] < 0.5 * losses[0], losses
+    # Adam at a small step size on a fixed regression target: no step may go far uphill.
+    assert all(b < a * 1.05 for a, b in itertools.pairwise(losses)), losses
+
+
+def test_hard_target_copy_happens_exactly_at_target_period_multiples():
+    period = 3
+    agent = _mlp_agent(target_period=period)
+    batch = _random_batch(jax.random.key(1))
+    update = jax.jit(agent.update)
+    state = jax.jit(agent.init)(jax.random.key(0))
+    history = [state.params]  # history[k] = online params after k updates
+    for k in range(1, 8):
+        state, _ = update(state, jax.random.key(2), batch, _hparams())
+        history.append(state.params)
+        last_copy = period * (k // period)  # 0 = the initial copy made by init
+        for got, want in zip(jax.tree.leaves(state.target_params), jax.tree.leaves(history[last_copy]), strict=True):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want), err_msg=f"after update {k}")
+        differs = any(
+            not np.array_equal(np.asarray(t), np.asarray(p))
+            for t, p in zip(jax.tree.leaves(state.target_params), jax.tree.leaves(state.params), strict=True)
+        )
+        assert differs == (k % period != 0), k
+
+
+def test_soft_target_update_averages_towards_the_new_params():
+    agent = _mlp_agent(target_update="soft")
+    batch = _random_batch(jax.random.key(1))
+    state = jax.jit(agent.init)(jax.random.key(0))
+    update = jax.jit(agent.update)
+    first, _ = update(state, jax.random.key(2), batch, _hparams(tau=0.25))
+    second, _ = update(first, jax.random.key(2), batch, _hparams(tau=0.25))
+    leaves = (first.target_params, second.params, second.target_params)
+    for old, new, got in zip(*map(jax.tree.leaves, leaves), strict=True):
+        np.testing.assert_allclose(np.asarray(got), 0.75 * np.asarray(old) + 0.25 * np.asarray(new), rtol=1e-6)
+
+
+# ---- make_dqn ------------------------------------------------------------------------------
+
+
+def test_make_dqn_refuses_a_box_action_space_naming_agent_algo():
+    cfg = config.load(None, [])
+    spec = EnvSpec(obs_shape=(4,), action=Box(low=(-1.0, -1.0), high=(1.0, 1.0)), max_steps=10)
+    with pytest.raises(ConfigError, match=r"agent\.algo"):
+        make_dqn(cfg, spec)
+    with pytest.raises(ConfigError, match=r"agent\.algo"):
+        make_agent(cfg, spec)
+
+
+def test_make_dqn_binds_the_spec_and_the_agent_config():
+    overrides = ["agent.hidden=[8, 4]", "agent.double=false", "agent.loss=mse", "agent.target_period=7"]
+    cfg = config.load(None, overrides)
+    agent = make_dqn(cfg, EnvSpec(obs_shape=(5,), action=Discrete(3), max_steps=10))
+    assert (agent.obs_dim, agent.num_actions, agent.hidden) == (5, 3, (8, 4))
+    assert (agent.double, agent.loss, agent.target_period) == (False, "mse", 7)
+    q = jax.eval_shape(lambda key: agent.q_values(agent.init(key).params, jnp.zeros((6, 5))), jax.random.key(0))
+    assert q.shape == (6, 3)

@@ -1,0 +1,326 @@
+"""The learner learns probe envs with known answers, through the real `make_train` and `make_agent`.
+
+Each probe is a small finite MDP (`TabularProbe`) whose optimal Q-values are known in closed form:
+
+  one step      one state, 2 actions, reward 1, terminal:              Q*(s, a) = 1
+  obs reward    obs +1 or -1 at random, 1 action, reward = obs, terminal: Q*(obs) = obs
+  two steps     s0 -> s1 (reward 0) -> end (reward 1), 1 action:          Q*(s0) = gamma, Q*(s1) = 1
+  corridor      cells 0..7, left/right, reward 1 on entering cell 7 (terminal), time limit 7:
+                Q*(s, right) = gamma^(6 - s); only "right" everywhere reaches cell 7 from cell 0
+  time limit    s0 or s1 at random; s0 -> s1 (reward 0) is cut by a time limit of one step;
+                s1 -> end (reward 1). Bootstrapping from `final_obs` gives Q*(s0) = gamma;
+                treating the cut as terminal gives 0, bootstrapping from the reset obs gives
+                gamma (Q(s0) + Q(s1)) / 2, i.e. gamma / (2 - gamma) = 1/3 for gamma = 0.5.
+
+Then the transforms, on the corridor run: the same seed gives bitwise identical params, different
+seeds differ, and `vmap(train)` over two keys matches two single runs (bitwise, as it happens).
+Every run is compiled once per module and shared through module-scoped fixtures; runs are a few
+thousand env steps with one hidden layer of 16 units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_mjx.core import AutoReset, Discrete, EnvSpec, State, pytree_dataclass
+from jaxrl_robots import config
+from jaxrl_robots.agents import make_agent
+from jaxrl_robots.loop import make_train
+
+# Agreement asked of learnt Q-values with the closed-form ones. Seeds 0-2 all land within 0.005;
+# 0.05 still tells gamma = 0.5 from the 1/3 of a wrong bootstrap (see the time-limit probe).
+Q_ATOL = 0.05
+
+
+# ---- probe envs ----------------------------------------------------------------------------
+
+
+@pytree_dataclass
+class ProbeInfo:
+    steps: jax.Array  # () int32, steps taken in this episode
+
+
+@dataclasses.dataclass(frozen=True)
+class TabularProbe:
+    """A finite MDP given by tables, with the protocol of `envs_mjx.core`.
+
+    Observation, (obs_dim,) float32: row `s` of `obs_table` for state s.
+    Action: () int32 in [0, A). Reward: `reward[s][a]`; the episode terminates where
+    `terminal[s][a]` and is truncated after `max_steps` steps otherwise. `metrics["success"]` is 1
+    on a step with reward >= 1. `physics` is the state index, () int32.
+    """
+
+    obs_table: tuple  # (S, obs_dim) floats: the observation of each state
+    next_state: tuple  # (S, A) ints: the state an action leads to
+    reward: tuple  # (S, A) floats: the reward of taking an action in a state
+    terminal: tuple  # (S, A) bools: the action ends the episode (no bootstrap)
+    start_states: tuple  # ints: a reset draws one of these uniformly
+    max_steps: int  # time limit, steps
+
+    @property
+    def spec(self) -> EnvSpec:
+        return EnvSpec(obs_shape=(len(self.obs_table[0]),), action=Discrete(len(self.next_state[0])),
+                       max_steps=self.max_steps)
+
+    def _obs(self, s: jax.Array) -> jax.Array:
+        return jnp.asarray(self.obs_table, jnp.float32)[s]
+
+    def reset(self, key: jax.Array) -> State:
+        key_start, key_env = jax.random.split(key)
+        start = jnp.asarray(self.start_states, jnp.int32)[
+            jax.random.randint(key_start, (), 0, len(self.start_states))
+        ]
+        obs = self._obs(start)
+        return State(
+            obs=obs,
+            reward=jnp.zeros((), jnp.float32),
+            terminated=jnp.zeros((), bool),
+            truncated=jnp.zeros((), bool),
+            final_obs=obs,
+            physics=start,
+            info=ProbeInfo(steps=jnp.zeros((), jnp.int32)),
+            metrics={"success": jnp.zeros((), jnp.float32)},
+            key=key_env,
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        s = state.physics
+        s_next = jnp.asarray(self.next_state, jnp.int32)[s, action]
+        reward = jnp.asarray(self.reward, jnp.float32)[s, action]
+        terminated = jnp.asarray(self.terminal, bool)[s, action]
+        steps = state.info.steps + 1
+        obs = self._obs(s_next)
+        return State(
+            obs=obs,
+            reward=reward,
+            terminated=terminated,
+            truncated=(steps >= self.max_steps) & ~terminated,
+            final_obs=obs,
+            physics=s_next,
+            info=ProbeInfo(steps=steps),
+            metrics={"success": (reward >= 1.0).astype(jnp.float32)},
+            key=state.key,
+        )
+
+
+ONE_STEP = TabularProbe(
+    obs_table=((1.0,),), next_state=((0, 0),), reward=((1.0, 1.0),), terminal=((True, True),),
+    start_states=(0,), max_steps=1,
+)
+OBS_REWARD = TabularProbe(
+    obs_table=((1.0,), (-1.0,)), next_state=((0,), (1,)), reward=((1.0,), (-1.0,)), terminal=((True,), (True,)),
+    start_states=(0, 1), max_steps=1,
+)
+TWO_STEP = TabularProbe(
+    obs_table=((1.0, 0.0), (0.0, 1.0)), next_state=((1,), (1,)), reward=((0.0,), (1.0,)),
+    terminal=((False,), (True,)), start_states=(0,), max_steps=2,
+)
+TIME_LIMIT = dataclasses.replace(TWO_STEP, start_states=(0, 1), max_steps=1)
+
+CORRIDOR_LENGTH = 8  # cells 0 .. 7; entering cell 7 ends the episode with reward 1
+CORRIDOR = TabularProbe(
+    obs_table=tuple(tuple(float(i == j) for j in range(CORRIDOR_LENGTH)) for i in range(CORRIDOR_LENGTH)),
+    next_state=tuple((max(s - 1, 0), min(s + 1, CORRIDOR_LENGTH - 1)) for s in range(CORRIDOR_LENGTH)),
+    reward=tuple((0.0, float(s + 1 == CORRIDOR_LENGTH - 1)) for s in range(CORRIDOR_LENGTH)),
+    terminal=tuple((False, s + 1 >= CORRIDOR_LENGTH - 1) for s in range(CORRIDOR_LENGTH)),
+    # Starts spread over the corridor, so that random exploration finds the goal; from cell 0 the
+    # time limit leaves no step to spare.
+    start_states=tuple(range(CORRIDOR_LENGTH - 1)),
+    max_steps=CORRIDOR_LENGTH - 1,
+)
+LEFT, RIGHT = 0, 1
+
+
+# ---- runs ----------------------------------------------------------------------------------
+
+PROBE_OVERRIDES = (
+    "agent.hidden=[16]",
+    "agent.lr=0.005",
+    "agent.target_update=soft",
+    "agent.tau=0.05",
+    "replay.kind=uniform",
+    "replay.capacity=4096",
+    "replay.batch_size=64",
+    "explore.eps_start=1.0",
+    "explore.eps_end=0.2",
+    "explore.eps_decay_steps=2048",
+    "train.num_envs=8",
+    "train.total_env_steps=4096",
+    "train.chunk_env_steps=1024",
+    "train.learning_starts=256",
+    "train.eval_envs=4",
+    "train.eval_episodes=2",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """A finished training run and what it was built from."""
+
+    trainer: object
+    hparams: object
+    train: object  # the jitted trainer.train
+    state: object  # final TrainState
+    metrics: dict  # per-chunk metrics, leaves (num_chunks,)
+
+    def q(self, obs) -> np.ndarray:
+        """Q-values of the final online params: obs (B, obs_dim) -> (B, A)."""
+        agent = self.trainer.agent
+        return np.asarray(jax.jit(agent.q_values)(self.state.agent.params, jnp.asarray(obs, jnp.float32)))
+
+    def final(self, name: str) -> float:
+        return float(self.metrics[name][-1])
+
+
+def train_probe(env: TabularProbe, *overrides: str) -> Run:
+    cfg = config.load(None, [*PROBE_OVERRIDES, *overrides])
+    agent, hparams = make_agent(cfg, env.spec)
+    trainer = make_train(env, agent, cfg)
+    train = jax.jit(trainer.train)
+    state, metrics = train(jax.random.key(cfg.train.seed), hparams)
+    return Run(trainer=trainer, hparams=hparams, train=train, state=state, metrics=metrics)
+
+
+@pytest.fixture(scope="module")
+def one_step_run() -> Run:
+    return train_probe(ONE_STEP)
+
+
+@pytest.fixture(scope="module")
+def obs_reward_run() -> Run:
+    return train_probe(OBS_REWARD)
+
+
+TWO_STEP_GAMMA = 0.5
+
+
+@pytest.fixture(scope="module")
+def two_step_run() -> Run:
+    return train_probe(TWO_STEP, f"agent.gamma={TWO_STEP_GAMMA}")
+
+
+@pytest.fixture(scope="module")
+def time_limit_run() -> Run:
+    return train_probe(TIME_LIMIT, f"agent.gamma={TWO_STEP_GAMMA}")
+
+
+CORRIDOR_GAMMA = 0.9
+
+
+@pytest.fixture(scope="module")
+def corridor_run() -> Run:
+    # The paper's two-bucket replay: transitions into the goal go to the win bucket.
+    return train_probe(
+        CORRIDOR, f"agent.gamma={CORRIDOR_GAMMA}", "replay.kind=two_bucket", "replay.win_capacity=512",
+        "train.total_env_steps=8192", "train.chunk_env_steps=2048", "train.updates_per_train=2",
+    )
+
+
+# ---- probes --------------------------------------------------------------------------------
+
+
+def test_one_step_reward_one_gives_q_one_for_every_action(one_step_run):
+    q = one_step_run.q(ONE_STEP.obs_table)
+    np.testing.assert_allclose(q, np.ones((1, 2)), atol=Q_ATOL)
+
+
+def test_q_follows_the_observation_when_reward_equals_it(obs_reward_run):
+    q = obs_reward_run.q(OBS_REWARD.obs_table)[:, 0]
+    np.testing.assert_allclose(q, [1.0, -1.0], atol=Q_ATOL)
+
+
+def test_two_steps_discount_the_delayed_reward_once(two_step_run):
+    q = two_step_run.q(TWO_STEP.obs_table)[:, 0]
+    np.testing.assert_allclose(q, [TWO_STEP_GAMMA, 1.0], atol=Q_ATOL)
+
+
+def test_corridor_greedy_policy_reaches_the_goal(corridor_run):
+    assert corridor_run.final("eval_success_rate") == 1.0
+    q = corridor_run.q(CORRIDOR.obs_table[: CORRIDOR_LENGTH - 1])
+    np.testing.assert_array_equal(np.argmax(q, axis=1), [RIGHT] * (CORRIDOR_LENGTH - 1))
+
+
+def test_corridor_q_values_are_ordered_and_near_closed_form(corridor_run):
+    q = corridor_run.q(CORRIDOR.obs_table[: CORRIDOR_LENGTH - 1])
+    right = q[:, RIGHT]
+    assert np.all(np.diff(right) > 0), right  # closer to the goal is worth more
+    assert np.all(q[:, RIGHT] > q[:, LEFT]), q
+    cells = np.arange(CORRIDOR_LENGTH - 1)
+    # Right from s: the goal is 6 - s steps on. Left from s > 0: to s - 1, then right from there,
+    # gamma^(1 + 7 - s); left from 0 stays at 0: gamma^(1 + 6).
+    expected_right = CORRIDOR_GAMMA ** (CORRIDOR_LENGTH - 2 - cells)
+    expected_left = CORRIDOR_GAMMA ** (1 + CORRIDOR_LENGTH - 2 - np.maximum(cells - 1, 0))
+    np.testing.assert_allclose(right, expected_right, atol=Q_ATOL)
+    np.testing.assert_allclose(q[:, LEFT], expected_left, atol=Q_ATOL)
+
+
+def test_time_limit_bootstraps_from_final_obs(time_limit_run):
+    q = time_limit_run.q(TIME_LIMIT.obs_table)[:, 0]
+    # gamma = 0.5 against 0 (cut treated as terminal) and 1/3 (bootstrap from the reset obs).
+    np.testing.assert_allclose(q, [TWO_STEP_GAMMA, 1.0], atol=Q_ATOL)
+
+
+def test_time_limit_transition_keeps_final_obs_and_discount_one():
+    """One iteration on the time-limit probe from s0: obs_t is s1 though every env was reset."""
+    cfg = config.load(None, PROBE_OVERRIDES)
+    agent, hparams = make_agent(cfg, TIME_LIMIT.spec)
+    trainer = make_train(TIME_LIMIT, agent, cfg)
+
+    @jax.jit
+    def first_transition(key):
+        key_init, key_env = jax.random.split(key)
+        state = trainer.init(key_init, hparams)
+        env = AutoReset(TIME_LIMIT)
+        s0 = jax.vmap(env.reset)(jax.random.split(key_env, cfg.train.num_envs))
+        s0 = dataclasses.replace(s0, obs=jnp.broadcast_to(jnp.asarray([1.0, 0.0]), s0.obs.shape),
+                                 physics=jnp.zeros_like(s0.physics))
+        state = dataclasses.replace(state, env_state=s0)
+        return trainer.act_and_step(state, hparams)
+
+    state, batch, done = first_transition(jax.random.key(3))
+    n = cfg.train.num_envs
+    np.testing.assert_array_equal(np.asarray(batch.obs_tm1), np.tile([1.0, 0.0], (n, 1)))
+    np.testing.assert_array_equal(np.asarray(batch.obs_t), np.tile([0.0, 1.0], (n, 1)))
+    np.testing.assert_array_equal(np.asarray(batch.discount_t), np.ones(n))
+    np.testing.assert_array_equal(np.asarray(batch.reward_t), np.zeros(n))
+    assert np.all(np.asarray(state.env_state.truncated)) and np.all(np.asarray(done))
+    assert np.all(np.asarray(state.env_state.info.steps) == 0)  # every env was reset
+
+
+# ---- transforms ----------------------------------------------------------------------------
+# On the corridor run: two actions and random starts, so exploration draws change the data, and
+# two-bucket replay, whose sizes differ between seeds (the update's lax.cond becomes a select
+# under vmap).
+
+
+def _leaves(run_state) -> list[np.ndarray]:
+    return [np.asarray(x) for x in jax.tree.leaves(run_state.agent.params)]
+
+
+def test_same_seed_gives_bitwise_identical_params(corridor_run):
+    state, _ = corridor_run.train(jax.random.key(0), corridor_run.hparams)
+    for a, b in zip(_leaves(state), _leaves(corridor_run.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_different_seeds_give_different_params(corridor_run):
+    state, _ = corridor_run.train(jax.random.key(1), corridor_run.hparams)
+    assert any(not np.array_equal(a, b) for a, b in zip(_leaves(state), _leaves(corridor_run.state), strict=True))
+
+
+def test_vmap_train_over_two_keys_matches_two_single_runs(corridor_run):
+    keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
+    train = jax.jit(jax.vmap(corridor_run.trainer.train, in_axes=(0, None)))
+    batched, batched_metrics = train(keys, corridor_run.hparams)
+    for i, key in enumerate(keys):
+        single, single_metrics = corridor_run.train(key, corridor_run.hparams)
+        for a, b in zip(jax.tree.leaves(batched.agent.params), _leaves(single), strict=True):
+            np.testing.assert_allclose(np.asarray(a)[i], b, atol=1e-5, rtol=1e-5)
+        for name in ("episodes", "eval_mean_return", "env_steps"):
+            np.testing.assert_allclose(np.asarray(batched_metrics[name])[i], np.asarray(single_metrics[name]),
+                                       atol=1e-5)

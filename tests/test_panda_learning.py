@@ -1,0 +1,59 @@
+"""A short Double DQN run on an easy Panda reaching setting learns measurably (greedy success rises).
+
+The setting is easier than the headline experiment (5 cm tolerance, targets within 20 deg of the
+pose, 2 deg steps, 50-step timeout) so that a CPU run of seconds shows learning; the headline
+setting is measured in bench/ and docs/results.md, not here.
+"""
+
+import jax
+import pytest
+
+from jaxrl_robots import config
+from jaxrl_robots.run import build
+
+EASY = [
+    "env.params.tolerance_m=0.05",
+    "env.params.target_span_deg=20.0",
+    "env.params.omega_deg=2.0",
+    "env.params.timeout_steps=50",
+    "env.params.min_target_distance_m=0.06",
+    "train.num_envs=32",
+    "train.total_env_steps=96000",
+    "train.chunk_env_steps=96000",
+    "train.learning_starts=3200",
+    "replay.capacity=50000",
+    "replay.win_capacity=10000",
+    "replay.batch_size=128",
+    "agent.lr=1e-3",
+    "agent.gamma=0.95",
+    "agent.target_period=200",
+    "explore.eps_decay_steps=48000",
+    "train.eval_envs=200",
+    "train.eval_episodes=2",
+]
+
+
+@pytest.fixture(scope="module")
+def before_and_after():
+    cfg = config.load(None, EASY)
+    trainer, hparams = build(cfg)
+    state = jax.jit(trainer.init)(jax.random.key(0), hparams)
+    evaluate = jax.jit(trainer.evaluate)
+    eval_key = jax.random.key(123)
+    before = evaluate(state.agent, eval_key)
+    state, metrics = jax.jit(trainer.run_chunk)(state, hparams)
+    after = evaluate(state.agent, eval_key)
+    return before, after, metrics
+
+
+def test_short_panda_run_raises_greedy_success(before_and_after):
+    before, after, _ = before_and_after
+    assert float(after.episodes) == float(before.episodes) == 400.0
+    # Measured: 0.0975 before, 0.1575 after (400 episodes each; standard error about 0.017).
+    assert float(after.success_rate) >= float(before.success_rate) + 0.04
+
+
+def test_short_panda_run_trained(before_and_after):
+    _, _, metrics = before_and_after
+    assert float(metrics["updates"]) > 2000
+    assert float(metrics["episodes"]) > 1000
