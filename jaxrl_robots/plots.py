@@ -1,0 +1,54 @@
+"""Learning-curve figures (matplotlib, headless)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_learning_curve(rows: Sequence[dict], path: str | Path, title: str) -> None:
+    """Success rate vs training episodes, from the per-chunk rows of metrics.jsonl."""
+    episodes = np.cumsum([r["episodes"] for r in rows])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(episodes, [r["train_success_rate"] for r in rows], label="training (exploring)")
+    ax.plot(episodes, [r["eval_success_rate"] for r in rows], label="greedy evaluation")
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, title: str, key: str) -> None:
+    """Mean and min-max spread over seeds of `key` vs training episodes, one line per group.
+
+    groups: name -> list (one per seed) of per-chunk metric rows. Seeds are put on a common
+    episode grid by linear interpolation, since their episode counts per chunk differ.
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, runs in groups.items():
+        curves = [(np.cumsum([r["episodes"] for r in rows]), np.array([r[key] for r in rows])) for rows in runs]
+        top = min(c[0][-1] for c in curves)
+        grid = np.linspace(0, top, 200)
+        ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+        line = ax.plot(grid, ys.mean(0), label=f"{name} (mean of {len(runs)} seeds)")[0]
+        ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel(key.replace("_", " "))
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,242 @@
+"""The thin runner around a pure `Trainer`: run directories, chunks, progress, checkpoints, resume.
+
+A run directory holds:
+    config.toml         the resolved config (what `--resume` and `eval` rebuild the run from)
+    metrics.jsonl       one JSON object per chunk (env steps, episodes, success rates, loss, wall time)
+    checkpoint.npz      the whole TrainState after the last finished chunk (atomic)
+    policy.npz          the agent's params only (small; what results/ commits and `eval` reads)
+    learning_curve.png  success rate vs training episodes
+    summary.json        final numbers, wall times, time to the stop criterion
+The host touches the compiled program only between chunks. SIGINT and SIGTERM set a flag; the
+runner writes a checkpoint at the next chunk boundary and exits with 130 or 143.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+
+import envs_mjx
+from jaxrl_robots import checkpoint, config
+from jaxrl_robots.agents import make_agent
+from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.evaluate import make_evaluate
+from jaxrl_robots.loop import Trainer, make_train
+
+CONFIG_FILE = "config.toml"
+CHECKPOINT_FILE = "checkpoint.npz"
+POLICY_FILE = "policy.npz"
+METRICS_FILE = "metrics.jsonl"
+SUMMARY_FILE = "summary.json"
+CURVE_FILE = "learning_curve.png"
+
+
+class Interrupted(Exception):
+    """Training stopped on a signal after writing a checkpoint; `exit_code` is 130 or 143."""
+
+    def __init__(self, exit_code: int, run_dir: Path):
+        super().__init__(f"interrupted; checkpoint written to {run_dir}")
+        self.exit_code = exit_code
+        self.run_dir = run_dir
+
+
+def build(cfg: Config) -> tuple[Trainer, Any]:
+    """Env, agent and trainer of a config; bad env names or settings become `ConfigError`s."""
+    try:
+        env = envs_mjx.make(cfg.env.name, **cfg.env_params)
+    except (envs_mjx.UnknownEnvError, TypeError, ValueError) as err:
+        raise ConfigError(str(err)) from None
+    agent, hparams = make_agent(cfg, env.spec)
+    return make_train(env, agent, cfg), hparams
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        # JSON escapes are TOML escapes, except that JSON's surrogate pairs for non-BMP characters
+        # are invalid TOML (so keep those literal) and TOML also forbids a raw DEL.
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} to TOML")
+
+
+def dump_toml(cfg: Config) -> str:
+    """The config as TOML text that `config.load` reads back to an equal config."""
+    lines = []
+    for section, values in config.to_dict(cfg).items():
+        params = values.pop("params", None) if section == "env" else None
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        if params is not None:
+            lines.append(f"\n[{section}.params]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def load_run_config(run_dir: str | Path) -> Config:
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise ConfigError(f"{str(run_dir)!r} is not a run directory (no {CONFIG_FILE})")
+    return config.load(path)
+
+
+def state_template(trainer: Trainer, hparams: Any):
+    return jax.eval_shape(trainer.init, jax.random.key(0), hparams)
+
+
+def policy_template(trainer: Trainer):
+    return jax.eval_shape(trainer.agent.init, jax.random.key(0)).params
+
+
+class _SignalFlag:
+    """Remembers the first SIGINT/SIGTERM instead of raising, until `restore`."""
+
+    def __init__(self):
+        self.signum = None
+        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame):
+        del frame
+        self.signum = signum
+
+    def restore(self):
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+
+
+def _read_metrics(path: Path, upto_chunk: int) -> list[dict]:
+    if not path.is_file():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in rows if r["chunk"] < upto_chunk]
+
+
+def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
+    """Train (or resume) a run in `run_dir`; returns the summary dict also written to summary.json.
+
+    With `resume`, the config is read from the run directory and `cfg` must be None.
+    """
+    start = time.perf_counter()
+    run_dir = Path(run_dir)
+    if resume:
+        cfg = load_run_config(run_dir)
+    trainer, hparams = build(cfg)
+    template = state_template(trainer, hparams)
+    if resume:
+        state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
+        wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
+    else:
+        if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+            raise ConfigError(f"run directory {str(run_dir)!r} exists and is not empty; use --resume or another --out")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
+        state = None
+        wall_before = 0.0
+
+    t = cfg.train
+    init = jax.jit(trainer.init)
+    run_chunk = jax.jit(trainer.run_chunk)
+    if state is None:
+        state = init(jax.random.key(t.seed), hparams)
+    first_chunk = int(state.iteration) // t.chunk_iterations
+    rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
+    (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    reached_rows = [r for r in rows if t.stop_success and r["eval_success_rate"] >= t.stop_success]
+    time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=t.total_env_steps, initial=first_chunk * t.chunk_env_steps, unit="step", unit_scale=True,
+                   desc=cfg.env.name, dynamic_ncols=True)
+    flag = _SignalFlag()
+    stopped_early = False
+    try:
+        for chunk in range(first_chunk, t.num_chunks):
+            chunk_start = time.perf_counter()
+            state, metrics = run_chunk(state, hparams)
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            chunk_s = time.perf_counter() - chunk_start
+            wall = wall_before + time.perf_counter() - start
+            row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "wall_s": wall}
+            checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
+            policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo}
+            checkpoint.save(run_dir / POLICY_FILE, state.agent.params, meta=policy_meta)
+            with open(run_dir / METRICS_FILE, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            rows.append(row)
+            if bar is not None:
+                bar.update(t.chunk_env_steps)
+                bar.set_postfix(steps_per_s=f"{t.chunk_env_steps / chunk_s:.3g}",
+                                success=f"{metrics['train_success_rate']:.2f}",
+                                greedy=f"{metrics['eval_success_rate']:.2f}")
+            reached = t.stop_success > 0 and metrics["eval_success_rate"] >= t.stop_success
+            if reached and time_to_target is None:
+                time_to_target = wall
+            if flag.signum is not None:
+                raise Interrupted(130 if flag.signum == signal.SIGINT else 143, run_dir)
+            if reached:
+                stopped_early = chunk < t.num_chunks - 1
+                break
+    finally:
+        flag.restore()
+        if bar is not None:
+            bar.close()
+        if rows:
+            from jaxrl_robots.plots import plot_learning_curve  # matplotlib only where a figure is drawn
+
+            plot_learning_curve(rows, run_dir / CURVE_FILE, f"{cfg.env.name}: {cfg.agent.algo}"
+                                f"{' (double)' if cfg.agent.double else ''}")
+
+    last = rows[-1] if rows else {}
+    summary = {
+        "env": cfg.env.name,
+        "algo": cfg.agent.algo,
+        "double": cfg.agent.double,
+        "seed": t.seed,
+        "device": jax.devices()[0].device_kind,
+        "env_steps": last.get("env_steps", 0.0),
+        "episodes": sum(r["episodes"] for r in rows),
+        "final_eval_success_rate": last.get("eval_success_rate"),
+        "final_train_success_rate": last.get("train_success_rate"),
+        "stop_success": t.stop_success,
+        "stopped_early": stopped_early,
+        "time_to_stop_success_s": time_to_target,
+        "wall_s": wall_before + time.perf_counter() - start,
+    }
+    (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
+    """Config, trainer and agent state (params from policy.npz) of a run or results directory."""
+    cfg = load_run_config(run_dir)
+    trainer, _ = build(cfg)
+    params = checkpoint.load(Path(run_dir) / POLICY_FILE, policy_template(trainer))
+    agent_state = trainer.agent.init(jax.random.key(0))
+    return cfg, trainer, dataclasses.replace(agent_state, params=params)
+
+
+def evaluate(run_dir: str | Path, episodes: int | None = None, seed: int | None = None) -> dict:
+    """Greedy success over consecutive episodes of one env (state carried over), at a seed other than training's."""
+    cfg, trainer, agent_state = load_policy(run_dir)
+    episodes = cfg.eval.episodes if episodes is None else episodes
+    seed = cfg.train.seed + cfg.eval.seed_offset if seed is None else seed
+    if seed == cfg.train.seed:
+        raise ConfigError(f"eval seed {seed} equals the training seed; pick another")
+    run_eval = jax.jit(make_evaluate(trainer.env, trainer.greedy_policy, 1, episodes))
+    result = jax.device_get(run_eval(agent_state, jax.random.key(seed)))
+    out = {"env": cfg.env.name, "seed": seed, **{k: float(v) for k, v in result.as_dict().items()}}
+    return out
