@@ -1,0 +1,1 @@
+"""Benchmarks and device-side studies; see bench/README.md."""
