@@ -1,0 +1,105 @@
+"""Env-only throughput of the Panda reaching env: a compiled `lax.scan` of random-action steps.
+
+    python -m bench.panda_env_throughput --out DIR [--sizes 1,64,1024,16384,262144] [--steps 200]
+
+Each size N runs `steps` auto-reset steps of N envs as one compiled program; compile time is
+reported apart from the best of 3 timed runs. Beside it, in the same run, a plain numpy version
+of the same kinematics step (FK of N poses plus the reward test) on the host CPU. Writes
+DIR/panda_env_throughput.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs_mjx.core import AutoReset
+from envs_mjx.panda import FLANGE_D_M, PANDA_MDH, PandaReach
+
+
+def make_rollout(env: AutoReset, num_envs: int, steps: int):
+    def rollout(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+        def body(carry, key_t):
+            action = jax.random.randint(key_t, (num_envs,), 0, env.spec.action.n)
+            carry = jax.vmap(env.step)(carry, action)
+            return carry, jnp.sum(carry.metrics["done"])
+
+        state, done = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return jnp.sum(done)
+
+    return jax.jit(rollout)
+
+
+def numpy_fk(q: np.ndarray) -> np.ndarray:
+    """The same modified-DH chain in numpy: q (N, 7) -> (N, 3)."""
+    n = q.shape[0]
+    pose = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    for i, (a, d, alpha) in enumerate(PANDA_MDH):
+        ct, st, ca, sa = np.cos(q[:, i]), np.sin(q[:, i]), np.cos(alpha), np.sin(alpha)
+        t = np.zeros((n, 4, 4))
+        t[:, 0, 0], t[:, 0, 1], t[:, 0, 3] = ct, -st, a
+        t[:, 1, 0], t[:, 1, 1], t[:, 1, 2], t[:, 1, 3] = st * ca, ct * ca, -sa, -d * sa
+        t[:, 2, 0], t[:, 2, 1], t[:, 2, 2], t[:, 2, 3] = st * sa, ct * sa, ca, d * ca
+        t[:, 3, 3] = 1.0
+        pose = pose @ t
+    return pose[:, :3, 3] + FLANGE_D_M * pose[:, :3, 2]
+
+
+def numpy_steps_per_s(num_envs: int, steps: int) -> float:
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-2.0, 2.0, (num_envs, 7)).astype(np.float32)
+    q[:, 6] = 0.0
+    target = numpy_fk(q)
+    start = time.perf_counter()
+    for _ in range(steps):
+        a = rng.integers(0, 12, num_envs)
+        q[np.arange(num_envs), a // 2] += np.deg2rad(1.0) * (1 - 2 * (a % 2))
+        reached = np.linalg.norm(numpy_fk(q) - target, axis=-1) < 0.02
+        left = np.any(np.abs(q[:, :6]) > np.deg2rad(120.0), axis=-1)
+        q[left] = 0.0
+        del reached
+    return num_envs * steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--sizes", default="1,64,1024,16384,262144")
+    parser.add_argument("--steps", type=int, default=200)
+    args = parser.parse_args()
+    env = AutoReset(PandaReach())
+    records = []
+    for n in [int(s) for s in args.sizes.split(",")]:
+        rollout = make_rollout(env, n, args.steps)
+        start = time.perf_counter()
+        jax.block_until_ready(rollout(jax.random.key(0)))
+        compile_s = time.perf_counter() - start
+        times = []
+        for i in range(3):
+            start = time.perf_counter()
+            jax.block_until_ready(rollout(jax.random.key(i + 1)))
+            times.append(time.perf_counter() - start)
+        rate = n * args.steps / min(times)
+        records.append({"num_envs": n, "steps": args.steps, "compile_s": compile_s, "best_s": min(times),
+                        "env_steps_per_s": rate})
+        print(f"N={n:>8}: {rate:.3g} env steps/s (compile {compile_s:.1f} s)", flush=True)
+    np_rate = numpy_steps_per_s(1024, 50)
+    print(f"numpy N=1024 on the host CPU: {np_rate:.3g} env steps/s", flush=True)
+    result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__,
+              "matmul_precision": str(jax.config.jax_default_matmul_precision), "records": records,
+              "numpy_host_cpu": {"num_envs": 1024, "env_steps_per_s": np_rate}}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "panda_env_throughput.json").write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
