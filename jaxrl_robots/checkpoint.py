@@ -31,11 +31,14 @@ def _is_key(x: Any) -> bool:
     return jnp.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key)
 
 
+def _dtype_name(x: Any) -> str:
+    # Keys are stored as their raw data; the name records the key implementation too.
+    return str(x.dtype) if _is_key(x) else str(np.dtype(x.dtype))  # keys: e.g. "key<fry>"
+
+
 def _describe(tree: Any) -> tuple[str, list[dict]]:
     leaves, treedef = jax.tree.flatten(tree)
-    specs = [
-        {"shape": list(np.shape(x)), "dtype": "key" if _is_key(x) else str(np.dtype(x.dtype))} for x in leaves
-    ]
+    specs = [{"shape": list(np.shape(x)), "dtype": _dtype_name(x)} for x in leaves]
     return str(treedef), specs
 
 
@@ -57,7 +60,8 @@ def save(path: str | Path, tree: Any, meta: dict | None = None) -> None:
 
 def read_meta(path: str | Path) -> dict:
     """The `meta` dict saved with a checkpoint."""
-    return _read_header(_open(path), path)["meta"]
+    with _open(path) as data:
+        return _read_header(data, path)["meta"]
 
 
 def _open(path: str | Path):
@@ -67,7 +71,9 @@ def _open(path: str | Path):
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a checkpoint ({err})") from None
+        # numpy's own text suggests allow_pickle, which is no advice for a corrupt checkpoint.
+        reason = str(err).split(" If you trust")[0].split(" Use allow_pickle")[0]
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or not a checkpoint ({reason})") from None
     if not isinstance(data, np.lib.npyio.NpzFile):  # a bare .npy array loads without error
         raise CheckpointError(f"checkpoint {str(path)!r} is not a checkpoint (a single array, not an .npz archive)")
     return data
@@ -88,7 +94,11 @@ def _read_header(data, path) -> dict:
 
 def load(path: str | Path, template: Any) -> Any:
     """Read a checkpoint into the structure of `template` (arrays or `jax.ShapeDtypeStruct`s)."""
-    data = _open(path)
+    with _open(path) as data:
+        return _load_leaves(data, path, template)
+
+
+def _load_leaves(data, path, template: Any) -> Any:
     header = _read_header(data, path)
     structure, specs = _describe(template)
     if header["structure"] != structure or len(header["leaves"]) != len(specs):
@@ -103,9 +113,23 @@ def load(path: str | Path, template: Any) -> Any:
             )
     leaves = []
     try:
-        for i, spec in enumerate(specs):
+        for i, (spec, wanted) in enumerate(zip(specs, jax.tree.leaves(template), strict=True)):
             x = data[f"leaf_{i}"]
-            leaves.append(jax.random.wrap_key_data(jnp.asarray(x)) if spec["dtype"] == "key" else jnp.asarray(x))
-    except (KeyError, ValueError, zipfile.BadZipFile, OSError, EOFError) as err:
+            if spec["dtype"].startswith("key"):
+                # The template's key implementation (no public accessor works on ShapeDtypeStructs);
+                # a mismatch with the saved one is caught by the dtype check below.
+                impl = getattr(wanted.dtype, "_impl", None)
+                key = jax.random.wrap_key_data(jnp.asarray(x), impl=impl)
+                stored_shape, stored_dtype = list(key.shape), spec["dtype"]
+                leaves.append(key)
+            else:
+                stored_shape, stored_dtype = list(x.shape), str(x.dtype)
+                leaves.append(jnp.asarray(x))
+            if stored_shape != spec["shape"] or stored_dtype != spec["dtype"]:
+                raise CheckpointError(
+                    f"checkpoint {str(path)!r} is corrupt: leaf {i} holds {stored_shape} {stored_dtype}, "
+                    f"its header says {spec['shape']} {spec['dtype']}"
+                )
+    except (KeyError, ValueError, TypeError, zipfile.BadZipFile, OSError, EOFError) as err:
         raise CheckpointError(f"checkpoint {str(path)!r} is corrupt ({err})") from None
     return jax.tree.unflatten(jax.tree.structure(template), leaves)

@@ -118,7 +118,7 @@ class _SignalFlag:
 def _read_metrics(path: Path, upto_chunk: int) -> list[dict]:
     if not path.is_file():
         return []
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
     return [r for r in rows if r["chunk"] < upto_chunk]
 
 
@@ -140,7 +140,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
             raise ConfigError(f"run directory {str(run_dir)!r} exists and is not empty; use --resume or another --out")
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / CONFIG_FILE).write_text(dump_toml(cfg))
+        (run_dir / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
         state = None
         wall_before = 0.0
 
@@ -151,7 +151,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         state = init(jax.random.key(t.seed), hparams)
     first_chunk = int(state.iteration) // t.chunk_iterations
     rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
-    (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
     reached_rows = [r for r in rows if t.stop_success and r["eval_success_rate"] >= t.stop_success]
     time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
 
@@ -174,7 +174,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
             policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo}
             checkpoint.save(run_dir / POLICY_FILE, state.agent.params, meta=policy_meta)
-            with open(run_dir / METRICS_FILE, "a") as f:
+            with open(run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
                 f.write(json.dumps(row) + "\n")
             rows.append(row)
             if bar is not None:
@@ -185,7 +185,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             reached = t.stop_success > 0 and metrics["eval_success_rate"] >= t.stop_success
             if reached and time_to_target is None:
                 time_to_target = wall
-            if flag.signum is not None:
+            if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
                 raise Interrupted(130 if flag.signum == signal.SIGINT else 143, run_dir)
             if reached:
                 stopped_early = chunk < t.num_chunks - 1
