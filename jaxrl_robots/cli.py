@@ -1,8 +1,10 @@
-"""`jaxrl-robots train | eval`: the command line.
+"""`jaxrl-robots train | eval | sweep`: the command line.
 
     jaxrl-robots train CONFIG [--set section.field=value ...] [--out RUN_DIR]
     jaxrl-robots train --resume RUN_DIR
     jaxrl-robots eval RUN_DIR [--episodes N] [--seed S]
+    jaxrl-robots sweep CONFIG --seeds K [--grid section.field=v1,v2,... ...] [--set ...] [--out DIR]
+                       [--coordinator HOST:PORT --num-processes P --process-id I [--timeout S]]
 
 Bad input (unknown field, wrong type, value out of range, a corrupt checkpoint) prints one line
 naming the problem and exits with status 2, leaving no run directory behind.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -39,6 +42,20 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir")
     ev.add_argument("--episodes", type=int, help="consecutive episodes (default: the config's eval.episodes)")
     ev.add_argument("--seed", type=int, help="evaluation seed (default: train.seed + eval.seed_offset)")
+
+    sw = sub.add_parser("sweep", help="seeds x hyper-parameter grid as one compiled program over all devices")
+    sw.add_argument("config", nargs="?", help="experiment TOML (default: experiments/panda_ddqn.toml)")
+    sw.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1 per grid point (default 1)")
+    sw.add_argument("--grid", action="append", default=[], metavar="SECTION.FIELD=V1,V2,...",
+                    help="values of a traced hyper-parameter; repeatable (cartesian product)")
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a field of the base config; repeatable")
+    sw.add_argument("--out", help="sweep directory (default: runs/<experiment>-sweep-<time>)")
+    sw.add_argument("--coordinator", metavar="HOST:PORT", help="multi-host: address of process 0's coordinator")
+    sw.add_argument("--num-processes", type=int, metavar="P", help="multi-host: processes in the sweep")
+    sw.add_argument("--process-id", type=int, metavar="I", help="multi-host: this process, 0..P-1")
+    sw.add_argument("--timeout", type=int, default=300, metavar="S",
+                    help="multi-host: seconds to wait for all processes to join (default 300)")
     return parser
 
 
@@ -70,12 +87,75 @@ def _eval(args) -> int:
     return 0
 
 
+def _multihost(args) -> bool:
+    """Whether the multi-host flags are given; all three or none."""
+    flags = {"--coordinator": args.coordinator, "--num-processes": args.num_processes,
+             "--process-id": args.process_id}
+    missing = [name for name, value in flags.items() if value is None]
+    if len(missing) == len(flags):
+        return False
+    if missing:
+        raise ConfigError(f"multi-host sweeps need --coordinator, --num-processes and --process-id together; "
+                          f"missing {', '.join(missing)}")
+    if ":" not in args.coordinator:
+        raise ConfigError(f"--coordinator = {args.coordinator!r}: expected HOST:PORT")
+    if args.num_processes < 1:
+        raise ConfigError(f"--num-processes = {args.num_processes}: must be >= 1")
+    if not 0 <= args.process_id < args.num_processes:
+        raise ConfigError(f"--process-id = {args.process_id}: must be in [0, {args.num_processes - 1}]")
+    if args.timeout < 1:
+        raise ConfigError(f"--timeout = {args.timeout}: must be >= 1 second")
+    return True
+
+
+def _sweep(args) -> int:
+    from jaxrl_robots import config, sweep
+
+    multihost = _multihost(args)
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds = {args.seeds}: must be >= 1")
+    path = Path(args.config) if args.config else DEFAULT_EXPERIMENT
+    cfg = config.load(path, args.overrides)
+    grid = {}
+    for text in args.grid:
+        name, values = sweep.parse_grid(text)
+        if name in grid:
+            raise ConfigError(f"--grid {name}: given twice; list all its values in one --grid")
+        grid[name] = values
+    members = sweep.members(cfg, range(args.seeds), grid)
+    out_dir = Path(args.out) if args.out else Path("runs") / f"{path.stem}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
+    writer = not multihost or args.process_id == 0
+    # Nothing above touches a device: the runtime must start after jax.distributed joins the hosts.
+    if writer:
+        sweep.prepare_dir(out_dir, cfg)
+    try:
+        if multihost:
+            sweep.init_distributed(args.coordinator, args.num_processes, args.process_id, args.timeout)
+        import jax
+
+        padded = sweep.num_padding(len(members), jax.device_count())
+        if writer and padded:
+            print(f"jaxrl-robots: note: {len(members)} members on {jax.device_count()} devices; padded with "
+                  f"{padded} copies of the last member, whose results are dropped", file=sys.stderr)
+        summary, points = sweep.train_sweep(cfg, members, out_dir if writer else None)
+    except ConfigError:
+        if writer:  # bad input (an env setting, say) leaves no sweep directory behind
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
+    if writer:
+        print(sweep.format_table(points, cfg.train.stop_success))
+        print(f"{len(members)} members on {summary['num_devices']} {summary['device']} device(s), "
+              f"{summary['num_processes']} process(es): compile {summary['compile_s']:.1f} s, "
+              f"run {summary['run_s']:.1f} s, wall {summary['wall_s']:.1f} s; results in {out_dir}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from jaxrl_robots.run import Interrupted
 
     try:
-        return {"train": _train, "eval": _eval}[args.command](args)
+        return {"train": _train, "eval": _eval, "sweep": _sweep}[args.command](args)
     except (ConfigError, CheckpointError) as err:
         print(f"jaxrl-robots: error: {err}", file=sys.stderr)
         return 2

@@ -52,3 +52,26 @@ def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str | Path, title: str) -> None:
+    """Greedy success vs env steps per grid point: mean and min-max spread over its seeds.
+
+    env_steps: (num_chunks,), the same for every member; curves: grid point label ->
+    (num_seeds, num_chunks) greedy success rates.
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, ys in curves.items():
+        ys = np.asarray(ys)
+        line = ax.plot(env_steps, ys.mean(0), marker="." if len(env_steps) < 20 else None,
+                       label=f"{name} (mean, min-max of {len(ys)} seeds)")[0]
+        ax.fill_between(env_steps, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("env steps per member")
+    ax.set_ylabel("greedy success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -3,20 +3,50 @@
 Only fields that the agent reads as traced arrays (its hparams) may be swept; fields that set a
 shape or pick a code path need a separate run. Member i uses `jax.random.key(seed_i)`, so it
 equals a single `train` run with that seed and those hyper-parameters.
+
+The member axis is laid over all devices (of all processes, after `init_distributed`) with a
+`NamedSharding` on a 1-D mesh; `jit` propagates it through the program. When the members do not
+divide evenly over the devices, copies of the last member fill the gap and their outputs are
+dropped. A sweep directory holds:
+    config.toml     the base config (before the grid's values)
+    members.json    per member: seed, swept values, final metrics, env steps to the criterion
+    aggregate.json  per grid point, over its seeds: mean, interquartile mean, bootstrap 95 % interval
+    metrics.json    the per-chunk metrics of every member, (K, num_chunks) per name
+    summary.json    what ran where: devices, processes, padding, compile and wall times
+    sweep.png       greedy success vs env steps per grid point, mean and min-max spread over seeds
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
+import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from jaxrl_robots import config
 from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.loop import Trainer
+from jaxrl_robots.run import CONFIG_FILE, build, dump_toml
+
+MEMBERS_FILE = "members.json"
+AGGREGATE_FILE = "aggregate.json"
+METRICS_FILE = "metrics.json"
+SUMMARY_FILE = "summary.json"
+FIGURE_FILE = "sweep.png"
+MESH_AXIS = "members"
+FINAL_METRICS = ("eval_success_rate", "train_success_rate", "eval_mean_return")
+BOOTSTRAP_RESAMPLES = 1000
+BOOTSTRAP_SEED = 0
 
 # Config field -> hparams attribute, per agent; anything else is static.
 TRACED_FIELDS = {
@@ -85,3 +115,257 @@ def stack_inputs(cfg: Config, hparams: Any, sweep: Sequence[Member]) -> tuple[ja
 
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[member_hparams(m) for m in sweep])
     return keys, stacked
+
+
+# ---- running: one compiled program, members laid over the devices ---------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """What a sweep brings back to the host, padding dropped; leaves have a leading (K,) axis."""
+
+    params: Any  # the members' final agent params, numpy leaves (K, ...)
+    metrics: dict[str, np.ndarray]  # per-chunk metrics, (K, num_chunks) float32
+    num_padded: int  # copies of the last member added to fill the devices (their outputs dropped)
+    num_devices: int  # devices the member axis was laid over (all processes together)
+    compile_s: float  # lowering and compiling the program
+    run_s: float  # running it, to results on the host
+
+
+def init_distributed(coordinator: str, num_processes: int, process_id: int, timeout_s: int) -> None:
+    """Join a multi-host sweep; call before anything touches a device. Afterwards `jax.devices()` is global.
+
+    `timeout_s` bounds the wait for the other processes, so a missing one fails the run instead of
+    hanging it; a process lost mid-run is caught by the runtime's heartbeat.
+    """
+    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                               process_id=process_id, initialization_timeout=timeout_s)
+
+
+def member_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A 1-D mesh named `MESH_AXIS` over `devices` (default: all devices of all processes)."""
+    return Mesh(np.asarray(jax.devices() if devices is None else list(devices)), (MESH_AXIS,))
+
+
+def num_padding(num_members: int, num_devices: int) -> int:
+    """Members to add so that the member axis divides evenly over the devices."""
+    return -num_members % num_devices
+
+
+def pad_members(tree: Any, num_padded: int) -> Any:
+    """Append `num_padded` copies of the last member along the leading axis of every leaf."""
+    if num_padded == 0:
+        return tree
+    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], num_padded, axis=0)]), tree)
+
+
+def to_host(tree: Any) -> Any:
+    """Numpy copies of arrays that may live on other processes' devices (gathered over processes)."""
+    if jax.process_count() > 1:
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.tree.map(np.asarray, jax.device_get(tree))
+
+
+def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None = None) -> SweepResult:
+    """`vmap(trainer.train)` over the members as one program, the member axis sharded over `mesh`.
+
+    keys: (K,) typed PRNG keys; hparams: leaves (K,), as `stack_inputs` returns them (the same on
+    every process of a multi-host sweep). The program returns only the final params and the
+    metrics, so the members' replay buffers never leave the devices.
+    """
+    mesh = member_mesh() if mesh is None else mesh
+    num_members = keys.shape[0]
+    padded = num_padding(num_members, mesh.size)
+    members_sharding = NamedSharding(mesh, P(MESH_AXIS))
+    # A typed key array shards on one process but not onto another process's devices (device_put
+    # takes only plain host arrays there), so the raw key data travels and is wrapped in the program.
+    impl = jax.random.key_impl(keys)
+    host_inputs = jax.tree.map(np.asarray, pad_members((jax.random.key_data(keys), hparams), padded))
+    sharded_inputs = jax.device_put(host_inputs, members_sharding)
+
+    def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, dict]:
+        member_keys = jax.random.wrap_key_data(key_data, impl=impl)
+        state, metrics = jax.vmap(trainer.train)(member_keys, member_hparams)
+        return state.agent.params, metrics
+
+    start = time.perf_counter()
+    # The inputs' sharding propagates through the program: each device trains its own members, with
+    # no collectives in the compiled program (checked on CPU with 4 devices).
+    program = jax.jit(train_members).lower(*sharded_inputs).compile()
+    compiled_at = time.perf_counter()
+    params, metrics = to_host(jax.block_until_ready(program(*sharded_inputs)))
+    done_at = time.perf_counter()
+    params, metrics = jax.tree.map(lambda x: x[:num_members], (params, metrics))
+    return SweepResult(params=params, metrics=metrics, num_padded=padded, num_devices=mesh.size,
+                       compile_s=compiled_at - start, run_s=done_at - compiled_at)
+
+
+# ---- results: per member, per grid point --------------------------------------------------------
+
+
+def steps_to_criterion(env_steps: np.ndarray, eval_success_rate: np.ndarray, stop_success: float) -> float | None:
+    """Env steps at the end of the first chunk whose greedy success reaches `stop_success`.
+
+    env_steps, eval_success_rate: (num_chunks,). None when no chunk reaches it or the criterion is
+    off (`stop_success` = 0).
+    """
+    if stop_success <= 0:
+        return None
+    reached = np.flatnonzero(np.asarray(eval_success_rate) >= stop_success)
+    return float(env_steps[reached[0]]) if reached.size else None
+
+
+def member_rows(sweep: Sequence[Member], metrics: dict[str, np.ndarray], stop_success: float) -> list[dict]:
+    """One row per member: seed, swept values, final metrics and env steps to the criterion."""
+    rows = []
+    for i, m in enumerate(sweep):
+        rows.append({
+            "member": i,
+            "seed": m.seed,
+            "values": dict(m.values),
+            **{f"final_{k}": float(metrics[k][i, -1]) for k in FINAL_METRICS},
+            "env_steps_to_criterion": steps_to_criterion(metrics["env_steps"][i], metrics["eval_success_rate"][i],
+                                                         stop_success),
+        })
+    return rows
+
+
+def interquartile_mean(x: Sequence[float]) -> float:
+    """Mean of the middle half: drops floor(n/4) values at each end (as scipy's trim_mean(x, 0.25))."""
+    x = np.sort(np.asarray(x, np.float64))
+    cut = len(x) // 4
+    return float(np.mean(x[cut:len(x) - cut]))
+
+
+def bootstrap_interval(x: Sequence[float], resamples: int = BOOTSTRAP_RESAMPLES,
+                       seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """Percentile bootstrap 95 % interval of the mean, from a fixed numpy RNG (the same every call)."""
+    x = np.asarray(x, np.float64)
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), size=(resamples, len(x)))].mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return float(low), float(high)
+
+
+def summarise(x: Sequence[float]) -> dict:
+    """Mean, interquartile mean and bootstrap 95 % interval of the mean over seeds; None if x is empty."""
+    if len(x) == 0:
+        return {"n": 0, "mean": None, "iqm": None, "ci95": None}
+    return {"n": len(x), "mean": float(np.mean(x)), "iqm": interquartile_mean(x), "ci95": list(bootstrap_interval(x))}
+
+
+def aggregate(rows: Sequence[dict]) -> list[dict]:
+    """Per grid point (members with the same swept values), the spread over its seeds.
+
+    The env steps to the criterion are summarised over the members that reached it; `reached`
+    counts them.
+    """
+    points: dict[tuple, list[dict]] = {}
+    for row in rows:
+        points.setdefault(tuple(row["values"].items()), []).append(row)
+    out = []
+    for values, group in points.items():
+        reached = [r["env_steps_to_criterion"] for r in group if r["env_steps_to_criterion"] is not None]
+        out.append({
+            "values": dict(values),
+            "seeds": [r["seed"] for r in group],
+            **{f"final_{k}": summarise([r[f"final_{k}"] for r in group]) for k in FINAL_METRICS},
+            "env_steps_to_criterion": {"reached": len(reached), **summarise(reached)},
+        })
+    return out
+
+
+def point_label(values: dict) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in values.items()) or "all members"
+
+
+def format_table(points: Sequence[dict], stop_success: float) -> str:
+    """The aggregate as a fixed-width text table, one line per grid point."""
+    num = lambda v, spec=".3f": "-" if v is None else format(v, spec)  # noqa: E731
+    width = max([len("grid point")] + [len(point_label(p["values"])) for p in points])
+    criterion = f"steps to {stop_success:g}" if stop_success > 0 else "steps to criterion (off)"
+    header = ["grid point".ljust(width), "seeds", "greedy mean", "IQM", "95% CI".ljust(14), "train mean",
+              "greedy return", f"{criterion}: reached, mean"]
+    lines = ["  ".join(header)]
+    for p in points:
+        s = p["final_eval_success_rate"]
+        ci = "-" if s["ci95"] is None else f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]"
+        c = p["env_steps_to_criterion"]
+        cells = [point_label(p["values"]).ljust(width), f"{len(p['seeds']):>5}", num(s["mean"]).rjust(11),
+                 num(s["iqm"]).rjust(5), ci.ljust(14), num(p["final_train_success_rate"]["mean"]).rjust(10),
+                 num(p["final_eval_mean_return"]["mean"]).rjust(13), f"{c['reached']}/{len(p['seeds'])}, "
+                 f"{num(c['mean'], '.4g')}"]
+        lines.append("  ".join(cells))
+    return "\n".join(lines)
+
+
+# ---- the sweep directory ------------------------------------------------------------------------
+
+
+def prepare_dir(out_dir: Path, cfg: Config) -> None:
+    """Create an empty sweep directory holding the base config; refuses a non-empty one."""
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise ConfigError(f"sweep directory {str(out_dir)!r} exists and is not empty; pick another --out")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
+
+
+def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> tuple[dict, list[dict]]:
+    """Run the members of `sweep` as one program; returns the summary and the per-grid-point aggregate.
+
+    With `out_dir` (made by `prepare_dir`), also writes the result files there; a multi-host sweep
+    passes it on process 0 only, so every result is written once.
+    """
+    start = time.perf_counter()
+    trainer, hparams = build(cfg)
+    keys, stacked = stack_inputs(cfg, hparams, sweep)
+    result = run_sweep(trainer, keys, stacked)
+    wall_s = time.perf_counter() - start
+    rows = member_rows(sweep, result.metrics, cfg.train.stop_success)
+    points = aggregate(rows)
+    summary = {
+        "env": cfg.env.name,
+        "algo": cfg.agent.algo,
+        "double": cfg.agent.double,
+        "num_members": len(sweep),
+        "seeds": sorted({m.seed for m in sweep}),
+        "grid": {name: sorted({v for m in sweep for n, v in m.values if n == name}) for name, _ in sweep[0].values},
+        "stop_success": cfg.train.stop_success,
+        "env_steps_per_member": cfg.train.total_env_steps,
+        "device": jax.devices()[0].device_kind,
+        "num_devices": result.num_devices,
+        "num_processes": jax.process_count(),
+        "num_padded": result.num_padded,
+        "compile_s": result.compile_s,
+        "run_s": result.run_s,
+        "wall_s": wall_s,  # build, compile and run, to the results on the host
+    }
+    if out_dir is not None:
+        write_results(out_dir, cfg, sweep, result, rows, points, summary)
+    return summary, points
+
+
+def write_results(out_dir: Path, cfg: Config, sweep: Sequence[Member], result: SweepResult, rows: list[dict],
+                  points: list[dict], summary: dict) -> None:
+    """The JSON files and the figure of a finished sweep (see the module docstring)."""
+
+    def dump(name: str, obj: Any) -> None:
+        (out_dir / name).write_text(json.dumps(obj, indent=1) + "\n", encoding="utf-8")
+
+    dump(MEMBERS_FILE, rows)
+    bootstrap = {"resamples": BOOTSTRAP_RESAMPLES, "seed": BOOTSTRAP_SEED, "of": "the mean, percentile interval"}
+    dump(AGGREGATE_FILE, {"stop_success": cfg.train.stop_success, "bootstrap": bootstrap, "points": points})
+    members_index = [{"seed": m.seed, "values": dict(m.values)} for m in sweep]
+    dump(METRICS_FILE, {"members": members_index, "metrics": {k: v.tolist() for k, v in result.metrics.items()}})
+    dump(SUMMARY_FILE, summary)
+
+    from jaxrl_robots.plots import plot_sweep  # matplotlib only where a figure is drawn
+
+    curves = {}
+    for p in points:
+        idx = [r["member"] for r in rows if r["values"] == p["values"]]
+        curves[point_label(p["values"])] = result.metrics["eval_success_rate"][idx]
+    env_steps = result.metrics["env_steps"][0]
+    plot_sweep(env_steps, curves, out_dir / FIGURE_FILE,
+               f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.agent.double else ''}, "
+               f"{len(sweep) // len(points)} seeds per point")

@@ -1,0 +1,366 @@
+"""`jaxrl-robots sweep` and `jaxrl_robots.sweep` on one tiny Panda config: 3 seeds x 2 learning rates.
+
+Each program compiles once. In this process: the 6-member sweep on one device (the library call
+and the CLI share it through a persistent compilation cache) and one single `train` run. In
+subprocesses, started before this process compiles so that they compile alongside it: the same
+sweep sharded over 4 forced host devices (padded to 8 members), and the same sweep through the CLI
+on two processes of 2 devices each, joined by `jax.distributed` over localhost with the gloo CPU
+collectives (padded as well). Everything else reuses these runs or fails before compiling.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+from jax.experimental.compilation_cache import compilation_cache
+
+from jaxrl_robots import cli, config, sweep
+from jaxrl_robots.run import build
+
+TINY_TOML = """
+[env]
+name = "panda_reach"
+
+[agent]
+hidden = [16]
+
+[replay]
+capacity = 2000
+batch_size = 32
+
+[train]
+num_envs = 8
+total_env_steps = 1600
+chunk_env_steps = 800
+learning_starts = 400
+eval_envs = 2
+eval_episodes = 1
+"""
+NUM_SEEDS = 3
+LRS = (1e-3, 3e-3)
+GRID_ARGS = ("--seeds", str(NUM_SEEDS), "--grid", "agent.lr=" + ",".join(map(str, LRS)))
+NUM_MEMBERS = NUM_SEEDS * len(LRS)
+ATOL = 1e-5
+SUBPROCESS_TIMEOUT_S = 300
+OUT_FILES = {"config.toml", "members.json", "aggregate.json", "metrics.json", "summary.json", "sweep.png"}
+
+# The sharded sweep in a fresh interpreter: the device count is fixed when JAX starts.
+SHARDED_SCRIPT = """
+import sys
+import jax
+import numpy as np
+from jaxrl_robots import config, sweep
+from jaxrl_robots.run import build
+
+toml, num_seeds, lrs, out = sys.argv[1], int(sys.argv[2]), [float(v) for v in sys.argv[3].split(",")], sys.argv[4]
+cfg = config.load(toml)
+trainer, hparams = build(cfg)
+members = sweep.members(cfg, range(num_seeds), {"agent.lr": lrs})
+result = sweep.run_sweep(trainer, *sweep.stack_inputs(cfg, hparams, members))
+params = {f"param_{i}": x for i, x in enumerate(jax.tree.leaves(result.params))}
+metrics = {f"metric_{k}": v for k, v in result.metrics.items()}
+np.savez(out, num_devices=result.num_devices, num_padded=result.num_padded, **params, **metrics)
+"""
+
+
+def call(*argv: str) -> SimpleNamespace:
+    """`cli.main(argv)` in-process; returns the exit code and what it printed."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main(list(argv))
+    return SimpleNamespace(rc=rc, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cpu_env(num_devices: int) -> dict:
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_CPU_COLLECTIVES_IMPLEMENTATION="gloo",
+               XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    return env
+
+
+def wait(proc: subprocess.Popen) -> SimpleNamespace:
+    try:
+        stdout, stderr = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+    return SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr)
+
+
+def assert_metrics_close(got: dict, want: dict) -> None:
+    assert set(got) == set(want)
+    for name in want:
+        np.testing.assert_allclose(np.asarray(got[name]), np.asarray(want[name]), atol=ATOL, rtol=ATOL, err_msg=name)
+
+
+# ---- fixtures: every compiled program of the file ---------------------------------------------
+
+
+@pytest.fixture(scope="module", autouse=True)
+def jax_cache_dir(tmp_path_factory):
+    """A persistent compilation cache for this module only; the previous setting is put back after.
+
+    Reset first as well: an earlier module's compile may have settled the cache as unused.
+    """
+    path = tmp_path_factory.mktemp("jax_cache")
+    previous = jax.config.jax_compilation_cache_dir
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    yield path
+    jax.config.update("jax_compilation_cache_dir", previous)
+    compilation_cache.reset_cache()
+
+
+@pytest.fixture(scope="module")
+def tiny_toml(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("exp") / "tiny.toml"
+    path.write_text(TINY_TOML, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def background(tmp_path_factory, tiny_toml):
+    """The sharded sweep (4 devices) and the two-process CLI sweep (2 x 2 devices), started now."""
+    root = tmp_path_factory.mktemp("background")
+    lrs = ",".join(map(str, LRS))
+    pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sharded = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, str(tiny_toml), str(NUM_SEEDS), lrs,
+                                str(root / "sharded.npz")], env=cpu_env(4), **pipes)
+    coordinator = f"127.0.0.1:{free_port()}"
+    hosts = [
+        subprocess.Popen([sys.executable, "-m", "jaxrl_robots.cli", "sweep", str(tiny_toml), *GRID_ARGS,
+                          "--out", str(root / f"hosts_out_{i}"), "--coordinator", coordinator,
+                          "--num-processes", "2", "--process-id", str(i), "--timeout", "120"],
+                         env=cpu_env(2), **pipes)
+        for i in range(2)
+    ]
+    yield SimpleNamespace(root=root, sharded=sharded, hosts=hosts)
+    for proc in (sharded, *hosts):
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_toml) -> SimpleNamespace:
+    cfg = config.load(tiny_toml)
+    trainer, hparams = build(cfg)
+    members = sweep.members(cfg, range(NUM_SEEDS), {"agent.lr": list(LRS)})
+    return SimpleNamespace(cfg=cfg, trainer=trainer, hparams=hparams, members=members)
+
+
+@pytest.fixture(scope="module")
+def unsharded(tiny, background) -> sweep.SweepResult:
+    """The 6 members as one program on one device."""
+    del background  # started first, so the subprocesses compile while this process does
+    keys, hparams = sweep.stack_inputs(tiny.cfg, tiny.hparams, tiny.members)
+    return sweep.run_sweep(tiny.trainer, keys, hparams, mesh=sweep.member_mesh(jax.devices()[:1]))
+
+
+@pytest.fixture(scope="module")
+def cli_sweep(tmp_path_factory, tiny_toml, unsharded) -> SimpleNamespace:
+    """`jaxrl-robots sweep` of the same members (the program comes from the compilation cache)."""
+    del unsharded
+    out = tmp_path_factory.mktemp("cli") / "sweep"
+    result = call("sweep", str(tiny_toml), *GRID_ARGS, "--out", str(out))
+    assert result.rc == 0, result.stderr
+    read = lambda name: json.loads((out / name).read_text(encoding="utf-8"))  # noqa: E731
+    return SimpleNamespace(dir=out, members=read("members.json"), aggregate=read("aggregate.json"),
+                           metrics=read("metrics.json"), summary=read("summary.json"), **vars(result))
+
+
+# ---- pure pieces: padding, statistics, the criterion ---------------------------------------------
+
+
+def test_num_padding_fills_the_last_device():
+    assert [sweep.num_padding(k, 4) for k in (1, 4, 6, 8, 9)] == [3, 0, 2, 0, 3]
+    assert sweep.num_padding(6, 1) == 0
+
+
+def test_pad_members_repeats_the_last_member():
+    tree = {"a": np.array([1.0, 2.0, 3.0]), "b": np.arange(6).reshape(3, 2)}
+    padded = sweep.pad_members(tree, 2)
+    np.testing.assert_array_equal(padded["a"], [1.0, 2.0, 3.0, 3.0, 3.0])
+    np.testing.assert_array_equal(padded["b"], [[0, 1], [2, 3], [4, 5], [4, 5], [4, 5]])
+
+
+def test_interquartile_mean_drops_a_quarter_at_each_end():
+    assert sweep.interquartile_mean([10.0, 0.0, 2.0, 1.0]) == 1.5  # sorted 0 1 2 10 -> mean(1, 2)
+    assert sweep.interquartile_mean([5.0, 1.0, 3.0]) == 3.0  # fewer than 4 values: the plain mean
+    assert sweep.interquartile_mean([0, 1, 2, 3, 4, 5, 6, 100]) == 3.5  # drops 0, 1 and 6, 100
+
+
+def test_bootstrap_interval_is_fixed_and_brackets_the_mean():
+    x = [0.0, 0.0, 0.1, 0.2, 0.9]
+    low, high = sweep.bootstrap_interval(x)
+    assert (low, high) == sweep.bootstrap_interval(x)
+    assert 0.0 <= low < np.mean(x) < high <= 0.9
+    assert sweep.bootstrap_interval([0.25] * 4) == (0.25, 0.25)
+
+
+def test_steps_to_criterion_is_the_first_chunk_reaching_it():
+    env_steps = np.array([800.0, 1600.0, 2400.0, 3200.0])
+    success = np.array([0.1, 0.6, 0.4, 0.9])
+    assert sweep.steps_to_criterion(env_steps, success, 0.5) == 1600.0
+    assert sweep.steps_to_criterion(env_steps, success, 0.9) == 3200.0
+    assert sweep.steps_to_criterion(env_steps, success, 0.95) is None
+    assert sweep.steps_to_criterion(env_steps, success, 0.0) is None  # criterion off
+
+
+def test_aggregate_groups_members_by_grid_point():
+    members = [sweep.Member(seed=s, values=(("agent.lr", lr),)) for lr in (0.1, 0.2) for s in range(2)]
+    metrics = {
+        "env_steps": np.tile([100.0, 200.0], (4, 1)),
+        "eval_success_rate": np.array([[0.0, 0.5], [0.5, 1.0], [0.0, 0.0], [0.0, 0.25]]),
+        "train_success_rate": np.zeros((4, 2)),
+        "eval_mean_return": np.ones((4, 2)),
+    }
+    rows = sweep.member_rows(members, metrics, stop_success=0.5)
+    assert [r["env_steps_to_criterion"] for r in rows] == [200.0, 100.0, None, None]
+    first, second = sweep.aggregate(rows)
+    assert first["values"] == {"agent.lr": 0.1} and first["seeds"] == [0, 1]
+    assert first["final_eval_success_rate"]["mean"] == 0.75
+    assert first["env_steps_to_criterion"]["reached"] == 2 and first["env_steps_to_criterion"]["mean"] == 150.0
+    assert second["final_eval_success_rate"]["mean"] == 0.125
+    assert second["env_steps_to_criterion"] == {"reached": 0, "n": 0, "mean": None, "iqm": None, "ci95": None}
+
+
+# ---- refusals: before anything compiles --------------------------------------------------------
+
+
+@pytest.mark.parametrize("grid", ["agent.target_period=100,200", "replay.capacity=1000,4000", "train.num_envs=4,8"])
+def test_sweep_refuses_a_shape_or_code_path_field(tiny_toml, tmp_path, grid):
+    result = call("sweep", str(tiny_toml), "--grid", grid, "--out", str(tmp_path / "out"))
+    field = grid.split("=")[0]
+    assert result.rc == 2
+    assert result.stderr.count("\n") == 1 and result.stderr.startswith("jaxrl-robots: error: --grid " + field)
+    assert "separate" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("given", [("--coordinator", "127.0.0.1:1234"), ("--num-processes", "2", "--process-id", "0")])
+def test_sweep_refuses_partial_multihost_flags(tiny_toml, tmp_path, given):
+    result = call("sweep", str(tiny_toml), *given, "--out", str(tmp_path / "out"))
+    assert result.rc == 2 and result.stderr.count("\n") == 1
+    assert "together" in result.stderr and "missing" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+# ---- a member is a single run ------------------------------------------------------------------
+
+
+def test_a_member_equals_a_single_train_run(tiny, unsharded):
+    i = 4  # seed 1 at the second learning rate: neither the first seed nor the first grid point
+    member = tiny.members[i]
+    assert (member.seed, member.values) == (1, (("agent.lr", LRS[1]),))
+    cfg = config.replace(tiny.cfg, agent={"lr": LRS[1]})
+    trainer, hparams = build(cfg)
+    state, metrics = jax.jit(trainer.train)(jax.random.key(member.seed), hparams)
+    assert_metrics_close({k: v[i] for k, v in unsharded.metrics.items()}, jax.device_get(metrics))
+    for got, want in zip(jax.tree.leaves(unsharded.params), jax.tree.leaves(state.agent.params), strict=True):
+        np.testing.assert_allclose(got[i], np.asarray(want), atol=ATOL, rtol=ATOL)
+
+
+def test_members_differ_by_seed_and_learning_rate(unsharded):
+    first_layer = jax.tree.leaves(unsharded.params)[0]
+    assert not np.allclose(first_layer[0], first_layer[1])  # seeds 0 and 1, same lr
+    assert not np.allclose(first_layer[0], first_layer[NUM_SEEDS])  # seed 0 at both lrs
+
+
+# ---- the CLI's sweep directory -----------------------------------------------------------------
+
+
+def test_cli_writes_the_sweep_directory(cli_sweep, tiny_toml):
+    assert {p.name for p in cli_sweep.dir.iterdir()} == OUT_FILES
+    assert config.load(cli_sweep.dir / "config.toml") == config.load(tiny_toml)
+    assert (cli_sweep.dir / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    s = cli_sweep.summary
+    assert (s["num_members"], s["num_devices"], s["num_processes"], s["num_padded"]) == (NUM_MEMBERS, 1, 1, 0)
+    assert s["wall_s"] >= s["compile_s"] + s["run_s"] > 0
+    assert "padded" not in cli_sweep.stderr
+
+
+def test_cli_metrics_are_the_library_sweep(cli_sweep, unsharded):
+    assert cli_sweep.metrics["members"] == [{"seed": s, "values": {"agent.lr": lr}} for lr in LRS
+                                           for s in range(NUM_SEEDS)]
+    assert_metrics_close(cli_sweep.metrics["metrics"], unsharded.metrics)
+
+
+def test_cli_member_rows_are_the_last_chunk(cli_sweep):
+    metrics = cli_sweep.metrics["metrics"]
+    assert [(r["seed"], r["values"]) for r in cli_sweep.members] == [(m["seed"], m["values"])
+                                                                     for m in cli_sweep.metrics["members"]]
+    for i, row in enumerate(cli_sweep.members):
+        for name in sweep.FINAL_METRICS:
+            assert row[f"final_{name}"] == metrics[name][i][-1]
+        assert row["env_steps_to_criterion"] is None  # stop_success = 0: no criterion
+
+
+def test_cli_aggregate_is_over_the_seeds_of_each_grid_point(cli_sweep):
+    points = cli_sweep.aggregate["points"]
+    assert [p["values"] for p in points] == [{"agent.lr": lr} for lr in LRS]
+    for p in points:
+        rows = [r for r in cli_sweep.members if r["values"] == p["values"]]
+        assert p["seeds"] == list(range(NUM_SEEDS))
+        for name in sweep.FINAL_METRICS:
+            finals = [r[f"final_{name}"] for r in rows]
+            stats = p[f"final_{name}"]
+            assert stats["mean"] == pytest.approx(np.mean(finals), abs=1e-12)
+            assert stats["iqm"] == pytest.approx(np.mean(finals), abs=1e-12)  # 3 seeds: nothing trimmed
+            assert stats["ci95"][0] <= stats["mean"] + 1e-12 and stats["mean"] <= stats["ci95"][1] + 1e-12
+            assert min(finals) <= stats["ci95"][0] and stats["ci95"][1] <= max(finals)
+    table = cli_sweep.stdout.splitlines()
+    assert any(line.startswith("agent.lr=0.001 ") for line in table)
+    assert any(line.startswith("agent.lr=0.003 ") for line in table)
+
+
+# ---- sharded over devices and hosts ------------------------------------------------------------
+
+
+def test_sharded_sweep_equals_the_unsharded_one(background, unsharded):
+    result = wait(background.sharded)
+    assert result.rc == 0, result.stderr[-3000:]
+    saved = np.load(background.root / "sharded.npz")
+    assert (int(saved["num_devices"]), int(saved["num_padded"])) == (4, 2)
+    metrics = {k.removeprefix("metric_"): saved[k] for k in saved.files if k.startswith("metric_")}
+    assert_metrics_close(metrics, unsharded.metrics)
+    for i, want in enumerate(jax.tree.leaves(unsharded.params)):
+        assert saved[f"param_{i}"].shape == want.shape
+        np.testing.assert_allclose(saved[f"param_{i}"], want, atol=ATOL, rtol=ATOL)
+
+
+def test_two_processes_give_the_results_of_one(background, cli_sweep):
+    first, second = (wait(p) for p in background.hosts)
+    assert first.rc == 0 and second.rc == 0, first.stderr[-3000:] + second.stderr[-3000:]
+    out = background.root / "hosts_out_0"
+    assert {p.name for p in out.iterdir()} == OUT_FILES
+    assert not (background.root / "hosts_out_1").exists()  # only process 0 writes
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert (summary["num_processes"], summary["num_devices"], summary["num_padded"]) == (2, 4, 2)
+    assert "padded with 2 copies of the last member" in first.stderr
+    assert "grid point" in first.stdout and "grid point" not in second.stdout
+    rows = json.loads((out / "members.json").read_text(encoding="utf-8"))
+    assert len(rows) == len(cli_sweep.members)
+    for got, want in zip(rows, cli_sweep.members, strict=True):
+        assert (got["seed"], got["values"]) == (want["seed"], want["values"])
+        for name in sweep.FINAL_METRICS:
+            assert got[f"final_{name}"] == pytest.approx(want[f"final_{name}"], abs=ATOL)
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))["metrics"]
+    assert_metrics_close(metrics, cli_sweep.metrics["metrics"])
