@@ -12,21 +12,27 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _finish(fig, ax, path: str | Path, title: str, xlabel: str, ylabel: str, legend_loc: str = "lower right",
+            **legend_kwargs) -> None:
+    """Label a success-rate axis (0 to 1), save the figure to `path` and close it."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc=legend_loc, **legend_kwargs)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_learning_curve(rows: Sequence[dict], path: str | Path, title: str) -> None:
     """Success rate vs training episodes, from the per-chunk rows of metrics.jsonl."""
     episodes = np.cumsum([r["episodes"] for r in rows])
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(episodes, [r["train_success_rate"] for r in rows], label="training (exploring)")
     ax.plot(episodes, [r["eval_success_rate"] for r in rows], label="greedy evaluation")
-    ax.set_xlabel("training episodes")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, path, title, "training episodes", "success rate")
 
 
 def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, title: str, key: str) -> None:
@@ -43,15 +49,7 @@ def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, 
         ys = np.stack([np.interp(grid, x, y) for x, y in curves])
         line = ax.plot(grid, ys.mean(0), label=f"{name} (mean of {len(runs)} seeds)")[0]
         ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("training episodes")
-    ax.set_ylabel(key.replace("_", " "))
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, path, title, "training episodes", key.replace("_", " "))
 
 
 def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str | Path, title: str) -> None:
@@ -66,12 +64,4 @@ def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str |
         line = ax.plot(env_steps, ys.mean(0), marker="." if len(env_steps) < 20 else None,
                        label=f"{name} (mean, min-max of {len(ys)} seeds)")[0]
         ax.fill_between(env_steps, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("env steps per member")
-    ax.set_ylabel("greedy success rate")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, path, title, "env steps per member", "greedy success rate", "best", fontsize="small")
