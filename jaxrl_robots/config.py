@@ -37,6 +37,10 @@ class AgentConfig:
     target_update: str = "hard"  # "hard" (copy every target_period updates) or "soft" (Polyak)
     target_period: int = 500  # gradient updates between hard target copies
     tau: float = 0.005  # Polyak factor per update for soft target updates
+    distributional: bool = False  # C51: a categorical return distribution per action (Bellemare et al. 2017)
+    num_atoms: int = 51  # C51 support size
+    v_min: float = -10.0  # C51 support, lowest return
+    v_max: float = 10.0  # C51 support, highest return
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,11 +52,15 @@ class ExploreConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ReplayConfig:
-    kind: str = "two_bucket"  # "uniform" or "two_bucket" (win/lose, seeds/000 section II)
+    kind: str = "two_bucket"  # "uniform", "two_bucket" (win/lose, seeds/000 section II) or "prioritized"
     capacity: int = 200_000  # transitions kept (the "lose" bucket for two_bucket)
     win_capacity: int = 50_000  # transitions kept in the "win" bucket
     batch_size: int = 256  # transitions per gradient update
     n_step: int = 1  # n-step returns (1: the one-step target of DQN)
+    alpha: float = 0.6  # prioritized: priority exponent (0 = uniform)
+    beta_start: float = 0.4  # prioritized: importance-weight exponent at step 0, annealed linearly to 1
+    beta_steps: int = 0  # prioritized: env steps over which beta reaches 1; 0 = the whole run
+    priority_eps: float = 1e-6  # prioritized: added to |TD error| so no priority is zero
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +114,7 @@ CHOICES = {
     "agent.algo": ("dqn",),
     "agent.loss": ("huber", "mse"),
     "agent.target_update": ("hard", "soft"),
-    "replay.kind": ("uniform", "two_bucket"),
+    "replay.kind": ("uniform", "two_bucket", "prioritized"),
 }
 
 
@@ -121,6 +129,8 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.max_grad_norm", a.max_grad_norm >= 0, ">= 0 (0 = no clipping)"),
         ("agent.target_period", a.target_period >= 1, ">= 1"),
         ("agent.tau", 0 < a.tau <= 1, "in (0, 1]"),
+        ("agent.num_atoms", a.num_atoms >= 2, ">= 2"),
+        ("agent.v_max", a.v_max > a.v_min, f"> agent.v_min ({a.v_min})"),
         ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
         ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),
         ("explore.eps_decay_steps", e.eps_decay_steps >= 0, ">= 0"),
@@ -128,6 +138,10 @@ def _range_errors(cfg: Config) -> list[str]:
         ("replay.capacity", r.capacity >= r.batch_size, f">= replay.batch_size ({r.batch_size})"),
         ("replay.win_capacity", r.win_capacity >= 1, ">= 1"),
         ("replay.n_step", r.n_step >= 1, ">= 1"),
+        ("replay.alpha", r.alpha >= 0, ">= 0"),
+        ("replay.beta_start", 0 <= r.beta_start <= 1, "in [0, 1]"),
+        ("replay.beta_steps", r.beta_steps >= 0, ">= 0 (0 = the whole run)"),
+        ("replay.priority_eps", r.priority_eps > 0, "> 0"),
         ("train.num_envs", t.num_envs >= 1, ">= 1"),
         ("train.chunk_env_steps", t.chunk_env_steps >= t.num_envs and t.chunk_env_steps % t.num_envs == 0,
          f"a positive multiple of train.num_envs ({t.num_envs})"),

@@ -24,7 +24,7 @@ from jaxrl_robots.replay import Transition
 @pytree_dataclass
 class TrainState:
     agent: Any  # the agent's state (params, target params, optimiser state)
-    replay: Any  # replay.Buffer or replay.TwoBucket
+    replay: Any  # replay.Buffer, replay.TwoBucket or replay.Prioritized
     env_state: Any  # envs_mjx.core.State with leaves (N, ...)
     key: jax.Array  # PRNG key of the run
     iteration: jax.Array  # () int32, iterations done (each N env steps)
@@ -59,6 +59,8 @@ class Trainer:
         r = self.cfg.replay
         if r.kind == "two_bucket":
             buffer = replay.init_two_bucket(example, r.capacity, r.win_capacity)
+        elif r.kind == "prioritized":
+            buffer = replay.init_prioritized(example, r.capacity)
         else:
             buffer = replay.init_buffer(example, r.capacity)
         window = None
@@ -96,28 +98,42 @@ class Trainer:
             window, batch, mask = replay.push_nstep(window, batch, done, hparams.gamma)
         if isinstance(state.replay, replay.TwoBucket):
             buffer = replay.add_two_bucket(state.replay, batch, mask)
+        elif isinstance(state.replay, replay.Prioritized):
+            buffer = replay.add_prioritized(state.replay, batch, self.cfg.replay.alpha, mask)
         else:
             buffer = replay.add_batch(state.replay, batch, mask)
         return dataclasses.replace(state, replay=buffer, window=window)
 
-    def sample(self, buffer: Any, key: jax.Array) -> Transition:
+    def sample(self, buffer: Any, key: jax.Array, env_steps: jax.Array) -> tuple[Transition, jax.Array, jax.Array]:
+        """A batch, its (B,) slots (prioritised replay only, else zeros) and (B,) importance weights."""
+        r = self.cfg.replay
+        if isinstance(buffer, replay.Prioritized):
+            beta = replay.linear_beta(env_steps, r.beta_start, r.beta_steps or self.cfg.train.total_env_steps)
+            return replay.sample_prioritized(buffer, key, r.batch_size, beta)
         if isinstance(buffer, replay.TwoBucket):
-            return replay.sample_two_bucket(buffer, key, self.cfg.replay.batch_size)
-        return replay.sample_uniform(buffer, key, self.cfg.replay.batch_size)
+            batch = replay.sample_two_bucket(buffer, key, r.batch_size)
+        else:
+            batch = replay.sample_uniform(buffer, key, r.batch_size)
+        return batch, jnp.zeros((r.batch_size,), jnp.int32), jnp.ones((r.batch_size,), jnp.float32)
 
     def learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array]:
-        """`updates_per_train` gradient updates; returns the new state and the summed loss."""
+        """`updates_per_train` gradient updates (each re-prioritising its batch under prioritised
+        replay); returns the new state and the summed loss."""
+        r = self.cfg.replay
+        env_steps = self.env_steps(state)
 
         def one_update(_, carry):
-            agent_state, key, loss_sum = carry
+            agent_state, buffer, key, loss_sum = carry
             key, key_sample, key_update = jax.random.split(key, 3)
-            batch = self.sample(state.replay, key_sample)
-            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams)
-            return agent_state, key, loss_sum + info["loss"]
+            batch, indices, weights = self.sample(buffer, key_sample, env_steps)
+            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams, weights)
+            if isinstance(buffer, replay.Prioritized):
+                buffer = replay.update_priorities(buffer, indices, info["errors"], r.alpha, r.priority_eps)
+            return agent_state, buffer, key, loss_sum + info["loss"]
 
-        carry = (state.agent, state.key, jnp.zeros((), jnp.float32))
-        agent_state, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
-        return dataclasses.replace(state, agent=agent_state, key=key), loss_sum
+        carry = (state.agent, state.replay, state.key, jnp.zeros((), jnp.float32))
+        agent_state, buffer, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
+        return dataclasses.replace(state, agent=agent_state, replay=buffer, key=key), loss_sum
 
     def maybe_learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array, jax.Array]:
         t = self.cfg.train

@@ -1,4 +1,5 @@
-"""Fixed-capacity ring-buffer replay as pytrees, with uniform and two-bucket (win/lose) sampling.
+"""Fixed-capacity ring-buffer replay as pytrees: uniform, two-bucket (win/lose) and proportional
+prioritised sampling, and the n-step window.
 
 A `Buffer` holds any pytree of transitions; every leaf has a leading axis of `capacity`. Inserts
 take a batch of N transitions at once (one per env) and wrap around, overwriting the oldest.
@@ -12,6 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import pytree_dataclass, static_field
+from jaxrl_robots import sumtree
 
 
 @pytree_dataclass
@@ -45,13 +47,9 @@ def init_buffer(example: Any, capacity: int) -> Buffer:
     return Buffer(data=data, position=zero, size=zero, capacity=capacity)
 
 
-def add_batch(buffer: Buffer, batch: Any, mask: jax.Array | None = None) -> Buffer:
-    """Insert the transitions of `batch` (leaves (N, ...)) where `mask` (N,) bool is set (all if None).
-
-    Kept transitions go to consecutive slots from `position` in batch order, wrapping at capacity;
-    masked-out ones are dropped by scattering them out of bounds.
-    """
-    n = jax.tree.leaves(batch)[0].shape[0]
+def insert_slots(buffer: Buffer, n: int, mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Where `add_batch` writes each of n rows: (n,) int32 slots (`capacity` for a dropped row)
+    and the () int32 number of rows kept."""
     keep = jnp.ones((n,), bool) if mask is None else mask
     rank = jnp.cumsum(keep.astype(jnp.int32)) - 1
     num_new = jnp.sum(keep.astype(jnp.int32))
@@ -59,6 +57,16 @@ def add_batch(buffer: Buffer, batch: Any, mask: jax.Array | None = None) -> Buff
     if n > buffer.capacity:
         # With more kept rows than slots, only the last `capacity` may land (no double writes).
         slot = jnp.where(rank >= num_new - buffer.capacity, slot, buffer.capacity)
+    return slot, num_new
+
+
+def add_batch(buffer: Buffer, batch: Any, mask: jax.Array | None = None) -> Buffer:
+    """Insert the transitions of `batch` (leaves (N, ...)) where `mask` (N,) bool is set (all if None).
+
+    Kept transitions go to consecutive slots from `position` in batch order, wrapping at capacity;
+    masked-out ones are dropped by scattering them out of bounds.
+    """
+    slot, num_new = insert_slots(buffer, jax.tree.leaves(batch)[0].shape[0], mask)
     data = jax.tree.map(lambda d, x: d.at[slot].set(x, mode="drop"), buffer.data, batch)
     return Buffer(
         data=data,
@@ -123,10 +131,78 @@ def sample_two_bucket(buckets: TwoBucket, key: jax.Array, batch_size: int) -> An
     return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), first, second)
 
 
-def can_sample(buffer: Buffer | TwoBucket, batch_size: int) -> jax.Array:
+@pytree_dataclass
+class Prioritized:
+    """Proportional prioritised replay (Schaul et al. 2016, section 3.3 and Algorithm 1).
+
+    Slot i is drawn with probability P(i) = p_i^alpha / sum_k p_k^alpha, where the priority p_i
+    is |TD error| + eps of its last update; the sum tree holds p_i^alpha. New transitions enter
+    at the largest priority seen so far, so each is replayed at least about once.
+    """
+
+    buffer: Buffer
+    tree: sumtree.SumTree
+    max_priority: jax.Array  # () float32, largest p_i so far (1 at the start)
+
+
+def init_prioritized(example: Any, capacity: int) -> Prioritized:
+    return Prioritized(
+        buffer=init_buffer(example, capacity), tree=sumtree.init(capacity), max_priority=jnp.ones((), jnp.float32)
+    )
+
+
+def add_prioritized(per: Prioritized, batch: Any, alpha: float, mask: jax.Array | None = None) -> Prioritized:
+    """Insert like `add_batch`; each kept row gets the priority max_priority^alpha."""
+    n = jax.tree.leaves(batch)[0].shape[0]
+    slot, _ = insert_slots(per.buffer, n, mask)
+    priority = jnp.full((n,), per.max_priority**alpha, jnp.float32)
+    tree = sumtree.update(per.tree, jnp.minimum(slot, per.buffer.capacity - 1), priority, slot < per.buffer.capacity)
+    return Prioritized(buffer=add_batch(per.buffer, batch, mask), tree=tree, max_priority=per.max_priority)
+
+
+def importance_weights(per: Prioritized, indices: jax.Array, beta: jax.Array) -> jax.Array:
+    """(B,) float32 weights (N P(i))^-beta, divided by their largest value in the batch.
+
+    Computed in log space, so tiny priorities in float32 give small weights for the others
+    instead of inf / inf. (Schaul et al. divide by the largest weight of the whole buffer; the
+    batch maximum is the common practical choice and keeps the weights in (0, 1].)
+    """
+    prob = sumtree.leaves(per.tree)[indices] / sumtree.total(per.tree)
+    tiny = jnp.finfo(jnp.float32).tiny
+    log_w = -beta * (jnp.log(jnp.maximum(per.buffer.size, 1).astype(jnp.float32)) + jnp.log(jnp.maximum(prob, tiny)))
+    return jnp.exp(log_w - jnp.max(log_w))
+
+
+def sample_prioritized(
+    per: Prioritized, key: jax.Array, batch_size: int, beta: jax.Array
+) -> tuple[Any, jax.Array, jax.Array]:
+    """A stratified prioritised batch: (transitions, (B,) int32 slots, (B,) importance weights)."""
+    indices = sumtree.sample_stratified(per.tree, key, batch_size)
+    return gather(per.buffer, indices), indices, importance_weights(per, indices, beta)
+
+
+def update_priorities(
+    per: Prioritized, indices: jax.Array, errors: jax.Array, alpha: float, eps: float
+) -> Prioritized:
+    """New priorities p = |errors| + eps for the slots `indices` (B,) (TD errors, or C51's
+    cross-entropy); the sum tree stores p^alpha."""
+    priority = jnp.abs(errors).astype(jnp.float32) + eps
+    tree = sumtree.update(per.tree, indices, priority**alpha)
+    return Prioritized(buffer=per.buffer, tree=tree, max_priority=jnp.maximum(per.max_priority, jnp.max(priority)))
+
+
+def linear_beta(env_steps: jax.Array, beta_start: float, anneal_steps: int) -> jax.Array:
+    """() float32 importance exponent, from `beta_start` at step 0 linearly to 1 at `anneal_steps`."""
+    frac = jnp.clip(env_steps.astype(jnp.float32) / max(anneal_steps, 1), 0.0, 1.0)
+    return beta_start + (1.0 - beta_start) * frac
+
+
+def can_sample(buffer: Buffer | TwoBucket | Prioritized, batch_size: int) -> jax.Array:
     """() bool: enough transitions stored (in both buckets together for two buckets) for a batch."""
     if isinstance(buffer, TwoBucket):
         return buffer.win.size + buffer.lose.size >= batch_size
+    if isinstance(buffer, Prioritized):
+        return buffer.buffer.size >= batch_size
     return buffer.size >= batch_size
 
 

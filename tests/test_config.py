@@ -149,10 +149,15 @@ BAD_OVERRIDES = [
     ("train.total_env_steps=200000", "train.total_env_steps", "multiple of train.chunk_env_steps"),
     ("explore.eps_end=-0.1", "explore.eps_end", "[0, 1]"),
     ("eval.episodes=0", "eval.episodes", ">= 1"),
+    ("agent.num_atoms=1", "agent.num_atoms", ">= 2"),
+    ("agent.v_max=-20", "agent.v_max", "> agent.v_min"),
+    ("replay.alpha=-0.5", "replay.alpha", ">= 0"),
+    ("replay.beta_start=1.5", "replay.beta_start", "[0, 1]"),
+    ("replay.priority_eps=0", "replay.priority_eps", "> 0"),
     # not one of the choices
     ("agent.loss=l1", "agent.loss", "'huber', 'mse'"),
     ("agent.algo=ppo", "agent.algo", "'dqn'"),
-    ("replay.kind=prioritized", "replay.kind", "'uniform', 'two_bucket'"),
+    ("replay.kind=ranked", "replay.kind", "'uniform', 'two_bucket', 'prioritized'"),
     ("agent.target_update=slow", "agent.target_update", "'hard', 'soft'"),
 ]
 

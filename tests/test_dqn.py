@@ -1,4 +1,5 @@
-"""DQN and Double DQN: targets and losses on tiny hand-built arrays, the loss of the agent on a
+"""DQN, Double DQN and C51: targets and losses on tiny hand-built arrays, the C51 projection
+against a plain loop of Algorithm 1, the loss of the agent on a
 linear Q with hand-set weights, the gradient update, target updates, and `make_dqn`'s checks.
 
 Expected values are worked out in the comments; the Double DQN cases make the online argmax and
@@ -14,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from envs_mjx.core import Box, Discrete, EnvSpec
 from jaxrl_robots import config
@@ -21,6 +24,7 @@ from jaxrl_robots.agents import make_agent
 from jaxrl_robots.agents.dqn import (
     DQN,
     DQNHParams,
+    categorical_projection,
     double_q_learning_target,
     make_dqn,
     q_learning_target,
@@ -81,18 +85,17 @@ def test_targets_are_the_reward_on_terminal_rows():
 TD = jnp.asarray([0.5, -2.0, 3.0])
 
 
-def test_td_loss_mse_is_half_mean_square():
-    # 0.5 * (0.25 + 4 + 9) / 3 = 6.625 / 3
-    np.testing.assert_allclose(float(td_loss(TD, "mse", 1.0)), 6.625 / 3, rtol=1e-6)
+def test_td_loss_mse_is_half_square():
+    np.testing.assert_allclose(np.asarray(td_loss(TD, "mse", 1.0)), [0.125, 2.0, 4.5], rtol=1e-6)
 
 
 def test_td_loss_huber_is_quadratic_inside_delta_and_linear_outside():
-    # delta 1: 0.5 * 0.25 = 0.125; 0.5 + 1 * (2 - 1) = 1.5; 0.5 + 1 * (3 - 1) = 2.5 -> 4.125 / 3
-    np.testing.assert_allclose(float(td_loss(TD, "huber", 1.0)), 4.125 / 3, rtol=1e-6)
-    # delta 2: 0.125; |td| = 2 sits on the boundary: 0.5 * 4 = 2; 0.5 * 4 + 2 * (3 - 2) = 4 -> 6.125 / 3
-    np.testing.assert_allclose(float(td_loss(TD, "huber", 2.0)), 6.125 / 3, rtol=1e-6)
+    # delta 1: 0.5 * 0.25 = 0.125; 0.5 + 1 * (2 - 1) = 1.5; 0.5 + 1 * (3 - 1) = 2.5
+    np.testing.assert_allclose(np.asarray(td_loss(TD, "huber", 1.0)), [0.125, 1.5, 2.5], rtol=1e-6)
+    # delta 2: 0.125; |td| = 2 sits on the boundary: 0.5 * 4 = 2; 0.5 * 4 + 2 * (3 - 2) = 4
+    np.testing.assert_allclose(np.asarray(td_loss(TD, "huber", 2.0)), [0.125, 2.0, 4.0], rtol=1e-6)
     # delta above every |td|: equal to the squared loss.
-    np.testing.assert_allclose(float(td_loss(TD, "huber", 10.0)), float(td_loss(TD, "mse", 1.0)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(td_loss(TD, "huber", 10.0)), np.asarray(td_loss(TD, "mse", 1.0)), rtol=1e-6)
 
 
 # ---- the agent's loss on a linear Q with hand-set weights -----------------------------------
@@ -110,6 +113,7 @@ BATCH = Transition(
     obs_t=jnp.asarray([[1.0, 0.5], [5.0, 5.0]]),
     discount_t=jnp.asarray([1.0, 0.0]),
 )
+ONES = jnp.ones((2,), jnp.float32)
 
 
 @pytest.mark.parametrize(
@@ -124,15 +128,23 @@ BATCH = Transition(
 )
 def test_loss_fn_on_hand_set_linear_q(double, loss, mean_abs_td):
     agent = _agent(double=double)
-    value, abs_td = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5))
+    value, abs_td = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5), ONES)
     np.testing.assert_allclose(float(value), loss, rtol=1e-6)
-    np.testing.assert_allclose(float(abs_td), mean_abs_td, rtol=1e-6)
+    np.testing.assert_allclose(float(jnp.mean(abs_td)), mean_abs_td, rtol=1e-6)
+
+
+def test_loss_fn_weights_each_transition():
+    # DQN per-transition losses 0.5 * (0.25, 1) = (0.125, 0.5); weights (1, 0.5): mean(0.125, 0.25).
+    agent = _agent()
+    value, abs_td = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5), jnp.asarray([1.0, 0.5]))
+    np.testing.assert_allclose(float(value), 0.1875, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(abs_td), [0.5, 1.0], rtol=1e-6)
 
 
 def test_loss_fn_uses_the_configured_huber_delta():
     # DQN td = (0.5, 1) with delta 0.5: 0.5 * 0.25 = 0.125; 0.125 + 0.5 * 0.5 = 0.375 -> mean 0.25.
     agent = _agent(loss="huber", huber_delta=0.5)
-    value, _ = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5))
+    value, _ = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5), ONES)
     np.testing.assert_allclose(float(value), 0.25, rtol=1e-6)
 
 
@@ -149,7 +161,7 @@ def test_loss_gradient_is_the_semi_gradient(double):
     """
     agent = _agent(double=double)
     batch = dataclasses.replace(BATCH, reward_t=jnp.asarray([1.5, 1.0]))
-    grads = jax.jit(jax.grad(lambda p: agent.loss_fn(p, p, batch, _hparams(gamma=0.5))[0]))(ONLINE)
+    grads = jax.jit(jax.grad(lambda p: agent.loss_fn(p, p, batch, _hparams(gamma=0.5), ONES)[0]))(ONLINE)
     td = np.asarray([1.0, 1.0])
     obs = np.asarray(BATCH.obs_tm1)
     action = np.asarray(BATCH.action)
@@ -250,3 +262,96 @@ def test_make_dqn_binds_the_spec_and_the_agent_config():
     assert (agent.double, agent.loss, agent.target_period) == (False, "mse", 7)
     q = jax.eval_shape(lambda key: agent.q_values(agent.init(key).params, jnp.zeros((6, 5))), jax.random.key(0))
     assert q.shape == (6, 3)
+
+
+# ---- C51 ------------------------------------------------------------------------------------
+
+def project_reference(atoms: np.ndarray, probs: np.ndarray, v_min: float, v_max: float, k: int) -> np.ndarray:
+    """Algorithm 1 of Bellemare et al. (2017) as a plain loop: floor/ceil split of each atom's
+    mass, all of it to one point where the atom lands exactly on the support."""
+    dz = (v_max - v_min) / (k - 1)
+    out = np.zeros((atoms.shape[0], k))
+    for row in range(atoms.shape[0]):
+        for tz, p in zip(atoms[row], probs[row], strict=True):
+            b = (min(max(tz, v_min), v_max) - v_min) / dz
+            lower, upper = int(np.floor(b)), int(np.ceil(b))
+            if lower == upper:
+                out[row, lower] += p
+            else:
+                out[row, lower] += p * (upper - b)
+                out[row, upper] += p * (b - lower)
+    return out
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.integers(0, 2**31 - 1),
+    st.floats(-3.0, 3.0),  # reward
+    st.sampled_from([0.0, 0.5, 0.9, 1.0]),  # gamma * discount: terminal, shrink, identity
+)
+def test_categorical_projection_matches_algorithm_one(seed, reward, scale):
+    k, v_min, v_max = 11, -2.0, 3.0
+    support = np.linspace(v_min, v_max, k)
+    rng = np.random.default_rng(seed)
+    probs = rng.dirichlet(np.ones(k), size=3)
+    atoms = reward + scale * support[None, :].repeat(3, axis=0)
+    got = np.asarray(categorical_projection(jnp.asarray(atoms, jnp.float32), jnp.asarray(probs, jnp.float32),
+                                            jnp.asarray(support, jnp.float32)))
+    expected = project_reference(atoms, probs, v_min, v_max, k)
+    np.testing.assert_allclose(got, expected, atol=2e-5)
+    np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-5)  # mass is conserved
+
+
+def test_categorical_projection_on_support_points_and_outside_the_range():
+    support = jnp.asarray([0.0, 1.0, 2.0])
+    # Atoms on points 1 and 2 exactly, one beyond v_max (clipped to 2), one halfway 0..1.
+    atoms = jnp.asarray([[1.0, 2.0, 5.0], [0.5, -4.0, 2.0]])
+    probs = jnp.asarray([[0.2, 0.3, 0.5], [0.4, 0.5, 0.1]])
+    got = np.asarray(categorical_projection(atoms, probs, support))
+    np.testing.assert_allclose(got, [[0.0, 0.2, 0.8], [0.5 + 0.2, 0.2, 0.1]], atol=1e-6)
+
+
+def _c51_agent(**changes) -> DQN:
+    return _agent(distributional=True, num_atoms=3, v_min=0.0, v_max=2.0, **changes)
+
+
+def test_c51_q_values_are_the_means_of_the_distributions():
+    agent = _c51_agent()
+    # hidden = (): logits = obs @ w + b with 2 actions x 3 atoms. Zero weights, bias sets logits.
+    bias = jnp.log(jnp.asarray([[1.0, 1.0, 2.0], [3.0, 1.0, 0.0 + 1e-9]])).ravel()
+    params = [{"w": jnp.zeros((2, 6)), "b": bias}]
+    q = np.asarray(agent.q_values(params, jnp.zeros((1, 2))))
+    # action 0: p = (.25, .25, .5) -> 0.25 + 1.0 = 1.25; action 1: p = (.75, .25, 0) -> 0.25.
+    np.testing.assert_allclose(q, [[1.25, 0.25]], rtol=1e-5)
+
+
+def test_c51_loss_is_the_cross_entropy_to_the_projected_target():
+    """Support (0, 1, 2); uniform online logits (zero weights), so log p = -log 3 for every atom.
+    Row 0: reward 0.5, gamma d = 0.5, target net uniform on (0, 1, 2) -> atoms (0.5, 1, 1.5):
+    projection (1/6, 2/3, 1/6). Row 1 terminal, reward 1: all mass on atom 1. The cross-entropy
+    to a uniform prediction is log 3 whatever the target, so the loss is log 3; the gradient on
+    the bias of the chosen action's logits is (softmax - target) / B."""
+    agent = _c51_agent()
+    params = [{"w": jnp.zeros((2, 6)), "b": jnp.zeros((6,))}]
+    batch = Transition(
+        obs_tm1=jnp.zeros((2, 2)), action=jnp.asarray([1, 0], jnp.int32), reward_t=jnp.asarray([0.5, 1.0]),
+        obs_t=jnp.zeros((2, 2)), discount_t=jnp.asarray([1.0, 0.0]),
+    )
+    ones = jnp.ones((2,))
+    value, errors = agent.loss_fn(params, params, batch, _hparams(gamma=0.5), ones)
+    np.testing.assert_allclose(float(value), np.log(3.0), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(errors), [np.log(3.0)] * 2, rtol=1e-6)
+    grads = jax.grad(lambda p: agent.loss_fn(p, p, batch, _hparams(gamma=0.5), ones)[0])(params)
+    expected = np.zeros((2, 3))
+    expected[1] = (np.full(3, 1 / 3) - [1 / 6, 2 / 3, 1 / 6]) / 2  # row 0 took action 1
+    expected[0] = (np.full(3, 1 / 3) - [0.0, 1.0, 0.0]) / 2  # row 1 took action 0
+    np.testing.assert_allclose(np.asarray(grads[0]["b"]).reshape(2, 3), expected, atol=1e-6)
+
+
+def test_make_dqn_passes_the_c51_settings():
+    cfg = config.load(None, ["agent.distributional=true", "agent.num_atoms=21", "agent.v_min=0", "agent.v_max=100"])
+    agent = make_dqn(cfg, EnvSpec(obs_shape=(4,), action=Discrete(2), max_steps=10))
+    assert (agent.distributional, agent.num_atoms, agent.v_min, agent.v_max) == (True, 21, 0.0, 100.0)
+    state = agent.init(jax.random.key(0))
+    assert state.params[-1]["w"].shape == (64, 42)
+    np.testing.assert_allclose(np.asarray(agent.support)[[0, 1, -1]], [0.0, 5.0, 100.0], rtol=1e-6)

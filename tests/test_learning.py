@@ -324,3 +324,39 @@ def test_vmap_train_over_two_keys_matches_two_single_runs(corridor_run):
         for name in ("episodes", "eval_mean_return", "env_steps"):
             np.testing.assert_allclose(np.asarray(batched_metrics[name])[i], np.asarray(single_metrics[name]),
                                        atol=1e-5)
+
+
+# ---- the rest of the DQN family on the same probes -------------------------------------------
+# C51, prioritised replay and their combination with Double DQN and n-step returns must learn
+# the same closed-form values. The C51 support [-1, 2] holds every return of these probes.
+
+C51 = ("agent.distributional=true", "agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
+PER = ("replay.kind=prioritized", "replay.alpha=0.6", "replay.beta_start=0.4")
+FAMILY = {
+    "c51": C51,
+    "per": PER,
+    "double_per_nstep3_c51": (*C51, *PER, "agent.double=true", "replay.n_step=3"),
+}
+
+
+@pytest.fixture(scope="module", params=list(FAMILY), ids=list(FAMILY))
+def family_corridor_run(request) -> Run:
+    return train_probe(
+        CORRIDOR, f"agent.gamma={CORRIDOR_GAMMA}", *FAMILY[request.param],
+        "train.total_env_steps=8192", "train.chunk_env_steps=2048", "train.updates_per_train=2",
+    )
+
+
+def test_family_corridor_greedy_reaches_goal_with_closed_form_q(family_corridor_run):
+    run = family_corridor_run
+    assert run.final("eval_success_rate") == 1.0
+    q = run.q(CORRIDOR.obs_table[: CORRIDOR_LENGTH - 1])
+    cells = np.arange(CORRIDOR_LENGTH - 1)
+    np.testing.assert_allclose(q[:, RIGHT], CORRIDOR_GAMMA ** (CORRIDOR_LENGTH - 2 - cells), atol=Q_ATOL)
+
+
+@pytest.mark.parametrize("variant", ["c51", "per"])
+def test_family_time_limit_bootstraps_from_final_obs(variant):
+    run = train_probe(TIME_LIMIT, f"agent.gamma={TWO_STEP_GAMMA}", *FAMILY[variant])
+    q = run.q(TIME_LIMIT.obs_table)[:, 0]
+    np.testing.assert_allclose(q, [TWO_STEP_GAMMA, 1.0], atol=Q_ATOL)

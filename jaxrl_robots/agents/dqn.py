@@ -1,8 +1,13 @@
-"""DQN and Double DQN on one agent; the target rule is picked by config.
+"""The DQN family on one agent: DQN, Double DQN and C51, each with uniform, two-bucket or
+prioritised replay and n-step returns (flags of the config, not copies).
 
-Q(s, .) is an MLP obs -> (num_actions,). One gradient update minimises the Huber or squared TD
-error of a uniform batch against a target network, then updates the target (hard copy every
-`target_period` updates, or Polyak averaging with `tau`).
+Q(s, .) is an MLP obs -> (num_actions,). With `distributional` (C51, Bellemare et al. 2017) the
+MLP gives (num_actions, num_atoms) logits of a categorical return distribution on the fixed
+support z = linspace(v_min, v_max, num_atoms), and Q(s, a) = sum_k p_k(s, a) z_k. One gradient
+update minimises the importance-weighted Huber or squared TD error (C51: the cross-entropy to
+the projected target distribution) of a batch against a target network, then updates the target
+(hard copy every `target_period` updates, or Polyak averaging with `tau`). It returns the
+per-transition errors that prioritised replay uses as new priorities.
 """
 
 from __future__ import annotations
@@ -53,12 +58,26 @@ def double_q_learning_target(
 
 
 def td_loss(td: jax.Array, kind: str, huber_delta: float) -> jax.Array:
-    """Mean over the batch of 0.5 td^2 ("mse") or the Huber loss with `huber_delta` ("huber")."""
+    """Per-transition 0.5 td^2 ("mse") or the Huber loss with `huber_delta` ("huber"): (B,) -> (B,)."""
     if kind == "mse":
-        return jnp.mean(0.5 * jnp.square(td))
+        return 0.5 * jnp.square(td)
     abs_td = jnp.abs(td)
     quadratic = jnp.minimum(abs_td, huber_delta)
-    return jnp.mean(0.5 * jnp.square(quadratic) + huber_delta * (abs_td - quadratic))
+    return 0.5 * jnp.square(quadratic) + huber_delta * (abs_td - quadratic)
+
+
+def categorical_projection(atoms_t: jax.Array, probs_t: jax.Array, support: jax.Array) -> jax.Array:
+    """Project distributions with atoms `atoms_t` (B, K) and masses `probs_t` (B, K) onto the fixed
+    `support` (K,) (Bellemare et al. 2017, Algorithm 1): each atom, clipped to the support's range,
+    splits its mass between its two neighbouring support points in proportion to closeness.
+
+    Written densely as proj_i = sum_j [1 - |clip(Tz_j) - z_i| / dz]_0^1 p_j, which equals the
+    floor/ceil form and needs no special case where an atom lands exactly on a support point.
+    """
+    dz = support[1] - support[0]
+    tz = jnp.clip(atoms_t, support[0], support[-1])
+    weight = jnp.clip(1.0 - jnp.abs(tz[:, None, :] - support[None, :, None]) / dz, 0.0, 1.0)  # (B, K_i, K_j)
+    return jnp.sum(weight * probs_t[:, None, :], axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,9 +94,22 @@ class DQN:
     max_grad_norm: float
     target_update: str
     target_period: int
+    distributional: bool = False
+    num_atoms: int = 51
+    v_min: float = -10.0
+    v_max: float = 10.0
+
+    @property
+    def output_dim(self) -> int:
+        return self.num_actions * (self.num_atoms if self.distributional else 1)
+
+    @property
+    def support(self) -> jax.Array:
+        """(num_atoms,) float32 return values of the C51 atoms."""
+        return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
 
     def init(self, key: jax.Array) -> DQNState:
-        params = nets.init_mlp(key, (self.obs_dim, *self.hidden, self.num_actions), self.layer_norm)
+        params = nets.init_mlp(key, (self.obs_dim, *self.hidden, self.output_dim), self.layer_norm)
         return DQNState(
             params=params,
             target_params=params,
@@ -85,8 +117,15 @@ class DQN:
             updates=jnp.zeros((), jnp.int32),
         )
 
+    def logits(self, params: nets.Params, obs: jax.Array) -> jax.Array:
+        """C51 logits: (..., obs_dim) -> (..., num_actions, num_atoms)."""
+        out = nets.apply_mlp(params, obs)
+        return out.reshape(out.shape[:-1] + (self.num_actions, self.num_atoms))
+
     def q_values(self, params: nets.Params, obs: jax.Array) -> jax.Array:
-        """(..., obs_dim) -> (..., num_actions)."""
+        """(..., obs_dim) -> (..., num_actions); C51: the means of the return distributions."""
+        if self.distributional:
+            return jnp.sum(jax.nn.softmax(self.logits(params, obs), axis=-1) * self.support, axis=-1)
         return nets.apply_mlp(params, obs)
 
     def greedy(self, state: DQNState, obs: jax.Array) -> jax.Array:
@@ -98,8 +137,13 @@ class DQN:
         epsilon = explore.linear_epsilon(env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
         return explore.epsilon_greedy(key, self.q_values(state.params, obs), epsilon)
 
-    def loss_fn(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams):
-        """TD loss of a batch (leaves (B, ...)); returns (loss, mean |td|)."""
+    def bootstrap_action(self, params: nets.Params, target_params: nets.Params, obs_t: jax.Array) -> jax.Array:
+        """(B,) int32 a' of the target: argmax of the online net (Double) or of the target net."""
+        q_t = self.q_values(params if self.double else target_params, obs_t)
+        return jnp.argmax(q_t, axis=-1)
+
+    def scalar_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams):
+        """Per-transition (loss, |TD error|), each (B,), of the scalar Q head."""
         q_tm1 = self.q_values(params, batch.obs_tm1)
         q_tm1_a = jnp.take_along_axis(q_tm1, batch.action[:, None], axis=-1)[:, 0]
         q_t_target = self.q_values(target_params, batch.obs_t)
@@ -109,13 +153,36 @@ class DQN:
         else:
             target = q_learning_target(q_t_target, batch.reward_t, batch.discount_t, hp.gamma)
         td = jax.lax.stop_gradient(target) - q_tm1_a
-        return td_loss(td, self.loss, self.huber_delta), jnp.mean(jnp.abs(td))
+        return td_loss(td, self.loss, self.huber_delta), jnp.abs(td)
 
-    def update(self, state: DQNState, key: jax.Array, batch: Transition, hp: DQNHParams) -> tuple[DQNState, dict]:
-        """One gradient update and the target update. `key` is unused (kept for the agent protocol)."""
+    def categorical_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams):
+        """Per-transition (cross-entropy, cross-entropy), each (B,), of the C51 head: the target is
+        the distribution of r + gamma d Z_target(s', a') projected onto the support."""
+        a_t = self.bootstrap_action(params, target_params, batch.obs_t)
+        logits_t = jnp.take_along_axis(self.logits(target_params, batch.obs_t), a_t[:, None, None], axis=1)[:, 0]
+        atoms_t = batch.reward_t[:, None] + (hp.gamma * batch.discount_t)[:, None] * self.support[None, :]
+        target = jax.lax.stop_gradient(categorical_projection(atoms_t, jax.nn.softmax(logits_t), self.support))
+        logits_tm1 = jnp.take_along_axis(self.logits(params, batch.obs_tm1), batch.action[:, None, None], axis=1)[:, 0]
+        cross_entropy = -jnp.sum(target * jax.nn.log_softmax(logits_tm1), axis=-1)
+        return cross_entropy, cross_entropy
+
+    def loss_fn(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams, weights):
+        """Weighted mean loss of a batch (leaves (B, ...)); aux: the per-transition errors (B,)."""
+        errors_fn = self.categorical_errors if self.distributional else self.scalar_errors
+        per_transition, errors = errors_fn(params, target_params, batch, hp)
+        return jnp.mean(weights * per_transition), jax.lax.stop_gradient(errors)
+
+    def update(
+        self, state: DQNState, key: jax.Array, batch: Transition, hp: DQNHParams, weights: jax.Array | None = None
+    ) -> tuple[DQNState, dict]:
+        """One gradient update and the target update; `weights` (B,) are importance weights (all 1
+        if None). Info: "loss" (), "abs_td" () mean error, "errors" (B,) the new priorities' source
+        (|TD error|, or C51's cross-entropy). `key` is unused (kept for the agent protocol)."""
         del key
+        if weights is None:
+            weights = jnp.ones(batch.reward_t.shape, jnp.float32)
         grad_fn = jax.value_and_grad(self.loss_fn, has_aux=True)
-        (loss, mean_abs_td), grads = grad_fn(state.params, state.target_params, batch, hp)
+        (loss, errors), grads = grad_fn(state.params, state.target_params, batch, hp, weights)
         clip = self.max_grad_norm if self.max_grad_norm > 0 else None
         params, opt_state = optim.adam_update(grads, state.opt_state, state.params, hp.lr, max_grad_norm=clip)
         updates = state.updates + 1
@@ -124,7 +191,7 @@ class DQN:
         else:
             target_params = optim.periodic_update(state.target_params, params, updates, self.target_period)
         new_state = DQNState(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
-        return new_state, {"loss": loss, "abs_td": mean_abs_td}
+        return new_state, {"loss": loss, "abs_td": jnp.mean(errors), "errors": errors}
 
 
 def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
@@ -148,6 +215,10 @@ def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
         max_grad_norm=a.max_grad_norm,
         target_update=a.target_update,
         target_period=a.target_period,
+        distributional=a.distributional,
+        num_atoms=a.num_atoms,
+        v_min=a.v_min,
+        v_max=a.v_max,
     )
 
 
