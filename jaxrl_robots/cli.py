@@ -1,10 +1,11 @@
-"""`jaxrl-robots train | eval | sweep`: the command line.
+"""`jaxrl-robots train | eval | sweep | export`: the command line.
 
     jaxrl-robots train CONFIG [--set section.field=value ...] [--out RUN_DIR]
     jaxrl-robots train --resume RUN_DIR
     jaxrl-robots eval RUN_DIR [--episodes N] [--seed S]
     jaxrl-robots sweep CONFIG --seeds K [--grid section.field=v1,v2,... ...] [--set ...] [--out DIR]
                        [--coordinator HOST:PORT --num-processes P --process-id I [--timeout S]]
+    jaxrl-robots export RUN_DIR --out POLICY.npz
 
 Bad input (unknown field, wrong type, value out of range, a corrupt checkpoint) prints one line
 naming the problem and exits with status 2, leaving no run directory behind.
@@ -56,6 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--process-id", type=int, metavar="I", help="multi-host: this process, 0..P-1")
     sw.add_argument("--timeout", type=int, default=300, metavar="S",
                     help="multi-host: seconds to wait for all processes to join (default 300)")
+
+    ex = sub.add_parser("export", help="the greedy policy of a run or results directory as a numpy-only .npz")
+    ex.add_argument("run_dir")
+    ex.add_argument("--out", required=True, help="file to write (read it with jaxrl_robots.policy_runtime)")
     return parser
 
 
@@ -150,12 +155,26 @@ def _sweep(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from jaxrl_robots import export
+
+    try:
+        meta = export.export_run(args.run_dir, args.out)
+    except export.ExportError as err:
+        raise ConfigError(str(err)) from None
+    network = meta["network"]
+    print(json.dumps({"out": str(args.out), "env": meta["env"]["name"], "sizes": network["sizes"],
+                      "layer_norm": network["layer_norm"], "head": network["head"]["type"],
+                      "max_abs_q_error": meta["check"]["max_abs_q_error"]}, indent=2))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from jaxrl_robots.run import Interrupted
 
     try:
-        return {"train": _train, "eval": _eval, "sweep": _sweep}[args.command](args)
+        return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export}[args.command](args)
     except (ConfigError, CheckpointError) as err:
         print(f"jaxrl-robots: error: {err}", file=sys.stderr)
         return 2
