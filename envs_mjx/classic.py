@@ -29,6 +29,10 @@ CartPole, a pole hinged on a cart on a frictionless track:
     Time limit:                 500 steps (truncated)
     Physics, (4,):              the observation; one explicit Euler step of tau = 0.02 s per action
 
+`metrics["success"]` (not part of gymnasium): Acrobot's swing-up (termination); CartPole's
+survival of the whole time limit (truncated without terminating: return 500), so a greedy
+success rate of 1 is a mean greedy return of 500.
+
 Both reset to a state drawn uniformly per variable: Acrobot in [-0.1, 0.1] (cast to float32 first,
 as gymnasium does), CartPole in [-0.05, 0.05] (gymnasium's CartPole range).
 
@@ -317,6 +321,7 @@ class CartPole:
             final_obs=obs,
             physics=ns,
             info=EpisodeInfo(steps=steps),
-            metrics={"success": jnp.zeros((), jnp.float32)},
+            # Success: the pole stayed up for the whole time limit (return max_steps).
+            metrics={"success": ((steps >= c.max_steps) & ~terminated).astype(jnp.float32)},
             key=state.key,
         )

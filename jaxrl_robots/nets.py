@@ -16,22 +16,21 @@ Params = Any
 LAYER_NORM_EPS = 1e-5
 
 
-def init_linear(key: jax.Array, fan_in: int, fan_out: int) -> dict:
-    """Uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) weights and biases (PyTorch's default)."""
-    key_w, key_b = jax.random.split(key)
-    bound = 1.0 / jnp.sqrt(fan_in)
-    return {
-        "w": jax.random.uniform(key_w, (fan_in, fan_out), jnp.float32, -bound, bound),
-        "b": jax.random.uniform(key_b, (fan_out,), jnp.float32, -bound, bound),
-    }
-
-
 def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> Params:
-    """Params for an MLP with layer widths `sizes` = (in, hidden..., out)."""
-    keys = jax.random.split(key, len(sizes) - 1)
-    layers = []
-    for i, (key_layer, fan_in, fan_out) in enumerate(zip(keys, sizes[:-1], sizes[1:], strict=True)):
-        layer = init_linear(key_layer, fan_in, fan_out)
+    """Params for an MLP with layer widths `sizes` = (in, hidden..., out), each layer's weights and
+    biases Uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) (PyTorch's default for linear layers).
+
+    All layers are cut from one uniform draw: each separate draw adds a threefry hash to the
+    compiled program, and on a CPU those cost about 0.1-0.2 s of compile time apiece.
+    """
+    pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
+    counts = [fan_in * fan_out + fan_out for fan_in, fan_out in pairs]
+    unit = jax.random.uniform(key, (sum(counts),), jnp.float32, -1.0, 1.0)
+    layers, start = [], 0
+    for i, ((fan_in, fan_out), count) in enumerate(zip(pairs, counts, strict=True)):
+        flat = unit[start:start + count] / jnp.sqrt(jnp.float32(fan_in))
+        start += count
+        layer = {"w": flat[: fan_in * fan_out].reshape(fan_in, fan_out), "b": flat[fan_in * fan_out:]}
         if layer_norm and i < len(sizes) - 2:
             layer["scale"] = jnp.ones((fan_out,), jnp.float32)
             layer["offset"] = jnp.zeros((fan_out,), jnp.float32)

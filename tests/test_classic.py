@@ -212,7 +212,10 @@ def test_step_from_gymnasium_state_matches_gymnasium(env_id):
     np.testing.assert_array_equal(np.asarray(out.reward), np.concatenate([ep.rewards for ep in eps]))
     np.testing.assert_array_equal(np.asarray(out.terminated), np.concatenate([ep.terminated for ep in eps]))
     np.testing.assert_array_equal(np.asarray(out.truncated), np.concatenate([ep.truncated for ep in eps]))
-    success = np.asarray(out.terminated) & (env_id == "Acrobot-v1")
+    if env_id == "Acrobot-v1":
+        success = np.asarray(out.terminated)  # swing-up
+    else:
+        success = np.asarray(out.truncated) & ~np.asarray(out.terminated)  # survived the time limit
     np.testing.assert_array_equal(np.asarray(out.metrics["success"]), success.astype(np.float32))
 
 
@@ -352,3 +355,18 @@ def test_autoreset_reports_acrobot_swing_up_as_success():
     assert float(after.metrics["done_success"]) == 1.0 and float(after.reward) == 0.0
     np.testing.assert_allclose(np.asarray(after.final_obs), ep.obs[-1], rtol=0, atol=OBS_ATOL)
     assert int(after.info.steps) == 0 and float(after.metrics["episode_length"]) == 0.0
+
+
+def test_autoreset_reports_cartpole_survival_of_the_time_limit_as_success():
+    """The 500th step from upright ends the episode by truncation with done_success 1; a fall
+    on the same step would be a termination without success."""
+    env = AutoReset(CartPole())
+    state = env.reset(jax.random.key(0))
+    upright = dataclasses.replace(state, physics=jnp.zeros((4,), physics_dtype()),
+                                  info=dataclasses.replace(state.info, steps=jnp.int32(499)))
+    after = jax.jit(env.step)(upright, jnp.ones((), jnp.int32))
+    assert bool(after.truncated) and not bool(after.terminated)
+    assert float(after.metrics["done_success"]) == 1.0
+    falling = dataclasses.replace(upright, physics=jnp.asarray([0.0, 0.0, 0.25, 0.0], physics_dtype()))
+    after = jax.jit(env.step)(falling, jnp.ones((), jnp.int32))
+    assert bool(after.terminated) and float(after.metrics["done_success"]) == 0.0
