@@ -138,6 +138,7 @@ def resumed_run(tmp_path_factory, tiny_toml, full_run) -> SimpleNamespace:
         if Path(path).name == run.CHECKPOINT_FILE and meta["chunk"] == 1:
             os.kill(os.getpid(), signal.SIGINT)  # lands on run.train's _SignalFlag, as Ctrl-C would
 
+    handler_before = signal.getsignal(signal.SIGINT)  # SIG_IGN where pytest runs in the background
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(checkpoint, "save", save_then_interrupt)
         try:
@@ -151,6 +152,7 @@ def resumed_run(tmp_path_factory, tiny_toml, full_run) -> SimpleNamespace:
         rows=read_rows(run_dir),
         meta=checkpoint.read_meta(run_dir / run.CHECKPOINT_FILE),
         sigint_handler=signal.getsignal(signal.SIGINT),
+        handler_before=handler_before,
     )
     result = call("train", "--resume", str(run_dir), "--no-progress")
     return SimpleNamespace(dir=run_dir, after_stop=after_stop, **vars(result))
@@ -336,7 +338,7 @@ def test_sigint_stops_after_the_chunk_with_exit_130_and_a_checkpoint(resumed_run
     assert [r["chunk"] for r in stop.rows] == [0, 1]
     assert {run.CONFIG_FILE, run.METRICS_FILE, run.CHECKPOINT_FILE, run.POLICY_FILE} <= set(stop.files)
     assert run.SUMMARY_FILE not in stop.files and not any(f.endswith(".tmp") for f in stop.files)
-    assert stop.sigint_handler is signal.default_int_handler  # run.train put Ctrl-C back
+    assert stop.sigint_handler is stop.handler_before  # run.train put Ctrl-C's handler back
 
 
 def test_resume_finishes_with_the_uninterrupted_params_bitwise(resumed_run, full_run):
