@@ -13,32 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from jaxrl_robots import config
-from jaxrl_robots.run import build
-from jaxrl_robots.sweep import members, stack_inputs
+from jaxrl_robots.sweep import train_seeds
 
 HERE = Path(__file__).resolve().parent
 ALGOS = {"DQN": HERE / "panda_dqn.toml", "Double DQN": HERE / "panda_ddqn.toml"}
-
-
-def run_seeds(path: Path, seeds: list[int], overrides: list[str]) -> tuple[list[list[dict]], float]:
-    """Per-seed lists of per-chunk metric rows, and the wall time of the vmapped program."""
-    cfg = config.load(path, overrides)
-    trainer, hparams = build(cfg)
-    keys, hps = stack_inputs(cfg, hparams, members(cfg, seeds, {}))
-    start = time.perf_counter()
-    _, metrics = jax.block_until_ready(jax.jit(jax.vmap(trainer.train))(keys, hps))
-    wall = time.perf_counter() - start
-    metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
-    num_chunks = cfg.train.num_chunks
-    runs = [[{k: float(v[i, c]) for k, v in metrics.items()} for c in range(num_chunks)] for i in range(len(seeds))]
-    return runs, wall
 
 
 def main() -> None:
@@ -53,7 +36,7 @@ def main() -> None:
     if not args.plot_only:
         record = {"device": jax.devices()[0].device_kind, "overrides": args.overrides, "algos": {}}
         for name, path in ALGOS.items():
-            runs, wall = run_seeds(path, list(range(args.seeds)), args.overrides)
+            runs, wall = train_seeds(config.load(path, args.overrides), list(range(args.seeds)))
             record["algos"][name] = {"config": str(path.name), "wall_s": wall, "runs": runs}
             finals = [r[-1]["eval_success_rate"] for r in runs]
             print(f"{name}: {wall:.0f} s for {args.seeds} seeds; final greedy success per seed {finals}", flush=True)

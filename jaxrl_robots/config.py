@@ -7,6 +7,7 @@ Every error names the field and what is allowed (`ConfigError`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import typing
 from pathlib import Path
@@ -75,6 +76,17 @@ class TrainConfig:
     eval_envs: int = 10  # parallel greedy evaluation envs after each chunk
     eval_episodes: int = 10  # consecutive greedy episodes per evaluation env
     stop_success: float = 0.0  # stop after a chunk whose greedy success is at least this; 0 never
+    stop_return: float = -math.inf  # ... or whose greedy mean return is at least this; -inf never
+
+    def reached_stop(self, eval_success_rate: float, eval_mean_return: float) -> bool:
+        """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set)."""
+        by_success = self.stop_success > 0 and eval_success_rate >= self.stop_success
+        by_return = self.stop_return > -math.inf and eval_mean_return >= self.stop_return
+        return by_success or by_return
+
+    @property
+    def has_stop(self) -> bool:
+        return self.stop_success > 0 or self.stop_return > -math.inf
 
     @property
     def iterations(self) -> int:
@@ -153,6 +165,7 @@ def _range_errors(cfg: Config) -> list[str]:
         ("train.eval_envs", t.eval_envs >= 1, ">= 1"),
         ("train.eval_episodes", t.eval_episodes >= 1, ">= 1"),
         ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
+        ("train.stop_return", not math.isnan(t.stop_return) and t.stop_return < math.inf, "a number or -inf"),
         ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
     ]
     errors = [f"{name} = {_value_of(cfg, name)!r}: must be {allowed}" for name, ok, allowed in checks if not ok]

@@ -13,11 +13,11 @@ import numpy as np  # noqa: E402
 
 
 def _finish(fig, ax, path: str | Path, title: str, xlabel: str, ylabel: str, legend_loc: str = "lower right",
-            **legend_kwargs) -> None:
-    """Label a success-rate axis (0 to 1), save the figure to `path` and close it."""
+            ymax: float = 1.0, **legend_kwargs) -> None:
+    """Label the axes (y from 0 to `ymax`: 1 for a success rate), save the figure to `path`, close it."""
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylim(-0.02 * ymax, 1.02 * ymax)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(loc=legend_loc, **legend_kwargs)
@@ -52,11 +52,12 @@ def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, 
     _finish(fig, ax, path, title, "training episodes", key.replace("_", " "))
 
 
-def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str | Path, title: str) -> None:
-    """Greedy success vs env steps per grid point: mean and min-max spread over its seeds.
+def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str | Path, title: str,
+               ylabel: str = "greedy success rate", ymax: float = 1.0) -> None:
+    """A greedy metric vs env steps per grid point (or algorithm): mean and min-max spread over seeds.
 
-    env_steps: (num_chunks,), the same for every member; curves: grid point label ->
-    (num_seeds, num_chunks) greedy success rates.
+    env_steps: (num_chunks,), the same for every member; curves: label -> (num_seeds, num_chunks)
+    values (greedy success rates by default; `ylabel` and `ymax` for another metric).
     """
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, ys in curves.items():
@@ -64,4 +65,4 @@ def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str |
         line = ax.plot(env_steps, ys.mean(0), marker="." if len(env_steps) < 20 else None,
                        label=f"{name} (mean, min-max of {len(ys)} seeds)")[0]
         ax.fill_between(env_steps, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
-    _finish(fig, ax, path, title, "env steps per member", "greedy success rate", "best", fontsize="small")
+    _finish(fig, ax, path, title, "env steps per member", ylabel, "best", ymax=ymax, fontsize="small")

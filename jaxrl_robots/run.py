@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import signal
 import time
 from pathlib import Path
@@ -152,7 +153,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     first_chunk = int(state.iteration) // t.chunk_iterations
     rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
     (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
-    reached_rows = [r for r in rows if t.stop_success and r["eval_success_rate"] >= t.stop_success]
+    reached_rows = [r for r in rows if t.reached_stop(r["eval_success_rate"], r["eval_mean_return"])]
     time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
 
     bar = None
@@ -182,7 +183,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
                 bar.set_postfix(steps_per_s=f"{t.chunk_env_steps / chunk_s:.3g}",
                                 success=f"{metrics['train_success_rate']:.2f}",
                                 greedy=f"{metrics['eval_success_rate']:.2f}")
-            reached = t.stop_success > 0 and metrics["eval_success_rate"] >= t.stop_success
+            reached = t.reached_stop(metrics["eval_success_rate"], metrics["eval_mean_return"])
             if reached and time_to_target is None:
                 time_to_target = wall
             if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
@@ -212,6 +213,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         "final_eval_success_rate": last.get("eval_success_rate"),
         "final_train_success_rate": last.get("train_success_rate"),
         "stop_success": t.stop_success,
+        "stop_return": t.stop_return if t.stop_return > -math.inf else None,
         "stopped_early": stopped_early,
         "time_to_stop_success_s": time_to_target,
         "wall_s": wall_before + time.perf_counter() - start,

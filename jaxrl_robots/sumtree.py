@@ -59,9 +59,13 @@ def update(tree: SumTree, index: jax.Array, priority: jax.Array, mask: jax.Array
     leaf = jnp.where(keep, first + index, 2 * first)  # 2 L is out of range: dropped
     nodes = tree.nodes.at[leaf].set(priority.astype(jnp.float32), mode="drop")
     node = jnp.where(keep, first + index, first)  # a dropped row recomputes leaf 0's ancestors: harmless
-    for _ in range(depth(tree)):
+
+    def level(_, carry):  # a loop, not unrolled: one small body to compile, updated in place
+        nodes, node = carry
         node = node // 2
-        nodes = nodes.at[node].set(nodes[2 * node] + nodes[2 * node + 1])
+        return nodes.at[node].set(nodes[2 * node] + nodes[2 * node + 1]), node
+
+    nodes, _ = jax.lax.fori_loop(0, depth(tree), level, (nodes, node))
     return SumTree(nodes=nodes, size=tree.size)
 
 
@@ -72,13 +76,15 @@ def find(tree: SumTree, mass: jax.Array) -> jax.Array:
     descent into an empty subtree it takes the other child, and `mass` beyond the total ends in
     the last positive leaf.
     """
-    node = jnp.ones(mass.shape, jnp.int32)
-    for _ in range(depth(tree)):
+
+    def level(_, carry):
+        node, mass = carry
         left, right = 2 * node, 2 * node + 1
         left_sum, right_sum = tree.nodes[left], tree.nodes[right]
         go_right = ((mass >= left_sum) & (right_sum > 0)) | (left_sum <= 0)
-        mass = jnp.where(go_right, mass - left_sum, mass)
-        node = jnp.where(go_right, right, left)
+        return jnp.where(go_right, right, left), jnp.where(go_right, mass - left_sum, mass)
+
+    node, _ = jax.lax.fori_loop(0, depth(tree), level, (jnp.ones(mass.shape, jnp.int32), mass))
     return jnp.minimum(node - num_leaves(tree.size), tree.size - 1)
 
 

@@ -299,6 +299,20 @@ def format_table(points: Sequence[dict], stop_success: float) -> str:
     return "\n".join(lines)
 
 
+def train_seeds(cfg: Config, seeds: Sequence[int]) -> tuple[list[list[dict]], float]:
+    """The seeds of one config as one vmapped program on the default device (what the figure
+    scripts of `experiments/` run): per seed, its list of per-chunk metric rows; and the wall
+    time of the program, compile included."""
+    trainer, hparams = build(cfg)
+    keys, hps = stack_inputs(cfg, hparams, members(cfg, seeds, {}))
+    start = time.perf_counter()
+    _, metrics = jax.block_until_ready(jax.jit(jax.vmap(trainer.train))(keys, hps))
+    wall = time.perf_counter() - start
+    metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
+    chunks = range(cfg.train.num_chunks)
+    return [[{k: float(v[i, c]) for k, v in metrics.items()} for c in chunks] for i in range(len(seeds))], wall
+
+
 # ---- the sweep directory ------------------------------------------------------------------------
 
 

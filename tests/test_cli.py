@@ -195,6 +195,18 @@ def test_summary_is_printed_and_written(full_run):
     assert summary["final_eval_success_rate"] == rows[-1]["eval_success_rate"]
 
 
+def test_a_met_stop_criterion_ends_the_run_after_its_chunk(tmp_path, tiny_toml):
+    """Any greedy return is >= -1e9: the run stops after chunk 0, and says so."""
+    run_dir = tmp_path / "run"
+    result = call("train", str(tiny_toml), "--out", str(run_dir), "--no-progress", "--set", "train.stop_return=-1e9")
+    assert result.rc == 0, result.stderr
+    summary = json.loads(result.stdout)
+    rows = read_rows(run_dir)
+    assert [r["chunk"] for r in rows] == [0]
+    assert summary["stopped_early"] is True and summary["stop_return"] == -1e9
+    assert summary["time_to_stop_success_s"] == rows[-1]["wall_s"]
+
+
 def test_policy_file_holds_the_checkpointed_params(full_run):
     assert_bitwise_equal(load_params(full_run.dir), load_state(full_run.dir).agent.params)
     assert checkpoint.read_meta(full_run.dir / run.CHECKPOINT_FILE)["chunk"] == NUM_CHUNKS - 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -302,3 +303,21 @@ def test_unknown_env_param_raises_config_error_through_build():
 def test_wrong_type_env_param_raises_config_error_through_build(override, match):
     with pytest.raises(ConfigError, match=rf"^env\.params\.\w+ = .*{match}"):
         run.build(config.load(None, [override]))
+
+
+def test_stop_criteria_are_either_of_success_and_return():
+    never = config.load(None).train
+    assert not never.has_stop and not never.reached_stop(1.0, 1e30)
+    by_return = config.load(None, ["train.stop_return=-99"]).train
+    assert by_return.has_stop
+    assert by_return.reached_stop(0.0, -99.0) and not by_return.reached_stop(1.0, -99.5)
+    both = config.load(None, ["train.stop_return=-99", "train.stop_success=0.9"]).train
+    assert both.reached_stop(0.9, -500.0) and both.reached_stop(0.0, -50.0) and not both.reached_stop(0.8, -100.0)
+
+
+def test_stop_return_minus_inf_round_trips_through_toml():
+    from jaxrl_robots import run
+
+    cfg = config.load(None)
+    assert "stop_return = -inf" in run.dump_toml(cfg)
+    assert config.from_dict(tomllib.loads(run.dump_toml(cfg))) == cfg
