@@ -1,11 +1,14 @@
-"""Wall time from the command to 98 % greedy success on the Panda task, compile included.
+"""Wall time from the command to an experiment's stop criterion, compile included, per seed.
 
-    python -m bench.panda_time_to_result --out DIR [--seeds 0,1,2,3,4] [--target 0.98] [--set ...]
+    python -m bench.time_to_result CONFIG --out DIR [--seeds 0,1,2,3,4] [--set section.field=value ...]
+    python -m bench.time_to_result experiments/panda_ddqn.toml --out DIR --set train.stop_success=0.98
 
-For each seed, runs `jaxrl-robots train experiments/panda_ddqn.toml --set train.stop_success=T`
-as a fresh process (imports, compilation and all) and records the process's wall time, whether
-the criterion was reached, the in-run time to it and the final `jaxrl-robots eval` result
-(100 consecutive episodes at a seed other than training's). Writes DIR/time_to_result.json.
+For each seed, runs `jaxrl-robots train CONFIG --set train.seed=S` as a fresh process (imports,
+compilation and all) and records the process's wall time, whether the config's stop criterion
+(`train.stop_success` / `train.stop_return`) was met, the in-run time to it (the runner's clock:
+compile included, imports not), env steps and episodes, and the final `jaxrl-robots eval`
+(`eval.episodes` consecutive episodes at a seed other than training's). Writes
+DIR/time_to_result.json and prints one JSON line per seed.
 """
 
 from __future__ import annotations
@@ -19,23 +22,21 @@ from pathlib import Path
 
 import jax
 
-CONFIG = Path(__file__).resolve().parent.parent / "experiments" / "panda_ddqn.toml"
 
-
-def main() -> None:
-    parser = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("config")
     parser.add_argument("--out", required=True)
     parser.add_argument("--seeds", default="0,1,2,3,4")
-    parser.add_argument("--target", type=float, default=0.98)
     parser.add_argument("--set", dest="overrides", action="append", default=[])
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     records = []
     for seed in [int(s) for s in args.seeds.split(",")]:
         run_dir = out / f"seed{seed}"
-        sets = [f"train.seed={seed}", f"train.stop_success={args.target}", *args.overrides]
-        cmd = [sys.executable, "-m", "jaxrl_robots.cli", "train", str(CONFIG), "--out", str(run_dir), "--no-progress"]
+        sets = [f"train.seed={seed}", *args.overrides]
+        cmd = [sys.executable, "-m", "jaxrl_robots.cli", "train", args.config, "--out", str(run_dir), "--no-progress"]
         cmd += [a for s in sets for a in ("--set", s)]
         start = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -48,9 +49,10 @@ def main() -> None:
                   "episodes": summary["episodes"], "eval": evaluation}
         records.append(record)
         print(json.dumps(record), flush=True)
-    result = {"device": jax.devices()[0].device_kind, "target": args.target, "overrides": args.overrides,
+    result = {"device": jax.devices()[0].device_kind, "config": args.config, "overrides": args.overrides,
               "runs": records}
     (out / "time_to_result.json").write_text(json.dumps(result, indent=2))
+    return result
 
 
 if __name__ == "__main__":

@@ -1,0 +1,28 @@
+"""Every committed result (`experiments/results/<name>/`) reproduces its `eval.json` without
+retraining: `jaxrl-robots eval` on the committed policy and config gives the same numbers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from jaxrl_robots import run
+
+RESULTS = Path(__file__).resolve().parent.parent / "experiments" / "results"
+COMMITTED = sorted(p.parent.name for p in RESULTS.glob("*/eval.json"))
+
+
+def test_there_are_committed_results():
+    assert {"panda_ddqn", "cartpole_dqn", "cartpole_per", "cartpole_c51", "acrobot_dqn"} <= set(COMMITTED)
+
+
+@pytest.mark.parametrize("name", COMMITTED)
+def test_committed_policy_reproduces_its_eval(name):
+    expected = json.loads((RESULTS / name / "eval.json").read_text())
+    got = run.evaluate(RESULTS / name)
+    assert got["episodes"] == expected["episodes"] and got["seed"] == expected["seed"]
+    # Same policy, same seed, same program: equal up to float32 summation order on another CPU.
+    for key in ("success_rate", "mean_return", "mean_length"):
+        assert got[key] == pytest.approx(expected[key], abs=1e-3), key
