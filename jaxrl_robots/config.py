@@ -26,22 +26,26 @@ class EnvConfig:
 
 @dataclasses.dataclass(frozen=True)
 class AgentConfig:
-    algo: str = "dqn"  # "dqn" (discrete actions)
+    algo: str = "dqn"  # "dqn" (discrete actions), "ddpg", "td3" or "d4pg" (continuous actions)
     double: bool = True  # Double DQN target (online argmax, target value) instead of max
     hidden: tuple = (64, 64, 64)  # hidden layer widths
     layer_norm: bool = False  # layer norm after each hidden affine
     loss: str = "huber"  # "huber" or "mse" on the TD error
     huber_delta: float = 1.0  # Huber transition point, in reward units
-    lr: float = 1e-3  # Adam learning rate
+    lr: float = 1e-3  # Adam learning rate (DDPG/TD3: the critic's)
     gamma: float = 0.99  # discount per env step
     max_grad_norm: float = 10.0  # global-norm gradient clip; 0 turns clipping off
     target_update: str = "hard"  # "hard" (copy every target_period updates) or "soft" (Polyak)
     target_period: int = 500  # gradient updates between hard target copies
     tau: float = 0.005  # Polyak factor per update for soft target updates
     distributional: bool = False  # C51: a categorical return distribution per action (Bellemare et al. 2017)
-    num_atoms: int = 51  # C51 support size
-    v_min: float = -10.0  # C51 support, lowest return
-    v_max: float = 10.0  # C51 support, highest return
+    num_atoms: int = 51  # C51 / D4PG support size
+    v_min: float = -10.0  # C51 / D4PG support, lowest return
+    v_max: float = 10.0  # C51 / D4PG support, highest return
+    actor_lr: float = 1e-3  # DDPG/TD3: the actor's Adam learning rate
+    policy_delay: int = 2  # TD3: critic updates per actor update
+    target_noise: float = 0.2  # TD3: target-action noise std, in action half-ranges
+    target_noise_clip: float = 0.5  # TD3: clip of that noise, in action half-ranges
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +53,7 @@ class ExploreConfig:
     eps_start: float = 1.0  # epsilon at the first env step
     eps_end: float = 0.05  # epsilon after the decay
     eps_decay_steps: int = 1_000_000  # env steps (all envs together) over which epsilon falls
+    noise_std: float = 0.1  # DDPG/TD3: Gaussian action noise std, in action half-ranges
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +128,7 @@ class Config:
 
 # What each choice-valued field allows.
 CHOICES = {
-    "agent.algo": ("dqn",),
+    "agent.algo": ("dqn", "ddpg", "td3", "d4pg"),
     "agent.loss": ("huber", "mse"),
     "agent.target_update": ("hard", "soft"),
     "replay.kind": ("uniform", "two_bucket", "prioritized"),
@@ -143,6 +148,11 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.tau", 0 < a.tau <= 1, "in (0, 1]"),
         ("agent.num_atoms", a.num_atoms >= 2, ">= 2"),
         ("agent.v_max", a.v_max > a.v_min, f"> agent.v_min ({a.v_min})"),
+        ("agent.actor_lr", a.actor_lr > 0, "> 0"),
+        ("agent.policy_delay", a.policy_delay >= 1, ">= 1"),
+        ("agent.target_noise", a.target_noise >= 0, ">= 0"),
+        ("agent.target_noise_clip", a.target_noise_clip >= 0, ">= 0"),
+        ("explore.noise_std", e.noise_std >= 0, ">= 0"),
         ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
         ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),
         ("explore.eps_decay_steps", e.eps_decay_steps >= 0, ">= 0"),

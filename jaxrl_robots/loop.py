@@ -51,7 +51,7 @@ class Trainer:
         agent_state = self.agent.init(key_agent)
         example = Transition(
             obs_tm1=env_state.obs[0],
-            action=jnp.zeros(jnp.shape(self.agent.greedy(agent_state, env_state.obs[:1]))[1:], jnp.int32),
+            action=jnp.zeros_like(self.agent.greedy(agent_state, env_state.obs[:1])[0]),  # int32 or (d,) float32
             reward_t=jnp.zeros((), jnp.float32),
             obs_t=env_state.obs[0],
             discount_t=jnp.zeros((), jnp.float32),

@@ -59,6 +59,15 @@ TRACED_FIELDS = {
         "explore.eps_decay_steps": "eps_decay_steps",
     },
 }
+TRACED_FIELDS["ddpg"] = TRACED_FIELDS["td3"] = TRACED_FIELDS["d4pg"] = {
+    "agent.lr": "critic_lr",
+    "agent.actor_lr": "actor_lr",
+    "agent.gamma": "gamma",
+    "agent.tau": "tau",
+    "explore.noise_std": "noise_std",
+    "agent.target_noise": "target_noise",
+    "agent.target_noise_clip": "target_noise_clip",
+}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,4 +14,8 @@ def make_agent(cfg: Config, spec: EnvSpec) -> tuple[Any, Any]:
         from jaxrl_robots.agents.dqn import dqn_hparams, make_dqn
 
         return make_dqn(cfg, spec), dqn_hparams(cfg)
+    if cfg.agent.algo in ("ddpg", "td3", "d4pg"):
+        from jaxrl_robots.agents.ddpg import ddpg_hparams, make_ddpg
+
+        return make_ddpg(cfg, spec), ddpg_hparams(cfg)
     raise ValueError(f"agent.algo = {cfg.agent.algo!r}: unknown")

@@ -1,0 +1,253 @@
+"""DDPG, TD3 and D4PG on one agent, for continuous actions (Box); the differences are flags.
+
+Actor mu(s): an MLP obs -> (action_dim,), squashed by tanh onto [low, high]. Critic Q(s, a): an
+MLP on the concatenation of obs and the action rescaled to [-1, 1], -> (). One update:
+
+    a'   = mu_target(s')                      TD3: + clip(N(0, target_noise), -c, c), onto the bounds
+    y    = r + gamma d min_i Q_target_i(s', a')   (DDPG: one critic, so no min)
+    critic loss  sum_i mean_b w_b 0.5 (Q_i(s, a) - y)^2
+    actor loss   -mean_b Q_1(s, mu(s))        every `policy_delay` updates (DDPG: every update)
+    targets      Polyak with tau, after each critic update (the actor target with the actor)
+
+(Lillicrap et al. 2016; Fujimoto et al. 2018: twin critics, delayed actor, target smoothing.)
+D4PG (Barth-Maron et al. 2018) makes the critic categorical: logits over `num_atoms` returns on
+linspace(v_min, v_max), the target distribution of r + gamma d Z_target(s', mu_target(s'))
+projected onto that support as in C51, a cross-entropy loss, and the actor ascending the mean
+of Z(s, mu(s)); with `replay.n_step` and prioritised replay (priorities from the cross-entropy)
+it is the paper's agent.
+Noise scales are fractions of the action half-range, so one setting fits any bounds. The update
+returns |y - Q_1(s, a)| per transition, for prioritised replay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from envs_mjx.core import Box, EnvSpec, pytree_dataclass
+from jaxrl_robots import nets, optim
+from jaxrl_robots.agents.dqn import categorical_projection
+from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.replay import Transition
+
+
+@pytree_dataclass
+class DDPGHParams:
+    """Hyper-parameters a sweep may vary: each a () float32 array (or a batch of them under vmap)."""
+
+    critic_lr: jax.Array
+    actor_lr: jax.Array
+    gamma: jax.Array
+    tau: jax.Array
+    noise_std: jax.Array  # exploration noise, fraction of the action half-range
+    target_noise: jax.Array  # TD3 target smoothing noise, same units
+    target_noise_clip: jax.Array  # TD3 clip of that noise, same units
+
+
+@pytree_dataclass
+class DDPGState:
+    actor: nets.Params
+    critics: tuple  # one (DDPG) or two (TD3) critic params
+    target_actor: nets.Params
+    target_critics: tuple
+    actor_opt: optim.AdamState
+    critic_opt: optim.AdamState
+    updates: jax.Array  # () int32, critic updates so far
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPG:
+    """Static settings of the agent (shapes and code paths); see `make_ddpg`."""
+
+    obs_dim: int
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    hidden: tuple[int, ...]
+    layer_norm: bool
+    twin: bool  # TD3: two critics, the target takes their minimum
+    policy_delay: int  # critic updates per actor update (TD3: 2)
+    smooth_target: bool  # TD3: noise on the target action
+    max_grad_norm: float
+    distributional: bool = False  # D4PG: a categorical critic
+    num_atoms: int = 51
+    v_min: float = -10.0
+    v_max: float = 10.0
+
+    @property
+    def support(self) -> jax.Array:
+        """(num_atoms,) float32 returns of the categorical critic's atoms."""
+        return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.low)
+
+    def _bounds(self) -> tuple[jax.Array, jax.Array]:
+        low, high = jnp.asarray(self.low, jnp.float32), jnp.asarray(self.high, jnp.float32)
+        return (high + low) / 2, (high - low) / 2  # centre, half-range
+
+    def init(self, key: jax.Array) -> DDPGState:
+        key_actor, *key_critics = jax.random.split(key, 3)
+        actor = nets.init_mlp(key_actor, (self.obs_dim, *self.hidden, self.action_dim), self.layer_norm)
+        sizes = (self.obs_dim + self.action_dim, *self.hidden, self.num_atoms if self.distributional else 1)
+        critics = tuple(nets.init_mlp(k, sizes, self.layer_norm) for k in key_critics[: 2 if self.twin else 1])
+        return DDPGState(
+            actor=actor,
+            critics=critics,
+            target_actor=actor,
+            target_critics=critics,
+            actor_opt=optim.init_adam(actor),
+            critic_opt=optim.init_adam(critics),
+            updates=jnp.zeros((), jnp.int32),
+        )
+
+    # ---- networks --------------------------------------------------------------------------
+    def policy(self, actor: nets.Params, obs: jax.Array) -> jax.Array:
+        """mu(s): (..., obs_dim) -> (..., action_dim) in [low, high]."""
+        centre, half = self._bounds()
+        return centre + half * jnp.tanh(nets.apply_mlp(actor, obs))
+
+    def critic_out(self, critic: nets.Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The critic MLP on (obs, action in [-1, 1]): (..., 1), or (..., num_atoms) logits (D4PG)."""
+        centre, half = self._bounds()
+        return nets.apply_mlp(critic, jnp.concatenate([obs, (action - centre) / half], axis=-1))
+
+    def q(self, critic: nets.Params, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Q(s, a): (..., obs_dim), (..., action_dim) -> (...); D4PG: the mean of Z(s, a)."""
+        out = self.critic_out(critic, obs, action)
+        if self.distributional:
+            return jnp.sum(jax.nn.softmax(out, axis=-1) * self.support, axis=-1)
+        return out[..., 0]
+
+    def greedy(self, state: DDPGState, obs: jax.Array) -> jax.Array:
+        """Noise-free actions: (N, obs_dim) -> (N, action_dim) float32."""
+        return self.policy(state.actor, obs)
+
+    def act(self, state: DDPGState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: DDPGHParams) -> jax.Array:
+        """mu(s) plus Gaussian noise of `noise_std` half-ranges, clipped to the bounds: (N, action_dim)."""
+        del env_steps
+        centre, half = self._bounds()
+        action = self.policy(state.actor, obs)
+        noise = hp.noise_std * half * jax.random.normal(key, action.shape)
+        return jnp.clip(action + noise, centre - half, centre + half)
+
+    # ---- losses ----------------------------------------------------------------------------
+    def target_action(self, target_actor: nets.Params, key: jax.Array, obs_t: jax.Array, hp: DDPGHParams):
+        """a' = mu_target(s'), with TD3's clipped smoothing noise when `smooth_target`."""
+        action = self.policy(target_actor, obs_t)
+        if not self.smooth_target:
+            return action
+        centre, half = self._bounds()
+        noise = jnp.clip(hp.target_noise * jax.random.normal(key, action.shape), -hp.target_noise_clip,
+                         hp.target_noise_clip)
+        return jnp.clip(action + noise * half, centre - half, centre + half)
+
+    def critic_target(self, state: DDPGState, key: jax.Array, batch: Transition, hp: DDPGHParams) -> jax.Array:
+        """y = r + gamma d min_i Q_target_i(s', a'): (B,)."""
+        a_t = self.target_action(state.target_actor, key, batch.obs_t, hp)
+        q_t = jnp.min(jnp.stack([self.q(c, batch.obs_t, a_t) for c in state.target_critics]), axis=0)
+        return batch.reward_t + hp.gamma * batch.discount_t * q_t
+
+    def categorical_target(self, state: DDPGState, key: jax.Array, batch: Transition, hp: DDPGHParams):
+        """D4PG: the target distribution (B, num_atoms) of r + gamma d Z_target(s', a') on the support."""
+        a_t = self.target_action(state.target_actor, key, batch.obs_t, hp)
+        probs_t = jax.nn.softmax(self.critic_out(state.target_critics[0], batch.obs_t, a_t), axis=-1)
+        atoms_t = batch.reward_t[:, None] + (hp.gamma * batch.discount_t)[:, None] * self.support[None, :]
+        return categorical_projection(atoms_t, probs_t, self.support)
+
+    def categorical_loss(self, critics: tuple, target: jax.Array, batch: Transition, weights: jax.Array):
+        """D4PG: weighted mean cross-entropy to the projected target; aux: per-transition cross-entropy."""
+        logits = self.critic_out(critics[0], batch.obs_tm1, batch.action)
+        cross_entropy = -jnp.sum(jax.lax.stop_gradient(target) * jax.nn.log_softmax(logits), axis=-1)
+        return jnp.mean(weights * cross_entropy), jax.lax.stop_gradient(cross_entropy)
+
+    def critic_loss(self, critics: tuple, target: jax.Array, batch: Transition, weights: jax.Array):
+        """Sum over critics of the weighted mean 0.5 (Q_i(s, a) - y)^2; aux: |y - Q_1(s, a)| (B,)."""
+        if self.distributional:
+            return self.categorical_loss(critics, target, batch, weights)
+        losses, errors = [], None
+        for critic in critics:
+            td = jax.lax.stop_gradient(target) - self.q(critic, batch.obs_tm1, batch.action)
+            losses.append(jnp.mean(weights * 0.5 * jnp.square(td)))
+            errors = jnp.abs(td) if errors is None else errors
+        return sum(losses), jax.lax.stop_gradient(errors)
+
+    def actor_loss(self, actor: nets.Params, critic: nets.Params, obs: jax.Array) -> jax.Array:
+        """-mean Q_1(s, mu(s)): the deterministic policy gradient through the first critic."""
+        return -jnp.mean(self.q(critic, obs, self.policy(actor, obs)))
+
+    # ---- the update --------------------------------------------------------------------------
+    def update(
+        self, state: DDPGState, key: jax.Array, batch: Transition, hp: DDPGHParams, weights: jax.Array | None = None
+    ) -> tuple[DDPGState, dict]:
+        """One critic update, the actor update when due, the target updates. Info: "loss" (the
+        critic's), "actor_loss", "errors" (B,): |TD error| of the first critic, or D4PG's
+        cross-entropy."""
+        if weights is None:
+            weights = jnp.ones(batch.reward_t.shape, jnp.float32)
+        clip = self.max_grad_norm if self.max_grad_norm > 0 else None
+        target_fn = self.categorical_target if self.distributional else self.critic_target
+        target = target_fn(state, key, batch, hp)
+        (critic_loss, errors), grads = jax.value_and_grad(self.critic_loss, has_aux=True)(
+            state.critics, target, batch, weights)
+        critics, critic_opt = optim.adam_update(grads, state.critic_opt, state.critics, hp.critic_lr,
+                                                max_grad_norm=clip)
+        updates = state.updates + 1
+
+        actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(state.actor, critics[0], batch.obs_tm1)
+        new_actor, new_actor_opt = optim.adam_update(actor_grads, state.actor_opt, state.actor, hp.actor_lr,
+                                                     max_grad_norm=clip)
+        due = (updates % self.policy_delay) == 0
+        pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(due, n, o), new, old)  # noqa: E731
+        actor, actor_opt = pick(new_actor, state.actor), pick(new_actor_opt, state.actor_opt)
+        target_actor = pick(optim.soft_update(state.target_actor, actor, hp.tau), state.target_actor)
+        target_critics = optim.soft_update(state.target_critics, critics, hp.tau)
+        new_state = DDPGState(actor=actor, critics=critics, target_actor=target_actor, target_critics=target_critics,
+                              actor_opt=actor_opt, critic_opt=critic_opt, updates=updates)
+        return new_state, {"loss": critic_loss, "actor_loss": actor_loss, "abs_td": jnp.mean(errors),
+                           "errors": errors}
+
+
+def make_ddpg(cfg: Config, spec: EnvSpec) -> DDPG:
+    """Bind the agent section of a config ("ddpg", "td3" or "d4pg") to an env's spec; refuses discrete actions."""
+    if not isinstance(spec.action, Box):
+        raise ConfigError(
+            f"agent.algo = {cfg.agent.algo!r}: needs a continuous (Box) action space; "
+            f"env {cfg.env.name!r} has discrete actions (use agent.algo = 'dqn')"
+        )
+    if len(spec.obs_shape) != 1:
+        raise ConfigError(f"env {cfg.env.name!r}: the MLP agent needs flat observations, got shape {spec.obs_shape}")
+    a = cfg.agent
+    td3 = a.algo == "td3"
+    return DDPG(
+        obs_dim=spec.obs_shape[0],
+        low=tuple(float(x) for x in spec.action.low),
+        high=tuple(float(x) for x in spec.action.high),
+        hidden=tuple(a.hidden),
+        layer_norm=a.layer_norm,
+        twin=td3,
+        policy_delay=a.policy_delay if td3 else 1,
+        smooth_target=td3,
+        max_grad_norm=a.max_grad_norm,
+        distributional=a.algo == "d4pg",
+        num_atoms=a.num_atoms,
+        v_min=a.v_min,
+        v_max=a.v_max,
+    )
+
+
+def ddpg_hparams(cfg: Config) -> DDPGHParams:
+    """The swept hyper-parameters of a config as () float32 arrays."""
+    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    a = cfg.agent
+    return DDPGHParams(
+        critic_lr=f32(a.lr),
+        actor_lr=f32(a.actor_lr),
+        gamma=f32(a.gamma),
+        tau=f32(a.tau),
+        noise_std=f32(cfg.explore.noise_std),
+        target_noise=f32(a.target_noise),
+        target_noise_clip=f32(a.target_noise_clip),
+    )

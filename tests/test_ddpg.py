@@ -1,0 +1,247 @@
+"""DDPG, TD3 and D4PG: the squashed policy and its bounds, the exploration noise, the critic target
+(twin minimum, terminal rows, TD3's smoothing, D4PG's projected distribution), the delayed
+actor, the semi-gradient, and two
+continuous probes learnt through the real `make_train`:
+
+  bandit      obs x ~ U[-1, 1], one step, reward 1 - (a - x)^2, terminal:
+              mu*(x) = x, Q*(x, a) = 1 - (a - x)^2
+  two steps   s0 = (x, 0) -> s1 = (x, 1) with reward 0, then reward 1 - (a - x)^2, terminal:
+              Q*(s0, .) = gamma (needs the target actor to find a' = x), Q*(s1, a) = 1 - (a - x)^2
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_mjx.core import Box, Discrete, EnvSpec, State, pytree_dataclass
+from jaxrl_robots import config
+from jaxrl_robots.agents import make_agent
+from jaxrl_robots.agents.ddpg import DDPG, DDPGHParams, make_ddpg
+from jaxrl_robots.config import ConfigError
+from jaxrl_robots.loop import make_train
+from jaxrl_robots.replay import Transition
+
+
+def _hparams(**changes) -> DDPGHParams:
+    values = dict(critic_lr=1e-3, actor_lr=1e-3, gamma=0.5, tau=0.25, noise_std=0.1, target_noise=0.2,
+                  target_noise_clip=0.5)
+    values.update(changes)
+    return DDPGHParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+def _agent(**changes) -> DDPG:
+    base = DDPG(obs_dim=2, low=(-2.0, 0.0), high=(2.0, 1.0), hidden=(8,), layer_norm=False, twin=False,
+                policy_delay=1, smooth_target=False, max_grad_norm=0.0)
+    return dataclasses.replace(base, **changes)
+
+
+# ---- the policy and exploration --------------------------------------------------------------
+
+
+def test_policy_and_noisy_actions_stay_inside_the_bounds():
+    agent = _agent()
+    state = agent.init(jax.random.key(0))
+    # Big weights push tanh to +-1: the actions reach the bounds but never cross them.
+    state = dataclasses.replace(state, actor=jax.tree.map(lambda x: 100.0 * x, state.actor))
+    obs = jax.random.normal(jax.random.key(1), (512, 2)) * 10
+    for action in (agent.greedy(state, obs),
+                   agent.act(state, jax.random.key(2), obs, jnp.int32(0), _hparams(noise_std=3.0))):
+        a = np.asarray(action)
+        assert a.shape == (512, 2)
+        assert np.all(a[:, 0] >= -2) and np.all(a[:, 0] <= 2) and np.all(a[:, 1] >= 0) and np.all(a[:, 1] <= 1)
+
+
+def test_exploration_noise_is_scaled_to_each_half_range():
+    agent = _agent()
+    state = agent.init(jax.random.key(0))
+    # Zero the actor: mu(s) = the centre (0, 0.5); the noise std is 0.1 half-ranges = (0.2, 0.05).
+    state = dataclasses.replace(state, actor=jax.tree.map(jnp.zeros_like, state.actor))
+    a = np.asarray(agent.act(state, jax.random.key(3), jnp.zeros((20000, 2)), jnp.int32(0), _hparams()))
+    np.testing.assert_allclose(a.mean(0), [0.0, 0.5], atol=0.005)
+    np.testing.assert_allclose(a.std(0), [0.2, 0.05], rtol=0.03)
+
+
+# ---- the critic target ---------------------------------------------------------------------------
+
+
+def _constant_critic(value: float, obs_dim: int = 2, action_dim: int = 2) -> list:
+    """A critic with no hidden layer whose output is `value` everywhere."""
+    return [{"w": jnp.zeros((obs_dim + action_dim, 1)), "b": jnp.full((1,), value)}]
+
+
+BATCH = Transition(
+    obs_tm1=jnp.zeros((2, 2)), action=jnp.zeros((2, 2)), reward_t=jnp.asarray([1.0, 2.0]),
+    obs_t=jnp.ones((2, 2)), discount_t=jnp.asarray([1.0, 0.0]),  # row 1 terminal
+)
+
+
+@pytest.mark.parametrize("twin", [False, True], ids=["ddpg", "td3"])
+def test_critic_target_takes_the_twin_minimum_and_ignores_terminal_rows(twin):
+    agent = _agent(twin=twin)
+    state = agent.init(jax.random.key(0))
+    targets = (_constant_critic(3.0), _constant_critic(-1.0))[: 2 if twin else 1]
+    state = dataclasses.replace(state, target_critics=targets)
+    y = np.asarray(agent.critic_target(state, jax.random.key(1), BATCH, _hparams(gamma=0.5)))
+    # DDPG: 1 + 0.5 * 3 = 2.5; TD3: 1 + 0.5 * min(3, -1) = 0.5; the terminal row is its reward, 2.
+    np.testing.assert_allclose(y, [0.5 if twin else 2.5, 2.0], rtol=1e-6)
+
+
+def test_target_smoothing_noise_is_clipped_and_absent_without_td3():
+    plain, smooth = _agent(), _agent(smooth_target=True)
+    state = plain.init(jax.random.key(0))
+    obs = jnp.zeros((4096, 2))
+    base = np.asarray(plain.target_action(state.target_actor, jax.random.key(1), obs, _hparams()))
+    assert np.all(base == base[0])  # no noise: the same action for the same obs
+    noisy = np.asarray(smooth.target_action(state.target_actor, jax.random.key(1), obs,
+                                            _hparams(target_noise=10.0, target_noise_clip=0.25)))
+    # Noise clipped at 0.25 half-ranges (0.5 and 0.125 here), then the bounds.
+    shift = noisy - base
+    assert np.abs(shift[:, 0]).max() <= 0.5 + 1e-6 and np.abs(shift[:, 1]).max() <= 0.125 + 1e-6
+    assert np.abs(shift[:, 0]).max() > 0.49  # the clip is reached with std 10
+
+
+def test_actor_moves_only_every_policy_delay_updates_and_critic_every_update():
+    agent = _agent(twin=True, policy_delay=3, smooth_target=True)
+    state = agent.init(jax.random.key(0))
+    batch = dataclasses.replace(BATCH, obs_tm1=jnp.asarray([[1.0, -1.0], [0.5, 2.0]]),
+                                action=jnp.asarray([[0.5, 0.2], [-1.0, 0.9]]))
+    update = jax.jit(agent.update)
+    actors, critics = [state.actor], [state.critics]
+    for i in range(6):
+        state, info = update(state, jax.random.key(i), batch, _hparams(actor_lr=0.1, critic_lr=0.1))
+        actors.append(state.actor)
+        critics.append(state.critics)
+    changed = lambda a, b: any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b),  # noqa: E731
+                                                                     strict=True))
+    assert [changed(actors[i], actors[i + 1]) for i in range(6)] == [False, False, True, False, False, True]
+    assert all(changed(critics[i], critics[i + 1]) for i in range(6))
+    assert info["errors"].shape == (2,)
+
+
+def test_critic_gradient_treats_the_target_as_fixed():
+    """With target params equal to the online ones, d loss / d critic is -mean td * dQ/dtheta only.
+    For a linear critic Q = x @ w + b the gradient on b is -mean(td)."""
+    agent = _agent()
+    critic = [{"w": jnp.asarray([[0.5], [-0.5], [1.0], [0.25]]), "b": jnp.asarray([0.1])}]
+    state = dataclasses.replace(agent.init(jax.random.key(0)), critics=(critic,), target_critics=(critic,))
+    batch = dataclasses.replace(BATCH, obs_tm1=jnp.asarray([[1.0, 0.0], [0.0, 1.0]]))
+    target = agent.critic_target(state, jax.random.key(1), batch, _hparams(gamma=0.5))
+    grads = jax.grad(lambda c: agent.critic_loss(c, target, batch, jnp.ones((2,)))[0])((critic,))
+    td = np.asarray(target) - np.asarray(agent.q(critic, batch.obs_tm1, batch.action))
+    np.testing.assert_allclose(float(grads[0][0]["b"][0]), -td.mean(), rtol=1e-5)
+
+
+def test_d4pg_target_is_the_projected_shifted_distribution():
+    """Support (0, 1, 2); the target critic puts all mass on atom 2 (value 2). Row 0: 0.5 + 0.25 * 2
+    = 1, exactly atom 1. Row 1 is terminal: its reward 2 (atom 2), whatever the critic says."""
+    agent = _agent(distributional=True, num_atoms=3, v_min=0.0, v_max=2.0)
+    state = agent.init(jax.random.key(0))
+    peaked = [{"w": jnp.zeros((4, 3)), "b": jnp.asarray([-30.0, -30.0, 30.0])}]
+    state = dataclasses.replace(state, target_critics=(peaked,))
+    batch = dataclasses.replace(BATCH, reward_t=jnp.asarray([0.5, 2.0]))
+    target = np.asarray(agent.categorical_target(state, jax.random.key(1), batch, _hparams(gamma=0.25)))
+    np.testing.assert_allclose(target, [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], atol=1e-6)
+    assert float(agent.q(peaked, jnp.zeros((1, 2)), jnp.zeros((1, 2)))[0]) == pytest.approx(2.0, abs=1e-6)
+    loss, errors = agent.critic_loss(state.critics, jnp.asarray(target), batch, jnp.ones((2,)))
+    assert errors.shape == (2,) and float(loss) == pytest.approx(float(errors.mean()), rel=1e-6)
+
+
+def test_make_ddpg_refuses_discrete_actions_and_builds_td3_from_config():
+    discrete = EnvSpec(obs_shape=(3,), action=Discrete(2), max_steps=10)
+    with pytest.raises(ConfigError, match="continuous"):
+        make_ddpg(config.load(None, ["agent.algo=ddpg"]), discrete)
+    box = EnvSpec(obs_shape=(3,), action=Box(low=(-1.0,), high=(1.0,)), max_steps=10)
+    td3 = make_ddpg(config.load(None, ["agent.algo=td3", "agent.policy_delay=3"]), box)
+    assert (td3.twin, td3.policy_delay, td3.smooth_target, td3.low, td3.high) == (True, 3, True, (-1.0,), (1.0,))
+    ddpg = make_ddpg(config.load(None, ["agent.algo=ddpg", "agent.policy_delay=3"]), box)
+    assert (ddpg.twin, ddpg.policy_delay, ddpg.smooth_target, ddpg.distributional) == (False, 1, False, False)
+    d4pg = make_ddpg(config.load(None, ["agent.algo=d4pg", "agent.num_atoms=11"]), box)
+    assert (d4pg.twin, d4pg.distributional, d4pg.num_atoms) == (False, True, 11)
+    assert d4pg.init(jax.random.key(0)).critics[0][-1]["w"].shape[-1] == 11
+    with pytest.raises(ConfigError, match="discrete"):
+        make_agent(config.load(None, ["agent.algo=dqn"]), box)
+
+
+# ---- learning probes -----------------------------------------------------------------------------
+
+
+@pytree_dataclass
+class ProbeInfo:
+    steps: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class ContinuousProbe:
+    """obs (2,) = (x, phase); x ~ U[-1, 1] per episode. With `two_steps`, phase 0 -> 1 with reward
+    0, then one step with reward 1 - (a - x)^2 that terminates; else only that step."""
+
+    two_steps: bool
+
+    @property
+    def spec(self) -> EnvSpec:
+        return EnvSpec(obs_shape=(2,), action=Box(low=(-1.0,), high=(1.0,)), max_steps=2 if self.two_steps else 1)
+
+    def reset(self, key: jax.Array) -> State:
+        key_x, key_env = jax.random.split(key)
+        x = jax.random.uniform(key_x, (), jnp.float32, -1.0, 1.0)
+        obs = jnp.stack([x, jnp.float32(0.0 if self.two_steps else 1.0)])
+        zero = jnp.zeros((), jnp.float32)
+        return State(obs=obs, reward=zero, terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
+                     final_obs=obs, physics=obs, info=ProbeInfo(steps=jnp.zeros((), jnp.int32)),
+                     metrics={"success": zero}, key=key_env)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        x, phase = state.obs[0], state.obs[1]
+        last = phase >= 1.0
+        reward = jnp.where(last, 1.0 - jnp.square(action[0] - x), 0.0)
+        obs = jnp.stack([x, jnp.float32(1.0)])
+        return dataclasses.replace(state, obs=obs, reward=reward, terminated=last, truncated=jnp.zeros((), bool),
+                                   final_obs=obs, physics=obs, info=ProbeInfo(steps=state.info.steps + 1),
+                                   metrics={"success": (reward > 0.99).astype(jnp.float32)})
+
+
+PROBE = (
+    "agent.hidden=[32, 32]", "agent.lr=3e-3", "agent.actor_lr=1e-3", "agent.tau=0.05", "agent.gamma=0.5",
+    "explore.noise_std=0.3", "replay.kind=uniform", "replay.capacity=8192", "replay.batch_size=64",
+    "train.num_envs=8", "train.total_env_steps=8192", "train.chunk_env_steps=2048", "train.learning_starts=256",
+    "train.updates_per_train=4",
+    "train.eval_envs=8", "train.eval_episodes=1",
+)
+X = np.linspace(-0.9, 0.9, 7, dtype=np.float32)
+
+
+def _train(env, *overrides):
+    cfg = config.load(None, [*PROBE, *overrides])
+    agent, hparams = make_agent(cfg, env.spec)
+    trainer = make_train(env, agent, cfg)
+    state, metrics = jax.jit(trainer.train)(jax.random.key(0), hparams)
+    return agent, state.agent, metrics
+
+
+D4PG_SUPPORT = ("agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
+
+
+@pytest.fixture(scope="module", params=["ddpg", "td3", "d4pg"])
+def bandit_run(request):
+    return _train(ContinuousProbe(two_steps=False), f"agent.algo={request.param}", *D4PG_SUPPORT)
+
+
+def test_bandit_actor_picks_the_observed_target_and_critic_learns_the_parabola(bandit_run):
+    agent, state, metrics = bandit_run
+    obs = jnp.stack([jnp.asarray(X), jnp.ones(7)], axis=1)
+    np.testing.assert_allclose(np.asarray(agent.greedy(state, obs))[:, 0], X, atol=0.1)
+    a = jnp.asarray([[0.0]] * 7)
+    np.testing.assert_allclose(np.asarray(agent.q(state.critics[0], obs, a)), 1.0 - X**2, atol=0.1)
+    assert float(metrics["eval_mean_return"][-1]) > 0.98
+
+
+def test_two_steps_bootstrap_through_the_target_actor():
+    agent, state, _ = _train(ContinuousProbe(two_steps=True), "agent.algo=td3", "train.total_env_steps=12288")
+    s0 = jnp.stack([jnp.asarray(X), jnp.zeros(7)], axis=1)
+    q0 = np.asarray(agent.q(state.critics[0], s0, agent.greedy(state, s0)))
+    np.testing.assert_allclose(q0, 0.5, atol=0.1)  # gamma * max_a (1 - (a - x)^2) = gamma
