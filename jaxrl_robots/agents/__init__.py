@@ -5,7 +5,20 @@ from __future__ import annotations
 from typing import Any
 
 from envs_mjx.core import EnvSpec
-from jaxrl_robots.config import Config
+from jaxrl_robots.config import Config, ConfigError
+
+
+def flat_obs_dim(cfg: Config, spec: EnvSpec, action_type: type, other: str, use: str) -> int:
+    """The observation width of `spec` for an MLP agent whose actions are `action_type`; a
+    `ConfigError` naming the mismatch (the env's actions are `other`, try `use`) or a non-flat
+    observation otherwise."""
+    if not isinstance(spec.action, action_type):
+        kind = "a discrete" if other == "continuous" else "a continuous (Box)"
+        raise ConfigError(f"agent.algo = {cfg.agent.algo!r}: needs {kind} action space; "
+                          f"env {cfg.env.name!r} has {other} actions (use agent.algo = {use})")
+    if len(spec.obs_shape) != 1:
+        raise ConfigError(f"env {cfg.env.name!r}: the MLP agent needs flat observations, got shape {spec.obs_shape}")
+    return spec.obs_shape[0]
 
 
 def make_agent(cfg: Config, spec: EnvSpec) -> tuple[Any, Any]:

@@ -28,8 +28,9 @@ import jax.numpy as jnp
 
 from envs_mjx.core import Box, EnvSpec, pytree_dataclass
 from jaxrl_robots import nets, optim
+from jaxrl_robots.agents import flat_obs_dim
 from jaxrl_robots.agents.dqn import categorical_projection
-from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.config import Config
 from jaxrl_robots.replay import Transition
 
 
@@ -212,17 +213,11 @@ class DDPG:
 
 def make_ddpg(cfg: Config, spec: EnvSpec) -> DDPG:
     """Bind the agent section of a config ("ddpg", "td3" or "d4pg") to an env's spec; refuses discrete actions."""
-    if not isinstance(spec.action, Box):
-        raise ConfigError(
-            f"agent.algo = {cfg.agent.algo!r}: needs a continuous (Box) action space; "
-            f"env {cfg.env.name!r} has discrete actions (use agent.algo = 'dqn')"
-        )
-    if len(spec.obs_shape) != 1:
-        raise ConfigError(f"env {cfg.env.name!r}: the MLP agent needs flat observations, got shape {spec.obs_shape}")
+    obs_dim = flat_obs_dim(cfg, spec, Box, "discrete", "'dqn'")
     a = cfg.agent
     td3 = a.algo == "td3"
     return DDPG(
-        obs_dim=spec.obs_shape[0],
+        obs_dim=obs_dim,
         low=tuple(float(x) for x in spec.action.low),
         high=tuple(float(x) for x in spec.action.high),
         hidden=tuple(a.hidden),

@@ -19,7 +19,8 @@ import jax.numpy as jnp
 
 from envs_mjx.core import Discrete, EnvSpec, pytree_dataclass
 from jaxrl_robots import explore, nets, optim
-from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.agents import flat_obs_dim
+from jaxrl_robots.config import Config
 from jaxrl_robots.replay import Transition
 
 
@@ -196,16 +197,10 @@ class DQN:
 
 def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
     """Bind the agent section of a config to an env's spec; refuses continuous action spaces."""
-    if not isinstance(spec.action, Discrete):
-        raise ConfigError(
-            f"agent.algo = {cfg.agent.algo!r}: needs a discrete action space; "
-            f"env {cfg.env.name!r} has continuous actions"
-        )
-    if len(spec.obs_shape) != 1:
-        raise ConfigError(f"env {cfg.env.name!r}: the MLP agent needs flat observations, got shape {spec.obs_shape}")
+    obs_dim = flat_obs_dim(cfg, spec, Discrete, "continuous", "'ddpg', 'td3' or 'd4pg'")
     a = cfg.agent
     return DQN(
-        obs_dim=spec.obs_shape[0],
+        obs_dim=obs_dim,
         num_actions=spec.action.n,
         hidden=tuple(a.hidden),
         layer_norm=a.layer_norm,
