@@ -10,6 +10,7 @@ _REGISTRY = {
     "panda_reach": ("envs_mjx.panda", "PandaReach", "PandaReachConfig"),
     "acrobot": ("envs_mjx.classic", "Acrobot", "AcrobotConfig"),
     "cartpole": ("envs_mjx.classic", "CartPole", "CartPoleConfig"),
+    "pendulum": ("envs_mjx.classic", "Pendulum", "PendulumConfig"),
 }
 
 

@@ -1,9 +1,11 @@
-"""Classic-control tasks Acrobot-v1 and CartPole-v1 as pure-JAX envs, step for step as gymnasium.
+"""Classic-control tasks Acrobot-v1, CartPole-v1 and Pendulum-v1 as pure-JAX envs, step for step
+as gymnasium.
 
-Both follow gymnasium 1.4.0's source (`gymnasium/envs/classic_control/acrobot.py` and
-`cartpole.py`, registered with `max_episode_steps=500` in `gymnasium/envs/__init__.py`): same
-constants, integrators, order of arithmetic, observation layout, reward and termination, with
-gymnasium's `TimeLimit` wrapper folded in as truncation counted in `EpisodeInfo.steps`.
+All three follow gymnasium 1.4.0's source (`gymnasium/envs/classic_control/acrobot.py`,
+`cartpole.py` and `pendulum.py`, registered with `max_episode_steps` 500, 500 and 200 in
+`gymnasium/envs/__init__.py`): same constants, integrators, order of arithmetic, observation
+layout, reward and termination, with gymnasium's `TimeLimit` wrapper folded in as truncation
+counted in `EpisodeInfo.steps`.
 
 Acrobot, two links hanging from a fixed pivot, torque on the middle joint:
 
@@ -29,18 +31,35 @@ CartPole, a pole hinged on a cart on a frictionless track:
     Time limit:                 500 steps (truncated)
     Physics, (4,):              the observation; one explicit Euler step of tau = 0.02 s per action
 
+Pendulum, a rod on a fixed pivot, torque at the pivot, to be swung up and held upright:
+
+    Observation, (3,) float32:  [0] cos th  [1] sin th  [2] thdot, rad/s, in [-8, 8]
+                                th is the angle from upright, rad, counter-clockwise, not wrapped
+    Action, Box (1,) float32:   torque, N m, in [-2, 2]; beyond it clipped to the bound
+    Reward:                     -(angle_normalize(th)^2 + 0.1 thdot^2 + 0.001 u^2) of the state
+                                before the step and the clipped torque u, in [-16.27, 0]
+    Termination:                none
+    Time limit:                 200 steps (truncated)
+    Physics, (2,):              th, thdot; one semi-implicit Euler step of dt = 0.05 s per action:
+                                thdot += (3 g / (2 l) sin th + 3 / (m l^2) u) dt, clipped to +-8,
+                                then th += thdot dt, with g = 10 (gymnasium's default), m = l = 1
+
 `metrics["success"]` (not part of gymnasium): Acrobot's swing-up (termination); CartPole's
 survival of the whole time limit (truncated without terminating: return 500), so a greedy
-success rate of 1 is a mean greedy return of 500.
+success rate of 1 is a mean greedy return of 500; Pendulum's being upright at the end, on the
+truncating step |angle_normalize(th)| < 0.2 rad and |thdot| < 1 rad/s (0 on every other step).
 
-Both reset to a state drawn uniformly per variable: Acrobot in [-0.1, 0.1] (cast to float32 first,
-as gymnasium does), CartPole in [-0.05, 0.05] (gymnasium's CartPole range).
+All reset to a state drawn uniformly per variable: Acrobot in [-0.1, 0.1] (cast to float32 first,
+as gymnasium does), CartPole in [-0.05, 0.05] (gymnasium's CartPole range), Pendulum th in
+[-pi, pi] and thdot in [-1, 1] (gymnasium's default bounds; its `options` to change them are
+config fields here).
 
 As gymnasium's `TimeLimit`, `truncated` is set on step 500 even when that step also terminates;
 a learner lets `terminated` decide the bootstrap. Stepping past an ended episode keeps
 integrating (gymnasium calls it undefined; CartPole then gives reward 0 and a warning, ours 1).
 Left out of gymnasium's options: Acrobot's "nips" dynamics and CartPole's semi-implicit Euler
-and Sutton-Barto reward.
+and Sutton-Barto reward. Pendulum's torque terms are computed in float32, as numpy computes them
+from gymnasium's float32 action, before they join the physics dtype.
 
 Precision: gymnasium integrates in float64 numpy. Here the physics runs in JAX's default float
 dtype, float64 when `jax_enable_x64` is on, else float32; observations are float32 either way.
@@ -50,7 +69,10 @@ The arithmetic is gymnasium's, in its order (constants hidden from XLA's simplif
 fuses multiply-adds, which moves the last bit: one float32 step from gymnasium's state agrees to
 5e-7, and free runs agree to 1e-5 for the first 60 (float32 Acrobot swinging up) to 350 (float64
 CartPole) steps, after which the dynamics amplify the rounding: Acrobot is chaotic, CartPole's
-upright unstable. tests/test_classic.py measures each case.
+upright unstable. Pendulum in float64 agrees over whole episodes (to 6e-8, one float32 rounding
+step of the observation); in float32 its unwrapped angle, up to 25 rad once it spins, holds fewer digits,
+so one step agrees to 2e-6 (reward 1.1e-5, 8e-7 relative) and free runs to 1e-5 for the first 20
+steps. tests/test_classic.py measures each case.
 """
 
 from __future__ import annotations
@@ -62,7 +84,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass
+from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass
 
 
 @pytree_dataclass
@@ -323,5 +345,97 @@ class CartPole:
             info=EpisodeInfo(steps=steps),
             # Success: the pole stayed up for the whole time limit (return max_steps).
             metrics={"success": ((steps >= c.max_steps) & ~terminated).astype(jnp.float32)},
+            key=state.key,
+        )
+
+
+def angle_normalize(x: Array) -> Array:
+    """gymnasium's `angle_normalize`: `x` shifted by whole turns into [-pi, pi]; elementwise.
+
+    `jnp.remainder` takes the divisor's sign and is exact, as numpy's `%` is, so in float64 the
+    result is gymnasium's to the bit (tested).
+    """
+    pi, two_pi = _opaque_constants(jnp.result_type(x), math.pi, 2 * math.pi)
+    return jnp.remainder(x + pi, two_pi) - pi
+
+
+@dataclasses.dataclass(frozen=True)
+class PendulumConfig:
+    """Static settings of Pendulum-v1, gymnasium's values (changing one recompiles)."""
+
+    max_speed: float = 8.0  # |thdot| bound, rad/s
+    max_torque: float = 2.0  # |torque| bound, N m; the action box and the clip
+    dt_s: float = 0.05  # semi-implicit Euler step per action, s
+    gravity: float = 10.0  # m/s^2, gymnasium's default `g`
+    mass_kg: float = 1.0  # mass of the pendulum, kg
+    length_m: float = 1.0  # length of the pendulum, m
+    reset_bound_rad: float = math.pi  # reset draws th in [-this, this], rad
+    reset_bound_rad_s: float = 1.0  # reset draws thdot in [-this, this], rad/s
+    success_angle_rad: float = 0.2  # success: |angle_normalize(th)| below this on the last step, rad
+    success_speed_rad_s: float = 1.0  # success: |thdot| below this on the last step, rad/s
+    max_steps: int = 200  # time limit, steps (truncated)
+
+
+@dataclasses.dataclass(frozen=True)
+class Pendulum:
+    """gymnasium 1.4.0 Pendulum-v1 as a pure-JAX env; see the module docstring for the spec."""
+
+    config: PendulumConfig = PendulumConfig()
+
+    @property
+    def spec(self) -> EnvSpec:
+        c = self.config
+        return EnvSpec(obs_shape=(3,), action=Box(low=(-c.max_torque,), high=(c.max_torque,)), max_steps=c.max_steps)
+
+    def _observe(self, s: Array) -> Array:
+        return jnp.stack([jnp.cos(s[0]), jnp.sin(s[0]), s[1]]).astype(jnp.float32)
+
+    def reset_to(self, physics: Array, key: Key) -> State:
+        """Start an episode from `physics`: (2,) th rad (0 upright), thdot rad/s. Per-example."""
+        s = jnp.asarray(physics, physics_dtype())
+        return _episode_state(self._observe(s), s, key)
+
+    def reset(self, key: Key) -> State:
+        """th uniform in +-reset_bound_rad, thdot in +-reset_bound_rad_s. Per-example."""
+        key_state, key_next = jax.random.split(key)
+        c = self.config
+        high = jnp.asarray([c.reset_bound_rad, c.reset_bound_rad_s], physics_dtype())
+        return self.reset_to(jax.random.uniform(key_state, (2,), physics_dtype(), -high, high), key_next)
+
+    def step(self, state: State, action: Array) -> State:
+        """One semi-implicit Euler step of dt_s under torque `action`: (1,) float32, N m, clipped
+        to +-max_torque. Per-example."""
+        c = self.config
+        s = state.physics
+        th, thdot = s[0], s[1]
+        # gymnasium's action is float32, and numpy keeps the torque terms in float32 (Python
+        # numbers are weak scalars); they join the float64 physics only in the sums below.
+        u = jnp.clip(jnp.asarray(action, jnp.float32), -c.max_torque, c.max_torque)[0]
+        torque_cost, torque_gain = _opaque_constants(jnp.float32, 0.001, 3.0 / (c.mass_kg * c.length_m**2))
+        # 3 g / (2 l) in Python floats, as gymnasium's expression evaluates it before the sin.
+        gravity_gain, speed_cost, dt, max_speed = _opaque_constants(
+            s.dtype, 3 * c.gravity / (2 * c.length_m), 0.1, c.dt_s, c.max_speed
+        )
+        # The cost is of the state before the step (reward -costs, gymnasium's order).
+        costs = angle_normalize(th) ** 2 + speed_cost * thdot**2 + (torque_cost * u**2).astype(s.dtype)
+        newthdot = thdot + (gravity_gain * jnp.sin(th) + (torque_gain * u).astype(s.dtype)) * dt
+        newthdot = jnp.clip(newthdot, -max_speed, max_speed)
+        # Semi-implicit: the angle advances with the new, clipped speed.
+        ns = jnp.stack([th + newthdot * dt, newthdot])
+        steps = state.info.steps + 1
+        truncated = steps >= c.max_steps
+        obs = self._observe(ns)
+        # Success (not gymnasium's): upright and nearly still on the step the time limit ends.
+        upright = (jnp.abs(angle_normalize(ns[0])) < c.success_angle_rad) & (jnp.abs(ns[1]) < c.success_speed_rad_s)
+        return dataclasses.replace(
+            state,
+            obs=obs,
+            reward=(-costs).astype(jnp.float32),
+            terminated=jnp.zeros((), bool),
+            truncated=truncated,
+            final_obs=obs,
+            physics=ns,
+            info=EpisodeInfo(steps=steps),
+            metrics={"success": (truncated & upright).astype(jnp.float32)},
             key=state.key,
         )
