@@ -182,4 +182,5 @@ def export_run(run_dir: str | Path, path: str | Path) -> dict:
     """Export the policy of a run or results directory (config.toml and policy.npz) to `path`."""
     check_out_path(path)  # before building anything: a bad --out fails at once
     cfg, trainer, agent_state = run.load_policy(run_dir)
-    return export_policy(path, cfg, trainer.env, trainer.agent, agent_state.params)
+    params = getattr(agent_state, trainer.agent.policy_field)
+    return export_policy(path, cfg, trainer.env, trainer.agent, params)

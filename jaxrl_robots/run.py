@@ -4,7 +4,7 @@ A run directory holds:
     config.toml         the resolved config (what `--resume` and `eval` rebuild the run from)
     metrics.jsonl       one JSON object per chunk (env steps, episodes, success rates, loss, wall time)
     checkpoint.npz      the whole TrainState after the last finished chunk (atomic)
-    policy.npz          the agent's params only (small; what results/ commits and `eval` reads)
+    policy.npz          the greedy policy's params only (DQN: Q-net, DDPG: actor); what results/ commits, `eval` reads
     learning_curve.png  success rate vs training episodes
     summary.json        final numbers, wall times, time to the stop criterion
 The host touches the compiled program only between chunks. SIGINT and SIGTERM set a flag; the
@@ -97,7 +97,7 @@ def state_template(trainer: Trainer, hparams: Any):
 
 
 def policy_template(trainer: Trainer):
-    return jax.eval_shape(trainer.agent.init, jax.random.key(0)).params
+    return getattr(jax.eval_shape(trainer.agent.init, jax.random.key(0)), trainer.agent.policy_field)
 
 
 class _SignalFlag:
@@ -174,7 +174,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "wall_s": wall}
             checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
             policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo}
-            checkpoint.save(run_dir / POLICY_FILE, state.agent.params, meta=policy_meta)
+            checkpoint.save(run_dir / POLICY_FILE, getattr(state.agent, trainer.agent.policy_field), meta=policy_meta)
             with open(run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
                 f.write(json.dumps(row) + "\n")
             rows.append(row)
@@ -228,7 +228,7 @@ def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
     trainer, _ = build(cfg)
     params = checkpoint.load(Path(run_dir) / POLICY_FILE, policy_template(trainer))
     agent_state = trainer.agent.init(jax.random.key(0))
-    return cfg, trainer, dataclasses.replace(agent_state, params=params)
+    return cfg, trainer, dataclasses.replace(agent_state, **{trainer.agent.policy_field: params})
 
 
 def evaluate(run_dir: str | Path, episodes: int | None = None, seed: int | None = None) -> dict:

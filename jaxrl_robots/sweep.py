@@ -195,7 +195,7 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, dict]:
         member_keys = jax.random.wrap_key_data(key_data, impl=impl)
         state, metrics = jax.vmap(trainer.train)(member_keys, member_hparams)
-        return state.agent.params, metrics
+        return getattr(state.agent, trainer.agent.policy_field), metrics
 
     start = time.perf_counter()
     # The inputs' sharding propagates through the program: each device trains its own members, with

@@ -245,3 +245,25 @@ def test_two_steps_bootstrap_through_the_target_actor():
     s0 = jnp.stack([jnp.asarray(X), jnp.zeros(7)], axis=1)
     q0 = np.asarray(agent.q(state.critics[0], s0, agent.greedy(state, s0)))
     np.testing.assert_allclose(q0, 0.5, atol=0.1)  # gamma * max_a (1 - (a - x)^2) = gamma
+
+
+def test_a_td3_run_writes_its_actor_as_the_policy_and_evaluates_from_it(tmp_path):
+    """The runner saves the actor (the greedy policy) to policy.npz, `eval` rebuilds the agent from
+    it, and the numpy export refuses the continuous agent by name."""
+    from jaxrl_robots import checkpoint, export, run
+
+    cfg = config.load(None, ["env.name=pendulum", "agent.algo=td3", "agent.hidden=[16]", "train.num_envs=4",
+                             "train.total_env_steps=512", "train.chunk_env_steps=256", "train.learning_starts=128",
+                             "replay.kind=uniform", "replay.capacity=1024", "replay.batch_size=32",
+                             "train.eval_envs=2", "train.eval_episodes=1", "eval.episodes=2"])
+    summary = run.train(cfg, tmp_path / "run", progress=False)
+    assert summary["env_steps"] == 512.0
+    trainer, hparams = run.build(cfg)
+    state = checkpoint.load(tmp_path / "run" / run.CHECKPOINT_FILE, run.state_template(trainer, hparams))
+    policy = checkpoint.load(tmp_path / "run" / run.POLICY_FILE, run.policy_template(trainer))
+    for a, b in zip(jax.tree.leaves(policy), jax.tree.leaves(state.agent.actor), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    result = run.evaluate(tmp_path / "run")
+    assert result["episodes"] == 2.0 and result["mean_length"] == 200.0 and result["mean_return"] < 0
+    with pytest.raises(export.ExportError):
+        export.export_run(tmp_path / "run", tmp_path / "policy.npz")

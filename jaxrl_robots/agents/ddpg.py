@@ -62,6 +62,8 @@ class DDPGState:
 class DDPG:
     """Static settings of the agent (shapes and code paths); see `make_ddpg`."""
 
+    policy_field = "actor"  # the field of DDPGState that the greedy policy needs (policy.npz)
+
     obs_dim: int
     low: tuple[float, ...]
     high: tuple[float, ...]

@@ -85,6 +85,8 @@ def categorical_projection(atoms_t: jax.Array, probs_t: jax.Array, support: jax.
 class DQN:
     """Static settings of the agent (shapes and code paths); see `make_dqn`."""
 
+    policy_field = "params"  # the field of DQNState that the greedy policy needs (policy.npz)
+
     obs_dim: int
     num_actions: int
     hidden: tuple[int, ...]
