@@ -9,6 +9,8 @@ import importlib
 _REGISTRY = {
     "panda_reach": ("envs_mjx.panda", "PandaReach", "PandaReachConfig"),
     "acrobot": ("envs_mjx.classic", "Acrobot", "AcrobotConfig"),
+    "balancer": ("envs_mjx.balancer", "Balancer", "BalancerConfig"),
+    "balancer_discrete": ("envs_mjx.balancer", "BalancerDiscrete", "BalancerConfig"),
     "cartpole": ("envs_mjx.classic", "CartPole", "CartPoleConfig"),
     "pendulum": ("envs_mjx.classic", "Pendulum", "PendulumConfig"),
 }
