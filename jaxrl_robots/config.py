@@ -46,6 +46,7 @@ class AgentConfig:
     policy_delay: int = 2  # TD3: critic updates per actor update
     target_noise: float = 0.2  # TD3: target-action noise std, in action half-ranges
     target_noise_clip: float = 0.5  # TD3: clip of that noise, in action half-ranges
+    critic_action_layer: int = 0  # DDPG family: 0 = action at the critic's input, 1 = after its first hidden layer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,6 +153,7 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.policy_delay", a.policy_delay >= 1, ">= 1"),
         ("agent.target_noise", a.target_noise >= 0, ">= 0"),
         ("agent.target_noise_clip", a.target_noise_clip >= 0, ">= 0"),
+        ("agent.critic_action_layer", a.critic_action_layer in (0, 1), "0 or 1"),
         ("explore.noise_std", e.noise_std >= 0, ">= 0"),
         ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
         ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),

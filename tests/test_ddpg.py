@@ -151,6 +151,16 @@ def test_d4pg_target_is_the_projected_shifted_distribution():
     assert errors.shape == (2,) and float(loss) == pytest.approx(float(errors.mean()), rel=1e-6)
 
 
+def test_critic_action_layer_one_feeds_the_action_after_the_first_hidden_layer():
+    agent = _agent(hidden=(8, 6), critic_action_layer=1)
+    critic = agent.init(jax.random.key(0)).critics[0]
+    assert critic["obs"]["w"].shape == (2, 8)  # observation only
+    assert [layer["w"].shape for layer in critic["joint"]] == [(8 + 2, 6), (6, 1)]
+    obs, action = jnp.ones((3, 2)), jnp.zeros((3, 2))
+    dq_da = jax.grad(lambda a: jnp.sum(agent.q(critic, obs, a)))(action)
+    assert dq_da.shape == (3, 2) and np.any(np.asarray(dq_da) != 0)
+
+
 def test_make_ddpg_refuses_discrete_actions_and_builds_td3_from_config():
     discrete = EnvSpec(obs_shape=(3,), action=Discrete(2), max_steps=10)
     with pytest.raises(ConfigError, match="continuous"):
@@ -226,9 +236,18 @@ def _train(env, *overrides):
 D4PG_SUPPORT = ("agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
 
 
-@pytest.fixture(scope="module", params=["ddpg", "td3", "d4pg"])
+BANDIT_VARIANTS = {
+    "ddpg": ("agent.algo=ddpg",),
+    "td3": ("agent.algo=td3",),
+    "d4pg": ("agent.algo=d4pg",),
+    # The action entering after a ReLU layer learns the parabola more slowly: twice the steps.
+    "ddpg_action_at_layer_1": ("agent.algo=ddpg", "agent.critic_action_layer=1", "train.total_env_steps=16384"),
+}
+
+
+@pytest.fixture(scope="module", params=list(BANDIT_VARIANTS))
 def bandit_run(request):
-    return _train(ContinuousProbe(two_steps=False), f"agent.algo={request.param}", *D4PG_SUPPORT)
+    return _train(ContinuousProbe(two_steps=False), *BANDIT_VARIANTS[request.param], *D4PG_SUPPORT)
 
 
 def test_bandit_actor_picks_the_observed_target_and_critic_learns_the_parabola(bandit_run):

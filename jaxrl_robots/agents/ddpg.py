@@ -1,7 +1,9 @@
 """DDPG, TD3 and D4PG on one agent, for continuous actions (Box); the differences are flags.
 
 Actor mu(s): an MLP obs -> (action_dim,), squashed by tanh onto [low, high]. Critic Q(s, a): an
-MLP on the concatenation of obs and the action rescaled to [-1, 1], -> (). One update:
+MLP on the concatenation of obs and the action rescaled to [-1, 1], -> (); with
+`critic_action_layer` = 1 the action joins after the first hidden layer instead (Lillicrap et
+al.'s critic, the thesis's 2.3.3). One update:
 
     a'   = mu_target(s')                      TD3: + clip(N(0, target_noise), -c, c), onto the bounds
     y    = r + gamma d min_i Q_target_i(s', a')   (DDPG: one critic, so no min)
@@ -74,6 +76,8 @@ class DDPG:
     smooth_target: bool  # TD3: noise on the target action
     max_grad_norm: float
     distributional: bool = False  # D4PG: a categorical critic
+    critic_action_layer: int = 0  # 0: the action joins the observation at the input; 1: after
+    #                               the critic's first hidden layer (the DDPG paper, thesis 2.3.3)
     num_atoms: int = 51
     v_min: float = -10.0
     v_max: float = 10.0
@@ -94,8 +98,7 @@ class DDPG:
     def init(self, key: jax.Array) -> DDPGState:
         key_actor, *key_critics = jax.random.split(key, 3)
         actor = nets.init_mlp(key_actor, (self.obs_dim, *self.hidden, self.action_dim), self.layer_norm)
-        sizes = (self.obs_dim + self.action_dim, *self.hidden, self.num_atoms if self.distributional else 1)
-        critics = tuple(nets.init_mlp(k, sizes, self.layer_norm) for k in key_critics[: 2 if self.twin else 1])
+        critics = tuple(self.init_critic(k) for k in key_critics[: 2 if self.twin else 1])
         return DDPGState(
             actor=actor,
             critics=critics,
@@ -106,6 +109,17 @@ class DDPG:
             updates=jnp.zeros((), jnp.int32),
         )
 
+    def init_critic(self, key: jax.Array) -> nets.Params:
+        """An MLP on (obs, action) (`critic_action_layer` 0), or {"obs": the first hidden layer on
+        obs alone, "joint": an MLP on (its output, action)} (1)."""
+        out = self.num_atoms if self.distributional else 1
+        if self.critic_action_layer == 0:
+            return nets.init_mlp(key, (self.obs_dim + self.action_dim, *self.hidden, out), self.layer_norm)
+        key_obs, key_joint = jax.random.split(key)
+        first = nets.init_mlp(key_obs, (self.obs_dim, self.hidden[0], 1), self.layer_norm)[0]
+        joint = nets.init_mlp(key_joint, (self.hidden[0] + self.action_dim, *self.hidden[1:], out), self.layer_norm)
+        return {"obs": first, "joint": joint}
+
     # ---- networks --------------------------------------------------------------------------
     def policy(self, actor: nets.Params, obs: jax.Array) -> jax.Array:
         """mu(s): (..., obs_dim) -> (..., action_dim) in [low, high]."""
@@ -113,9 +127,13 @@ class DDPG:
         return centre + half * jnp.tanh(nets.apply_mlp(actor, obs))
 
     def critic_out(self, critic: nets.Params, obs: jax.Array, action: jax.Array) -> jax.Array:
-        """The critic MLP on (obs, action in [-1, 1]): (..., 1), or (..., num_atoms) logits (D4PG)."""
+        """The critic on (obs, action in [-1, 1]): (..., 1), or (..., num_atoms) logits (D4PG)."""
         centre, half = self._bounds()
-        return nets.apply_mlp(critic, jnp.concatenate([obs, (action - centre) / half], axis=-1))
+        scaled = (action - centre) / half
+        if self.critic_action_layer == 0:
+            return nets.apply_mlp(critic, jnp.concatenate([obs, scaled], axis=-1))
+        hidden = nets.apply_hidden(critic["obs"], obs)
+        return nets.apply_mlp(critic["joint"], jnp.concatenate([hidden, scaled], axis=-1))
 
     def q(self, critic: nets.Params, obs: jax.Array, action: jax.Array) -> jax.Array:
         """Q(s, a): (..., obs_dim), (..., action_dim) -> (...); D4PG: the mean of Z(s, a)."""
@@ -229,6 +247,7 @@ def make_ddpg(cfg: Config, spec: EnvSpec) -> DDPG:
         smooth_target=td3,
         max_grad_norm=a.max_grad_norm,
         distributional=a.algo == "d4pg",
+        critic_action_layer=a.critic_action_layer,
         num_atoms=a.num_atoms,
         v_min=a.v_min,
         v_max=a.v_max,
