@@ -67,7 +67,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass
+from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
 
 ASSET_PATH = Path(__file__).parent / "assets" / "balancer.xml"
 # Course segments (length along the surface m, slope deg, > 0 uphill) from x = COURSE_START_X_M.
@@ -214,17 +214,8 @@ class Balancer:
         data = data.replace(qpos=data.qpos.at[PITCH].set(pitch.astype(data.qpos.dtype)))
         obs = observe(data)
         zero = jnp.zeros((), jnp.float32)
-        return State(
-            obs=obs,
-            reward=zero,
-            terminated=jnp.zeros((), bool),
-            truncated=jnp.zeros((), bool),
-            final_obs=obs,
-            physics=data,
-            info=BalancerInfo(steps=jnp.zeros((), jnp.int32)),
-            metrics={"success": zero, "fell": zero, "distance_m": obs[4]},
-            key=key_next,
-        )
+        metrics = {"success": zero, "fell": zero, "distance_m": obs[4]}
+        return start_state(obs, data, BalancerInfo(steps=jnp.zeros((), jnp.int32)), metrics, key_next)
 
     def step(self, state: State, action: Array) -> State:
         """Apply the command for `substeps` physics steps. action: as `spec.action`. Per-example."""

@@ -84,7 +84,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass
+from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
 
 
 @pytree_dataclass
@@ -134,17 +134,8 @@ def _opaque_constants(dtype: jnp.dtype, *values: float) -> tuple[Array, ...]:
 
 def _episode_state(obs: Array, physics: Array, key: Key) -> State:
     """A State at the start of an episode: reward 0, no flags, step count 0."""
-    return State(
-        obs=obs,
-        reward=jnp.zeros((), jnp.float32),
-        terminated=jnp.zeros((), bool),
-        truncated=jnp.zeros((), bool),
-        final_obs=obs,
-        physics=physics,
-        info=EpisodeInfo(steps=jnp.zeros((), jnp.int32)),
-        metrics={"success": jnp.zeros((), jnp.float32)},
-        key=key,
-    )
+    return start_state(obs, physics, EpisodeInfo(steps=jnp.zeros((), jnp.int32)),
+                       {"success": jnp.zeros((), jnp.float32)}, key)
 
 
 @dataclasses.dataclass(frozen=True)

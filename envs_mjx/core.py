@@ -104,6 +104,13 @@ class State:
     key: Key
 
 
+def start_state(obs: Array, physics: Any, info: Any, metrics: dict, key: Key) -> State:
+    """The State of an episode's first observation: reward 0, neither flag set, final_obs = obs."""
+    return State(obs=obs, reward=jnp.zeros((), jnp.float32), terminated=jnp.zeros((), bool),
+                 truncated=jnp.zeros((), bool), final_obs=obs, physics=physics, info=info, metrics=metrics,
+                 key=key)
+
+
 class Env(Protocol):
     spec: EnvSpec
 

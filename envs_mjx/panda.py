@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass
+from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
 
 # Modified DH rows (a_{i-1} m, d_i m, alpha_{i-1} rad) for joints 1..7, Franka FCI documentation.
 PANDA_MDH = (
@@ -165,17 +165,9 @@ class PandaReach:
         target = self._draw_target(key_target, q)
         obs = self._observe(q, target)
         zero = jnp.zeros((), jnp.float32)
-        return State(
-            obs=obs,
-            reward=zero,
-            terminated=jnp.zeros((), bool),
-            truncated=jnp.zeros((), bool),
-            final_obs=obs,
-            physics=q,
-            info=ReachInfo(target=target, steps=jnp.zeros((), jnp.int32)),
-            metrics={"success": zero, "distance_m": jnp.linalg.norm(forward_kinematics(q) - target)},
-            key=key_next,
-        )
+        info = ReachInfo(target=target, steps=jnp.zeros((), jnp.int32))
+        metrics = {"success": zero, "distance_m": jnp.linalg.norm(forward_kinematics(q) - target)}
+        return start_state(obs, q, info, metrics, key_next)
 
     def _random_pose(self, key: Key) -> Array:
         q6 = jax.random.uniform(key, (NUM_CONTROLLED,), minval=-self._limit_rad, maxval=self._limit_rad)
