@@ -41,7 +41,8 @@ def _parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="greedy evaluation of a run or results directory")
     ev.add_argument("run_dir")
-    ev.add_argument("--episodes", type=int, help="consecutive episodes (default: the config's eval.episodes)")
+    ev.add_argument("--episodes", type=int,
+                    help="greedy episodes (default: the config's eval.episodes; a multiple of its eval.envs)")
     ev.add_argument("--seed", type=int, help="evaluation seed (default: train.seed + eval.seed_offset)")
 
     sw = sub.add_parser("sweep", help="seeds x hyper-parameter grid as one compiled program over all devices")

@@ -54,7 +54,9 @@ class ExploreConfig:
     eps_start: float = 1.0  # epsilon at the first env step
     eps_end: float = 0.05  # epsilon after the decay
     eps_decay_steps: int = 1_000_000  # env steps (all envs together) over which epsilon falls
-    noise_std: float = 0.1  # DDPG/TD3: Gaussian action noise std, in action half-ranges
+    noise_std: float = 0.1  # DDPG family: the noise's per-step std (OU: its sigma), in action half-ranges
+    noise: str = "gaussian"  # DDPG family: "gaussian" (independent per step) or "ou" (Ornstein-Uhlenbeck)
+    ou_theta: float = 0.15  # OU: mean reversion per env step (Lillicrap et al. 2016: 0.15)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +111,8 @@ class TrainConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    episodes: int = 100  # consecutive greedy episodes (state carried over, as in seeds/000)
+    episodes: int = 100  # greedy episodes in all (consecutive per env, state carried over, as in seeds/000)
+    envs: int = 1  # envs sharing them, episodes / envs each; > 1 only where nothing carries over
     seed_offset: int = 1000  # evaluation seed = train.seed + this, so it differs from training's
 
 
@@ -132,6 +135,7 @@ CHOICES = {
     "agent.algo": ("dqn", "ddpg", "td3", "d4pg"),
     "agent.loss": ("huber", "mse"),
     "agent.target_update": ("hard", "soft"),
+    "explore.noise": ("gaussian", "ou"),
     "replay.kind": ("uniform", "two_bucket", "prioritized"),
 }
 
@@ -155,6 +159,9 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.target_noise_clip", a.target_noise_clip >= 0, ">= 0"),
         ("agent.critic_action_layer", a.critic_action_layer in (0, 1), "0 or 1"),
         ("explore.noise_std", e.noise_std >= 0, ">= 0"),
+        ("explore.ou_theta", 0 < e.ou_theta <= 1, "in (0, 1]"),
+        ("explore.noise", e.noise != "ou" or a.algo != "dqn",
+         '"gaussian" with agent.algo = "dqn" (DQN explores by epsilon)'),
         ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
         ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),
         ("explore.eps_decay_steps", e.eps_decay_steps >= 0, ">= 0"),
@@ -179,6 +186,8 @@ def _range_errors(cfg: Config) -> list[str]:
         ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
         ("train.stop_return", not math.isnan(t.stop_return) and t.stop_return < math.inf, "a number or -inf"),
         ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
+        ("eval.envs", cfg.eval.envs >= 1 and cfg.eval.episodes % cfg.eval.envs == 0,
+         f"a divisor of eval.episodes ({cfg.eval.episodes})"),
     ]
     errors = [f"{name} = {_value_of(cfg, name)!r}: must be {allowed}" for name, ok, allowed in checks if not ok]
     for name, allowed in CHOICES.items():

@@ -9,7 +9,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import AutoReset, pytree_dataclass
+from envs_mjx.core import EPISODE_METRICS, AutoReset, pytree_dataclass
 
 
 @pytree_dataclass
@@ -20,6 +20,7 @@ class EvalResult:
     successes: jax.Array
     return_sum: jax.Array
     length_sum: jax.Array
+    final_sums: dict  # the env's own metrics (other than success) at each episode's last step, summed
 
     @property
     def success_rate(self) -> jax.Array:
@@ -39,6 +40,7 @@ class EvalResult:
             "success_rate": self.success_rate,
             "mean_return": self.mean_return,
             "mean_length": self.mean_length,
+            **{f"final_{k}": v / jnp.maximum(self.episodes, 1.0) for k, v in self.final_sums.items()},
         }
 
 
@@ -49,8 +51,11 @@ def make_evaluate(
 
     Each of `num_envs` envs runs `episodes_per_env` consecutive episodes with the greedy
     `policy(policy_state, obs (num_envs, ...)) -> actions`; the env's auto-reset carries over what
-    it keeps (the Panda arm pose). The scan runs `episodes_per_env * max_steps` steps, the most the
-    counted episodes can take; episodes past the count are ignored.
+    it keeps (the Panda arm pose). Besides success, return and length, the result averages the
+    env's own metrics at each counted episode's last step (as `final_<name>`: the balancer's
+    `final_distance_m` and `final_fell`, the Panda's `final_distance_m`). The scan runs
+    `episodes_per_env * max_steps` steps, the most the counted episodes can take; episodes past the
+    count are ignored.
     """
     length = episodes_per_env * env.spec.max_steps
 
@@ -69,11 +74,14 @@ def make_evaluate(
                 successes=totals.successes + jnp.sum(w * m["done_success"]),
                 return_sum=totals.return_sum + jnp.sum(w * m["done_return"]),
                 length_sum=totals.length_sum + jnp.sum(w * m["done_length"]),
+                final_sums={k: v + jnp.sum(w * m[k]) for k, v in totals.final_sums.items()},
             )
             return (state, counted + take.astype(jnp.int32), totals), None
 
         zero = jnp.zeros((), jnp.float32)
-        totals = EvalResult(episodes=zero, successes=zero, return_sum=zero, length_sum=zero)
+        own = [k for k in state.metrics if k != "success" and k not in EPISODE_METRICS]
+        totals = EvalResult(episodes=zero, successes=zero, return_sum=zero, length_sum=zero,
+                            final_sums={k: zero for k in own})
         counted = jnp.zeros((num_envs,), jnp.int32)
         (_, _, totals), _ = jax.lax.scan(body, (state, counted, totals), None, length=length)
         return totals

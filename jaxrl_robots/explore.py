@@ -1,4 +1,4 @@
-"""Exploration: epsilon schedules and epsilon-greedy action choice."""
+"""Exploration: epsilon schedules and epsilon-greedy action choice; Ornstein-Uhlenbeck action noise."""
 
 from __future__ import annotations
 
@@ -23,3 +23,13 @@ def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array) -> jax.Arra
     random = jax.random.randint(key_action, (n,), 0, num_actions, jnp.int32)
     explore = jax.random.uniform(key_explore, (n,)) < epsilon
     return jnp.where(explore, random, greedy)
+
+
+def ou_step(noise: jax.Array, key: jax.Array, theta: float, sigma: jax.Array) -> jax.Array:
+    """One env step of Ornstein-Uhlenbeck noise, x' = (1 - theta) x + sigma eps, eps ~ N(0, 1).
+
+    The discrete process of Lillicrap et al. (2016) with dt = 1 step; its stationary std is
+    sigma / sqrt(theta (2 - theta)) (2.6 sigma at theta = 0.15), and successive values are
+    correlated over about 1 / theta steps. noise: (N, action_dim); sigma: () or (N, 1).
+    """
+    return (1.0 - theta) * noise + sigma * jax.random.normal(key, noise.shape, noise.dtype)

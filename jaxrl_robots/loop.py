@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import AutoReset, Env, pytree_dataclass
-from jaxrl_robots import replay
+from jaxrl_robots import explore, replay
 from jaxrl_robots.config import Config
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.replay import Transition
@@ -29,6 +29,7 @@ class TrainState:
     key: jax.Array  # PRNG key of the run
     iteration: jax.Array  # () int32, iterations done (each N env steps)
     window: Any = None  # replay.NStepWindow when replay.n_step > 1, else None
+    noise: Any = None  # (N, action_dim) Ornstein-Uhlenbeck state when explore.noise = "ou", else None
 
 
 # Per-iteration sums, accumulated over a chunk.
@@ -67,8 +68,11 @@ class Trainer:
         if r.n_step > 1:
             example_batch = jax.tree.map(lambda x: jnp.zeros((self.cfg.train.num_envs,) + x.shape, x.dtype), example)
             window = replay.init_nstep(example_batch, r.n_step)
+        noise = None
+        if self.cfg.explore.noise == "ou":
+            noise = jnp.zeros((self.cfg.train.num_envs, *example.action.shape), jnp.float32)
         return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
-                          iteration=jnp.zeros((), jnp.int32), window=window)
+                          iteration=jnp.zeros((), jnp.int32), window=window, noise=noise)
 
     # ---- one iteration -------------------------------------------------------------------
     def env_steps(self, state: TrainState) -> jax.Array:
@@ -78,7 +82,12 @@ class Trainer:
         """Act in all N envs; returns the new state, the (N,) transitions and whether each ended."""
         key, key_act = jax.random.split(state.key)
         obs = state.env_state.obs
-        action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams)
+        noise = state.noise
+        if noise is None:
+            action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams)
+        else:
+            noise = explore.ou_step(noise, key_act, self.cfg.explore.ou_theta, hparams.noise_std)
+            action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams, noise=noise)
         env_state = jax.vmap(self.env.step)(state.env_state, action)
         batch = Transition(
             obs_tm1=obs,
@@ -88,7 +97,9 @@ class Trainer:
             discount_t=1.0 - env_state.terminated.astype(jnp.float32),
         )
         done = env_state.terminated | env_state.truncated
-        return dataclasses.replace(state, env_state=env_state, key=key), batch, done
+        if noise is not None:
+            noise = jnp.where(done[:, None], 0.0, noise)  # each episode's process starts at 0
+        return dataclasses.replace(state, env_state=env_state, key=key, noise=noise), batch, done
 
     def insert(self, state: TrainState, batch: Transition, done: jax.Array, hparams: Any) -> TrainState:
         """Store the N transitions (as n-step transitions once the window is full, if n_step > 1)."""

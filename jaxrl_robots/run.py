@@ -232,13 +232,17 @@ def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
 
 
 def evaluate(run_dir: str | Path, episodes: int | None = None, seed: int | None = None) -> dict:
-    """Greedy success over consecutive episodes of one env (state carried over), at a seed other than training's."""
+    """Greedy success over `episodes` episodes, consecutive in each of the config's `eval.envs` envs
+    (state carried over), at a seed other than training's."""
     cfg, trainer, agent_state = load_policy(run_dir)
     episodes = cfg.eval.episodes if episodes is None else episodes
+    envs = cfg.eval.envs
+    if episodes % envs:
+        raise ConfigError(f"episodes = {episodes}: must be a multiple of eval.envs ({envs})")
     seed = cfg.train.seed + cfg.eval.seed_offset if seed is None else seed
     if seed == cfg.train.seed:
         raise ConfigError(f"eval seed {seed} equals the training seed; pick another")
-    run_eval = jax.jit(make_evaluate(trainer.env, trainer.greedy_policy, 1, episodes))
+    run_eval = jax.jit(make_evaluate(trainer.env, trainer.greedy_policy, envs, episodes // envs))
     result = jax.device_get(run_eval(agent_state, jax.random.key(seed)))
     out = {"env": cfg.env.name, "seed": seed, **{k: float(v) for k, v in result.as_dict().items()}}
     return out

@@ -155,6 +155,10 @@ BAD_OVERRIDES = [
     ("replay.alpha=-0.5", "replay.alpha", ">= 0"),
     ("replay.beta_start=1.5", "replay.beta_start", "[0, 1]"),
     ("replay.priority_eps=0", "replay.priority_eps", "> 0"),
+    ("eval.envs=3", "eval.envs", "divisor of eval.episodes (100)"),
+    ("explore.ou_theta=0", "explore.ou_theta", "(0, 1]"),
+    ("explore.noise=ou", "explore.noise", "DQN explores by epsilon"),
+    ("explore.noise=pink", "explore.noise", "'gaussian', 'ou'"),
     # not one of the choices
     ("agent.loss=l1", "agent.loss", "'huber', 'mse'"),
     ("agent.algo=ppo", "agent.algo", "'dqn'"),

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from envs_mjx.core import Box, Discrete, EnvSpec, State, pytree_dataclass
-from jaxrl_robots import config
+from jaxrl_robots import config, explore
 from jaxrl_robots.agents import make_agent
 from jaxrl_robots.agents.ddpg import DDPG, DDPGHParams, make_ddpg
 from jaxrl_robots.config import ConfigError
@@ -242,6 +242,8 @@ BANDIT_VARIANTS = {
     "d4pg": ("agent.algo=d4pg",),
     # The action entering after a ReLU layer learns the parabola more slowly: twice the steps.
     "ddpg_action_at_layer_1": ("agent.algo=ddpg", "agent.critic_action_layer=1", "train.total_env_steps=16384"),
+    # One-step episodes restart the OU process every step: it explores as Gaussian noise does.
+    "ddpg_ou": ("agent.algo=ddpg", "explore.noise=ou"),
 }
 
 
@@ -286,3 +288,33 @@ def test_a_td3_run_writes_its_actor_as_the_policy_and_evaluates_from_it(tmp_path
     assert result["episodes"] == 2.0 and result["mean_length"] == 200.0 and result["mean_return"] < 0
     with pytest.raises(export.ExportError):
         export.export_run(tmp_path / "run", tmp_path / "policy.npz")
+
+
+def test_ou_noise_has_its_stationary_std_and_lag_one_correlation():
+    theta, sigma, steps = 0.15, 0.2, 400
+    def body(x, key):
+        x = explore.ou_step(x, key, theta, jnp.float32(sigma))
+        return x, x
+    _, path = jax.lax.scan(body, jnp.zeros((20_000, 1)), jax.random.split(jax.random.key(3), steps))
+    late = np.asarray(path[100:, :, 0])  # 100 steps: (1 - theta)^100 ~ 1e-7 of the start left
+    assert late.std() == pytest.approx(sigma / np.sqrt(theta * (2 - theta)), rel=0.02)
+    lag_one = np.mean(late[1:] * late[:-1]) / np.mean(late * late)
+    assert lag_one == pytest.approx(1 - theta, abs=0.01)
+
+
+def test_ou_state_carries_within_an_episode_and_restarts_at_zero_after_it():
+    env = ContinuousProbe(two_steps=True)  # every episode: 2 steps
+    cfg = config.load(None, [*PROBE, "agent.algo=ddpg", "explore.noise=ou"])
+    agent, hparams = make_agent(cfg, env.spec)
+    trainer = make_train(env, agent, cfg)
+    state = trainer.init(jax.random.key(0), hparams)
+    assert state.noise.shape == (8, 1) and not np.any(np.asarray(state.noise))
+    first, _, done = trainer.act_and_step(state, hparams)
+    assert not np.any(np.asarray(done)) and np.all(np.asarray(first.noise) != 0)
+    # The first step's action is mu(s) + noise * half-range (half-range 1 here).
+    mu = agent.greedy(state.agent, state.env_state.obs)
+    taken = np.clip(np.asarray(mu + first.noise), -1, 1)
+    _, batch, _ = trainer.act_and_step(state, hparams)
+    np.testing.assert_allclose(np.asarray(batch.action), taken, atol=1e-6)
+    second, _, done = trainer.act_and_step(first, hparams)
+    assert np.all(np.asarray(done)) and not np.any(np.asarray(second.noise))

@@ -146,13 +146,19 @@ class DDPG:
         """Noise-free actions: (N, obs_dim) -> (N, action_dim) float32."""
         return self.policy(state.actor, obs)
 
-    def act(self, state: DDPGState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: DDPGHParams) -> jax.Array:
-        """mu(s) plus Gaussian noise of `noise_std` half-ranges, clipped to the bounds: (N, action_dim)."""
+    def act(self, state: DDPGState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: DDPGHParams,
+            noise: jax.Array | None = None) -> jax.Array:
+        """mu(s) plus noise, clipped to the bounds: (N, action_dim).
+
+        noise: (N, action_dim) in action half-ranges (the loop's Ornstein-Uhlenbeck state), or
+        None for fresh Gaussian noise of `noise_std` half-ranges.
+        """
         del env_steps
         centre, half = self._bounds()
         action = self.policy(state.actor, obs)
-        noise = hp.noise_std * half * jax.random.normal(key, action.shape)
-        return jnp.clip(action + noise, centre - half, centre + half)
+        if noise is None:
+            noise = hp.noise_std * jax.random.normal(key, action.shape)
+        return jnp.clip(action + noise * half, centre - half, centre + half)
 
     # ---- losses ----------------------------------------------------------------------------
     def target_action(self, target_actor: nets.Params, key: jax.Array, obs_t: jax.Array, hp: DDPGHParams):

@@ -1,0 +1,63 @@
+"""Greedy evaluation: episode counting over parallel envs and the env's own final-step metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs_mjx.core import AutoReset, Discrete, EnvSpec, State, pytree_dataclass
+from jaxrl_robots.evaluate import make_evaluate
+
+
+@pytree_dataclass
+class CountInfo:
+    steps: jax.Array
+    goal: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Countdown:
+    """Each episode lasts `goal` steps, goal drawn from {1, ..., 5} at reset; action 1 at the last
+    step is a success. Own metrics: `steps_taken` and the constant `seven`."""
+
+    @property
+    def spec(self) -> EnvSpec:
+        return EnvSpec(obs_shape=(1,), action=Discrete(2), max_steps=5)
+
+    def reset(self, key: jax.Array) -> State:
+        key_goal, key_env = jax.random.split(key)
+        goal = jax.random.randint(key_goal, (), 1, 6)
+        obs = jnp.zeros((1,), jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        return State(obs=obs, reward=zero, terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
+                     final_obs=obs, physics=obs, info=CountInfo(steps=jnp.zeros((), jnp.int32), goal=goal),
+                     metrics={"success": zero, "steps_taken": zero, "seven": zero + 7.0}, key=key_env)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        steps = state.info.steps + 1
+        last = steps >= state.info.goal
+        obs = steps.astype(jnp.float32)[None]
+        success = (last & (action == 1)).astype(jnp.float32)
+        return dataclasses.replace(
+            state, obs=obs, reward=success, terminated=last, truncated=jnp.zeros((), bool), final_obs=obs,
+            info=CountInfo(steps=steps, goal=state.info.goal),
+            metrics={"success": success, "steps_taken": steps.astype(jnp.float32), "seven": jnp.float32(7.0)})
+
+
+@pytest.mark.parametrize(("num_envs", "episodes_per_env"), [(1, 12), (4, 3), (12, 1)])
+def test_final_metrics_average_the_last_step_of_each_counted_episode(num_envs, episodes_per_env):
+    always_one = lambda _, obs: jnp.ones((obs.shape[0],), jnp.int32)  # noqa: E731
+    evaluate = jax.jit(make_evaluate(AutoReset(Countdown()), always_one, num_envs, episodes_per_env))
+    result = jax.device_get(evaluate(None, jax.random.key(0))).as_dict()
+    assert result["episodes"] == 12.0 and result["success_rate"] == 1.0
+    assert set(result) == {"episodes", "success_rate", "mean_return", "mean_length", "final_steps_taken",
+                           "final_seven"}
+    # The episode's last step count is its length; a metric constant over steps averages to itself.
+    assert result["final_steps_taken"] == pytest.approx(result["mean_length"])
+    assert result["final_seven"] == pytest.approx(7.0)
+    assert 1.0 <= result["mean_length"] <= 5.0
+    np.testing.assert_allclose(result["mean_return"], 1.0)
