@@ -22,12 +22,25 @@ reaches 1 m behind the start. Model: `envs_mjx/assets/balancer.xml`.
                                 list), of the state after the step. The thesis says the 0.05
                                 offset rewards "the red body tilts forward a little", so its X is
                                 positive leaning *backward*: X = -obs[0], Y = obs[4], Z = obs[3].
+                                Plus two terminal terms of ours (see Terminal rewards):
+                                - `fall_penalty` on a fall or on driving off the back, and
+                                + `flag_bonus` on reaching the flag.
     Termination:                |theta| > `fall_angle_deg` (45 deg: fell), s >= `flag_distance_m`
                                 (9 m: the flag, metrics["success"] = 1), s < `back_limit_m`
                                 (drove off the back of the course), or a non-finite state
     Time limit:                 `max_steps` = 1500 actions, 30 s (truncated)
     Reset:                      at rest on the start flat, theta uniform in +-`reset_pitch_rad`
     Physics (State.physics):    the `mjx.Data`; its `ctrl` holds the wheel speed targets
+
+Terminal rewards (a modelling choice; the thesis does not say how its episodes end): eq. (3.1)
+alone makes ending an episode early attractive. Near the start it pays about -2 per step, so
+falling at once (return 0 from there) beats balancing in place; near the flag it pays about
+2 * 9 = +18 per step, so creeping up to the flag and never touching it beats arriving. In the
+thesis's PyBullet task a fallen body presumably kept scoring the balance term lying down
+(-100 to -190 per step at 90 deg), which punished a fall hard. Here the episode ends instead, and the
+falling step adds -`fall_penalty` (200: at gamma = 0.99 at least the value of -2 per step forever,
+so no fall is better than living); the arriving step adds `flag_bonus` (2000: above the value
+of hovering just before the flag, 16 / (1 - 0.99) = 1600). Both are settings (env.params).
 
 Actuation: each wheel has a MuJoCo `velocity` servo, torque kv (w* - w) clipped to
 +-`torque_limit_nm` (kv = 1 N m s/rad, 1 N m), on the hinge speed w relative to the body. The
@@ -135,6 +148,8 @@ class BalancerConfig:
     flag_distance_m: float = 9.0  # distance of the flag along the course, m
     back_limit_m: float = -0.9  # distance behind the start that ends the episode, m
     reset_pitch_rad: float = 0.05  # reset draws the body angle in [-this, this], rad
+    fall_penalty: float = 200.0  # subtracted from the reward of a step that falls or backs off
+    flag_bonus: float = 2000.0  # added to the reward of the step that reaches the flag
     max_steps: int = 1500  # time limit, actions (30 s)
 
 
@@ -240,11 +255,12 @@ class Balancer:
         steps = state.info.steps + 1
         # A blown-up state ends the episode as a fall, with finite numbers for the learner.
         obs = jnp.where(finite, obs, 0.0)
-        reward = jnp.where(finite, reward_eq_3_1(obs), 0.0).astype(jnp.float32)
+        reward = jnp.where(finite, reward_eq_3_1(obs), 0.0)
+        reward = reward - c.fall_penalty * (fell | backed_off) + c.flag_bonus * reached
         return dataclasses.replace(
             state,
             obs=obs,
-            reward=reward,
+            reward=reward.astype(jnp.float32),
             terminated=fell | reached | backed_off,
             truncated=steps >= c.max_steps,
             final_obs=obs,

@@ -262,14 +262,15 @@ def test_reset_and_step_shapes_and_observation_layout(rollout):
     np.testing.assert_allclose(obs[:, 4], qpos[:, ROOT_X], atol=1e-6)
 
 
-def test_reward_is_eq_3_1(rollout):
+def test_reward_is_eq_3_1_plus_the_terminal_terms(rollout):
     _, trace = rollout
     # Up to each env's first termination: a fallen body spins on and exp() overflows float32.
     ended = np.cumsum(np.cumsum(trace["terminated"], axis=0), axis=0) > 1
     obs = trace["obs"].astype(np.float64)
     x_backward_lean, y_distance, z_speed = -obs[..., 0], obs[..., 4], obs[..., 3]
     expected = -(np.exp(2 * (x_backward_lean + 0.05) ** 2) + 1) + 2 * y_distance + 4 * z_speed
-    assert (~ended).sum() > 2 * ROLLOUT_STEPS
+    expected += -CONFIG.fall_penalty * trace["fell"] + CONFIG.flag_bonus * trace["success"]
+    assert (~ended).sum() > 2 * ROLLOUT_STEPS and trace["fell"][~ended].sum() == 2  # envs 2 and 3
     np.testing.assert_allclose(trace["reward"][~ended], expected[~ended], rtol=1e-5, atol=1e-5)
 
 
@@ -350,6 +351,7 @@ def test_reaching_the_flag_terminates_with_success(rollout, rollout_fn):
     assert first < 10
     assert trace["success"][first, 0] == 1.0 and trace["fell"][first, 0] == 0.0
     assert trace["obs"][first, 0, 4] >= CONFIG.flag_distance_m
+    assert trace["reward"][first, 0] > CONFIG.flag_bonus > trace["reward"][:first, 0].max()
     assert np.all(trace["obs"][:first, 0, 4] < CONFIG.flag_distance_m)
     assert trace["obs"][0, 0, 3] == pytest.approx(speed, rel=0.1)  # along-course speed on the slope
     assert trace["success"][:, 1:].sum() == 0
