@@ -12,6 +12,7 @@ _REGISTRY = {
     "balancer": ("envs_mjx.balancer", "Balancer", "BalancerConfig"),
     "balancer_discrete": ("envs_mjx.balancer", "BalancerDiscrete", "BalancerConfig"),
     "cartpole": ("envs_mjx.classic", "CartPole", "CartPoleConfig"),
+    "explorer": ("envs_mjx.explorer", "Explorer", "ExplorerConfig"),
     "pendulum": ("envs_mjx.classic", "Pendulum", "PendulumConfig"),
 }
 
