@@ -53,8 +53,9 @@ def make_evaluate(
     `policy(policy_state, obs (num_envs, ...)) -> actions`; the env's auto-reset carries over what
     it keeps (the Panda arm pose). Besides success, return and length, the result averages the
     env's own metrics at each counted episode's last step (as `final_<name>`: the balancer's
-    `final_distance_m` and `final_fell`, the Panda's `final_distance_m`). The scan runs
-    `episodes_per_env * max_steps` steps, the most the counted episodes can take; episodes past the
+    `final_distance_m` and `final_fell`, the Panda's `final_distance_m`). The loop stops once every
+    env has finished its counted episodes, after at most `episodes_per_env * max_steps` steps (a
+    balancer episode that reaches the flag in 200 of its 1500 steps costs 200); episodes past the
     count are ignored.
     """
     length = episodes_per_env * env.spec.max_steps
@@ -62,8 +63,12 @@ def make_evaluate(
     def evaluate(policy_state: Any, key: jax.Array) -> EvalResult:
         state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
 
-        def body(carry, _):
-            state, counted, totals = carry
+        def unfinished(carry):
+            t, _, counted, _ = carry
+            return (t < length) & jnp.any(counted < episodes_per_env)
+
+        def body(carry):
+            t, state, counted, totals = carry
             state = jax.vmap(env.step)(state, policy(policy_state, state.obs))
             m = state.metrics
             take = (m["done"] > 0) & (counted < episodes_per_env)
@@ -76,14 +81,15 @@ def make_evaluate(
                 length_sum=totals.length_sum + jnp.sum(w * m["done_length"]),
                 final_sums={k: v + jnp.sum(w * m[k]) for k, v in totals.final_sums.items()},
             )
-            return (state, counted + take.astype(jnp.int32), totals), None
+            return t + 1, state, counted + take.astype(jnp.int32), totals
 
         zero = jnp.zeros((), jnp.float32)
         own = [k for k in state.metrics if k != "success" and k not in EPISODE_METRICS]
         totals = EvalResult(episodes=zero, successes=zero, return_sum=zero, length_sum=zero,
                             final_sums={k: zero for k in own})
         counted = jnp.zeros((num_envs,), jnp.int32)
-        (_, _, totals), _ = jax.lax.scan(body, (state, counted, totals), None, length=length)
+        start = (jnp.zeros((), jnp.int32), state, counted, totals)
+        _, _, _, totals = jax.lax.while_loop(unfinished, body, start)
         return totals
 
     return evaluate
