@@ -20,8 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
-
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -42,16 +40,19 @@ def main(argv: list[str] | None = None) -> dict:
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - start
         summary = json.loads((run_dir / "summary.json").read_text())
-        evaluation = json.loads(subprocess.run([sys.executable, "-m", "jaxrl_robots.cli", "eval", str(run_dir)],
-                                               check=True, capture_output=True, text=True).stdout)
+        printed = subprocess.run([sys.executable, "-m", "jaxrl_robots.cli", "eval", str(run_dir)],
+                                 check=True, capture_output=True, text=True).stdout
+        # The JSON after any import chatter (MJX prints a line when its optional warp backend is missing).
+        evaluation = json.loads(printed[printed.index("{"):])
         record = {"seed": seed, "command_wall_s": wall, "reached": summary["time_to_stop_success_s"] is not None,
                   "in_run_time_to_target_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
                   "episodes": summary["episodes"], "eval": evaluation}
         records.append(record)
         print(json.dumps(record), flush=True)
-    result = {"device": jax.devices()[0].device_kind, "config": args.config, "overrides": args.overrides,
-              "runs": records}
-    (out / "time_to_result.json").write_text(json.dumps(result, indent=2))
+        # The device as the child saw it: touching jax here would hold GPU memory the next child needs.
+        result = {"device": summary["device"], "config": args.config, "overrides": args.overrides,
+                  "runs": records}
+        (out / "time_to_result.json").write_text(json.dumps(result, indent=2))  # after each seed: a cut run keeps it
     return result
 
 

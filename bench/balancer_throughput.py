@@ -1,0 +1,134 @@
+"""Env-only throughput of the MJX balancer against MuJoCo C on the same model, in one run.
+
+    python -m bench.balancer_throughput --out DIR [--sizes 1,64,1024] [--steps 100]
+
+MJX: `steps` auto-reset env steps (random accelerations in [-4, 4]; each env step is the env's
+`substeps` = 4 physics steps) of N envs as one compiled `lax.scan`, reset included; compile time
+apart from the best of 3 timed runs. MuJoCo C on the host CPU, the model of `load_model()` (the
+same XML, timestep and solver): `mujoco.mj_step` in a Python loop on one thread (the servo
+targets ramped per action as the env does), and `mujoco.rollout` of `--rollout-batch` open-loop
+trajectories with random servo targets on all host cores. C rates are physics steps / 4, in env
+steps, so every number counts the same physics. Writes DIR/balancer_throughput.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from envs_mjx.balancer import WHEEL_RADIUS_M, Balancer, load_model
+from envs_mjx.core import AutoReset
+
+
+def make_mjx_rollout(env: AutoReset, num_envs: int, steps: int):
+    limit = env.spec.action.high[0]
+
+    def run(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+        def body(carry, key_t):
+            action = jax.random.uniform(key_t, (num_envs, 1), minval=-limit, maxval=limit)
+            carry = jax.vmap(env.step)(carry, action)
+            return carry, jnp.sum(carry.metrics["done"])
+
+        state, done = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return jnp.sum(done)
+
+    return jax.jit(run)
+
+
+def time_mjx(env: AutoReset, num_envs: int, steps: int) -> dict:
+    run = make_mjx_rollout(env, num_envs, steps)
+    start = time.perf_counter()
+    jax.block_until_ready(run(jax.random.key(0)))
+    compile_s = time.perf_counter() - start
+    times = []
+    for i in range(3):
+        start = time.perf_counter()
+        jax.block_until_ready(run(jax.random.key(i + 1)))
+        times.append(time.perf_counter() - start)
+    return {"num_envs": num_envs, "steps": steps, "compile_s": compile_s, "best_s": min(times),
+            "env_steps_per_s": num_envs * steps / min(times)}
+
+
+def c_single_thread(model: mujoco.MjModel, actions: int, substeps: int, dt: float) -> float:
+    """Env steps/s of mj_step on one thread, servo targets ramped by a random acceleration per action."""
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    accel = rng.uniform(-4.0, 4.0, actions)
+    start = time.perf_counter()
+    for a in accel:
+        for _ in range(substeps):
+            data.ctrl[:] = np.clip(data.ctrl + a / WHEEL_RADIUS_M * dt, -50.0, 50.0)
+            mujoco.mj_step(model, data)
+        if abs(data.qpos[2]) > 0.8:  # fell: restart, as the env does
+            mujoco.mj_resetData(model, data)
+    return actions / (time.perf_counter() - start)
+
+
+def c_rollout(model: mujoco.MjModel, batch: int, actions: int, substeps: int, threads: int) -> float:
+    """Env steps/s of mujoco.rollout: `batch` open-loop trajectories of random-walk servo targets."""
+    data = [mujoco.MjData(model) for _ in range(threads)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data[0], state0, spec)
+    nstep = actions * substeps
+    rng = np.random.default_rng(1)
+    ramp = rng.uniform(-4.0, 4.0, (batch, actions, 1, model.nu)) / WHEEL_RADIUS_M * model.opt.timestep
+    control = np.clip(np.cumsum(np.repeat(ramp, substeps, axis=2).reshape(batch, nstep, model.nu), axis=1), -50, 50)
+    initial = np.repeat(state0[None], batch, axis=0)
+    mj_rollout.rollout(model, data, initial[:1], control[:1, :10])  # warm the thread pool
+    start = time.perf_counter()
+    mj_rollout.rollout(model, data, initial, control)
+    return batch * actions / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--sizes", default="1,64,1024")
+    parser.add_argument("--steps", type=int, default=100, help="env steps per MJX run")
+    parser.add_argument("--c-actions", type=int, default=2000, help="env steps of the single-thread C loop")
+    parser.add_argument("--rollout-batch", type=int, default=256)
+    args = parser.parse_args()
+    env = AutoReset(Balancer())
+    c = env.env.config
+    model = load_model(c)
+    records = []
+    for n in [int(s) for s in args.sizes.split(",")]:
+        rec = time_mjx(env, n, args.steps)
+        records.append(rec)
+        print(f"MJX N={n:>6}: {rec['env_steps_per_s']:.3g} env steps/s (compile {rec['compile_s']:.1f} s)", flush=True)
+    single = c_single_thread(model, args.c_actions, c.substeps, c.timestep_s)
+    threads = os.cpu_count() or 1
+    multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
+    print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
+    result = {
+        "device": jax.devices()[0].device_kind, "jax": jax.__version__, "mujoco": mujoco.__version__,
+        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"),
+        "float": str(jnp.zeros(()).dtype), "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
+        "mjx": records,
+        "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},
+        "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": args.rollout_batch,
+                      "actions": args.steps},
+        "ratio_mjx_best_to_c_1_thread": max(r["env_steps_per_s"] for r in records) / single,
+        "ratio_mjx_best_to_c_rollout": max(r["env_steps_per_s"] for r in records) / multi,
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "balancer_throughput.json").write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
