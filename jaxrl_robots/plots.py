@@ -53,16 +53,18 @@ def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, 
 
 
 def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str | Path, title: str,
-               ylabel: str = "greedy success rate", ymax: float = 1.0) -> None:
+               ylabel: str = "greedy success rate", ymax: float = 1.0, xlabel: str = "env steps per member") -> None:
     """A greedy metric vs env steps per grid point (or algorithm): mean and min-max spread over seeds.
 
-    env_steps: (num_chunks,), the same for every member; curves: label -> (num_seeds, num_chunks)
-    values (greedy success rates by default; `ylabel` and `ymax` for another metric).
+    env_steps: (num_chunks,), the same for every member (or another common x, named by `xlabel`);
+    curves: label -> (num_seeds, num_chunks) values (greedy success rates by default; `ylabel` and
+    `ymax` for another metric), or label -> (x, values) for a curve with its own x.
     """
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, ys in curves.items():
+        xs, ys = ys if isinstance(ys, tuple) else (env_steps, ys)
         ys = np.asarray(ys)
-        line = ax.plot(env_steps, ys.mean(0), marker="." if len(env_steps) < 20 else None,
+        line = ax.plot(xs, ys.mean(0), marker="." if len(xs) < 20 else None,
                        label=f"{name} (mean, min-max of {len(ys)} seeds)")[0]
-        ax.fill_between(env_steps, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
-    _finish(fig, ax, path, title, "env steps per member", ylabel, "best", ymax=ymax, fontsize="small")
+        ax.fill_between(xs, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+    _finish(fig, ax, path, title, xlabel, ylabel, "best", ymax=ymax, fontsize="small")
