@@ -105,7 +105,9 @@ steps, then truncated; never terminated. `metrics["success"]` is 1 on the trunca
 episode without a collision (a collision-free minute), else 0; `metrics["collisions"]` is the
 episode's collision count so far (so an evaluation's final value is collisions per episode).
 `reset_at(key, pose, boxes)` starts from a given pose (and, optionally, a given room) for the
-paper's fixed start locations; the obstacles are then drawn from the key around that pose.
+paper's fixed start locations (`START_POSES`, the five of our evaluation protocol,
+`experiments/explorer_protocol.py`); the obstacles are then drawn from the key around that pose.
+`demonstration_policy()` is the teacher of imitation pre-training: the hand-coded policy.
 Everything carried between steps is in `State.info` (`ExplorerInfo`); `State.physics` is empty.
 The baselines (random, hand-coded) are in `envs_mjx/explorer_policies.py`.
 """
@@ -129,6 +131,18 @@ PRESETS = {
     3: ((0.25, 0.25), (-1.0, -1.0), (-1.0, 0.0), (0.0, -1.0)),
 }
 NUM_ACTIONS = {1: 9, 2: 4, 3: 4}
+# The evaluation protocol's five fixed start poses (x m, y m, heading rad), for `reset_at`: the
+# paper placed the robot "in each of five different starting locations" (Figs. 4 and 6) without
+# saying where. Ours: the room's centre facing +x (1 m from the wall ahead), and one per quadrant,
+# 0.6 m from the centre along each axis (0.4 m from two walls), heading along the nearer walls in
+# a pinwheel (north, west, south, east), so no start faces an obstacle it was placed beside.
+START_POSES = (
+    (0.0, 0.0, 0.0),
+    (-0.6, -0.6, 0.5 * math.pi),
+    (0.6, -0.6, math.pi),
+    (0.6, 0.6, -0.5 * math.pi),
+    (-0.6, 0.6, 0.0),
+)
 REWARDS = ("sum", "product")
 # Rays nearly parallel to an axis get this as their direction component, so the slab test never
 # divides by zero: the slab's t then lies beyond any room, with the right sign.
@@ -398,6 +412,16 @@ class Explorer:
                             dusty_sensor=dusty_sensor.astype(jnp.int32), steps=jnp.zeros((), jnp.int32))
         zero = jnp.zeros((), jnp.float32)
         return start_state(history.reshape(-1), (), info, {"success": zero, "collisions": zero}, key_next)
+
+    def demonstration_policy(self):
+        """The teacher of imitation pre-training (`jaxrl_robots.imitation`): the hand-coded controller
+        with its tuned gains, mapped to the nearest action of this action space. Batched: obs
+        (N, 6 h) -> (N,) int32 ((N, 2) float32 motor speeds in space 0)."""
+        from envs_mjx import explorer_policies  # imports this module, so not at the top
+
+        policy = explorer_policies.make_hand_coded_policy(self.config)
+        gains = explorer_policies.hand_coded_gains()
+        return lambda obs: policy(gains, obs)
 
     def reset(self, key: Key) -> State:
         """A random start pose and a new room drawn around it. Per-example."""

@@ -117,6 +117,14 @@ class EvalConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ImitationConfig:
+    steps: int = 0  # gradient steps of imitation pre-training before Q-learning (DQN only); 0 = off
+    rollout_steps: int = 1_000  # iterations of the env's teacher in train.num_envs envs, the demonstrations
+    batch_size: int = 256  # demonstration (obs, action) pairs per gradient step
+    lr: float = 1e-3  # Adam learning rate of the pre-training
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     env: EnvConfig = EnvConfig()
     agent: AgentConfig = AgentConfig()
@@ -124,6 +132,7 @@ class Config:
     replay: ReplayConfig = ReplayConfig()
     train: TrainConfig = TrainConfig()
     eval: EvalConfig = EvalConfig()
+    imitation: ImitationConfig = ImitationConfig()
 
     @property
     def env_params(self) -> dict:
@@ -142,7 +151,7 @@ CHOICES = {
 
 def _range_errors(cfg: Config) -> list[str]:
     """Messages for values of the right type but out of range."""
-    a, e, r, t = cfg.agent, cfg.explore, cfg.replay, cfg.train
+    a, e, r, t, im = cfg.agent, cfg.explore, cfg.replay, cfg.train, cfg.imitation
     checks = [
         ("agent.hidden", len(a.hidden) >= 1 and all(h >= 1 for h in a.hidden), "a list of positive widths"),
         ("agent.huber_delta", a.huber_delta > 0, "> 0"),
@@ -186,6 +195,12 @@ def _range_errors(cfg: Config) -> list[str]:
         ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
         ("train.stop_return", not math.isnan(t.stop_return) and t.stop_return < math.inf, "a number or -inf"),
         ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
+        ("imitation.steps", im.steps >= 0, ">= 0 (0 = off)"),
+        ("imitation.steps", im.steps == 0 or a.algo == "dqn", '0 unless agent.algo = "dqn" (imitation fits Q-values)'),
+        ("imitation.rollout_steps", im.rollout_steps >= 1, ">= 1"),
+        ("imitation.batch_size", 1 <= im.batch_size <= im.rollout_steps * t.num_envs,
+         f"in [1, imitation.rollout_steps * train.num_envs] ({im.rollout_steps * t.num_envs})"),
+        ("imitation.lr", im.lr > 0, "> 0"),
         ("eval.envs", cfg.eval.envs >= 1 and cfg.eval.episodes % cfg.eval.envs == 0,
          f"a divisor of eval.episodes ({cfg.eval.episodes})"),
     ]

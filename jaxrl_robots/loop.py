@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import AutoReset, Env, pytree_dataclass
-from jaxrl_robots import explore, replay
-from jaxrl_robots.config import Config
+from jaxrl_robots import explore, imitation, replay
+from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.replay import Transition
 
@@ -50,6 +50,10 @@ class Trainer:
         key_agent, key_env, key_run = jax.random.split(key, 3)
         env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, self.cfg.train.num_envs))
         agent_state = self.agent.init(key_agent)
+        if self.cfg.imitation.steps > 0:  # static; when off, the keys and the program are as before
+            key_run, key_imitation = jax.random.split(key_run)
+            agent_state, _ = imitation.pretrain(self.env, imitation.teacher_of(self.env), self.agent, agent_state,
+                                                key_imitation, self.cfg.imitation, self.cfg.train.num_envs)
         example = Transition(
             obs_tm1=env_state.obs[0],
             action=jnp.zeros_like(self.agent.greedy(agent_state, env_state.obs[:1])[0]),  # int32 or (d,) float32
@@ -212,6 +216,12 @@ class Trainer:
 
 
 def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
-    """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`."""
+    """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`.
+
+    With `imitation.steps > 0` the env must offer a teacher (`demonstration_policy()`), else a
+    `ConfigError`."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
+    if cfg.imitation.steps > 0 and imitation.teacher_of(wrapped) is None:
+        raise ConfigError(f"imitation.steps = {cfg.imitation.steps}: env {cfg.env.name!r} has no teacher "
+                          f"(demonstration_policy); set imitation.steps = 0")
     return Trainer(env=wrapped, agent=agent, cfg=cfg)

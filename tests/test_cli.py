@@ -57,6 +57,7 @@ NUM_CHUNKS = 4
 CHUNK_FIELDS = {
     "chunk", "env_steps", "episodes", "train_success_rate", "train_mean_return", "train_mean_length", "updates",
     "loss", "eval_episodes", "eval_success_rate", "eval_mean_return", "eval_mean_length", "chunk_s", "wall_s",
+    "eval_final_distance_m",  # the Panda's own metric at each greedy episode's last step
 }
 TIMING_FIELDS = {"chunk_s", "wall_s"}
 

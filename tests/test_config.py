@@ -159,6 +159,13 @@ BAD_OVERRIDES = [
     ("explore.ou_theta=0", "explore.ou_theta", "(0, 1]"),
     ("explore.noise=ou", "explore.noise", "DQN explores by epsilon"),
     ("explore.noise=pink", "explore.noise", "'gaussian', 'ou'"),
+    ("imitation.steps=-1", "imitation.steps", ">= 0"),
+    ("imitation.steps=1.5", "imitation.steps", "integer"),
+    ("imitation.rollout_steps=0", "imitation.rollout_steps", ">= 1"),
+    ("imitation.batch_size=0", "imitation.batch_size", "in [1, imitation.rollout_steps * train.num_envs] (64000)"),
+    ("imitation.lr=0", "imitation.lr", "> 0"),
+    ("imitation.lr=nan", "imitation.lr", "> 0"),
+    ("imitation.teacher=hand", "imitation.teacher", "unknown field"),
     # not one of the choices
     ("agent.loss=l1", "agent.loss", "'huber', 'mse'"),
     ("agent.algo=ppo", "agent.algo", "'dqn'"),
@@ -175,6 +182,12 @@ def test_bad_override_raises_config_error_naming_field(override, field, allowed)
     assert message.startswith(field), message
     assert allowed in message, message
     assert "\n" not in message
+
+
+def test_imitation_needs_a_q_learner():
+    with pytest.raises(ConfigError, match=r'^imitation.steps = 100: must be 0 unless agent.algo = "dqn"'):
+        config.load(None, ["agent.algo=ddpg", "imitation.steps=100"])
+    assert config.load(None, ["agent.algo=ddpg"]).imitation.steps == 0
 
 
 @pytest.mark.parametrize(

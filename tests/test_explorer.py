@@ -560,3 +560,71 @@ def test_hand_coded_policy_at_50_hz_earns_more_reward_than_random(baselines):
     0.31, 0.30, 0.32 random."""
     (_, hand_reward), (_, random_reward) = baselines
     assert hand_reward > 0.6 and hand_reward > random_reward + 0.25
+
+
+# ---- the experiments and the paper's evaluation protocol ---------------------------------------
+
+EXPERIMENTS = ("explorer_dqn", "explorer_dqn_space1", "explorer_dqn_space2", "explorer_dqn_h1",
+               "explorer_dqn_imitation")
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_experiment_configs_load_and_build_the_explorer(name):
+    from jaxrl_robots import config
+
+    cfg = config.load(f"experiments/{name}.toml")
+    env = envs_mjx.make(cfg.env.name, **cfg.env_params)
+    assert isinstance(env, Explorer) and env.config.alpha == 0.9 and env.config.control_hz == 10.0
+    assert env.config.action_space == {"explorer_dqn_space1": 1, "explorer_dqn_space2": 2}.get(name, 3)
+    assert env.config.history == (1 if name == "explorer_dqn_h1" else 4)
+    assert (cfg.imitation.steps > 0) == (name == "explorer_dqn_imitation")
+
+
+def test_demonstration_policy_is_the_hand_coded_policy_in_the_action_space():
+    obs = jnp.asarray(np.random.default_rng(5).uniform(0, 1, (64, 24)), jnp.float32)
+    want = policies.make_hand_coded_policy(C)(policies.hand_coded_gains(), obs)
+    np.testing.assert_array_equal(np.asarray(BASE.demonstration_policy()(obs)), np.asarray(want))
+
+
+def test_start_poses_leave_room_for_the_robot_and_its_clearance():
+    from envs_mjx.explorer import START_POSES
+
+    assert len(START_POSES) == 5
+    for x, y, _ in START_POSES:
+        assert max(abs(x), abs(y)) <= H - R - C.start_clearance_m
+
+
+@pytest.fixture(scope="module")
+def small_protocol():
+    """The protocol on 2 rooms per start pose, half a minute each: hand-coded and random, key 20."""
+    from experiments import explorer_protocol as protocol
+
+    out = {}
+    for name, (policy, params) in {"hand_coded": protocol.hand_coded(BASE),
+                                   "random": protocol.random_policy(BASE)}.items():
+        out[name] = protocol.run_trials(BASE, policy, params, jax.random.key(20), rooms=2, minutes=0.5)
+    return protocol, out
+
+
+def test_protocol_runs_every_policy_from_the_start_poses_in_the_same_rooms(small_protocol):
+    from envs_mjx.explorer import START_POSES
+
+    _, trials = small_protocol
+    hand, random = trials["hand_coded"], trials["random"]
+    assert hand.reward_per_step.shape == (5, 2) and hand.positions.shape == (5, 2, 301, 2)
+    np.testing.assert_array_equal(hand.boxes, random.boxes)
+    np.testing.assert_allclose(hand.positions[:, 0, 0], np.asarray(START_POSES)[:, 0:2], atol=1e-6)
+    assert not np.array_equal(hand.boxes[:, 0], hand.boxes[:, 1])  # two rooms, not one twice
+
+
+def test_protocol_orders_hand_coded_above_random(small_protocol):
+    """Measured (key 20, 5 poses x 2 rooms x 30 s): hand-coded 0.80 reward per step, 0 collisions
+    per minute, no contact; random 0.29, 27 per minute, in contact 45 % of its steps, 21 % blind
+    (pressed with all four readings at 1: backed into something, the paper's reward hack)."""
+    protocol, trials = small_protocol
+    hand, random = (protocol.summarise(trials[name], minutes=0.5) for name in ("hand_coded", "random"))
+    for s in (hand, random):
+        assert all(np.isfinite(s[k]) for k in ("reward_per_step", "collisions_per_min", "contact_fraction"))
+    assert hand["reward_per_step"] > random["reward_per_step"] + 0.3
+    assert hand["collisions_per_min"] < 1.0 < 10.0 < random["collisions_per_min"]
+    assert random["blind_contact_fraction"] > 0.1 and hand["blind_contact_fraction"] < 0.05
