@@ -15,7 +15,8 @@ COMMITTED = sorted(p.parent.name for p in RESULTS.glob("*/eval.json"))
 
 
 def test_there_are_committed_results():
-    assert {"panda_ddqn", "cartpole_dqn", "cartpole_per", "cartpole_c51", "acrobot_dqn"} <= set(COMMITTED)
+    assert {"panda_ddqn", "cartpole_dqn", "cartpole_per", "cartpole_c51", "acrobot_dqn", "balancer_ddpg",
+            "balancer_d4pg", "balancer_dqn"} <= set(COMMITTED)
 
 
 @pytest.mark.parametrize("name", COMMITTED)
@@ -24,5 +25,10 @@ def test_committed_policy_reproduces_its_eval(name):
     got = run.evaluate(RESULTS / name)
     assert got["episodes"] == expected["episodes"] and got["seed"] == expected["seed"]
     # Same policy, same seed, same program: equal up to float32 summation order on another CPU.
-    for key in ("success_rate", "mean_return", "mean_length"):
-        assert got[key] == pytest.approx(expected[key], abs=1e-3), key
+    # MJX's solver sums in an order the CPU's vector width decides, and over hundreds of steps a
+    # last-bit difference can move an episode's end by a step: 1 % on the totals, 2 episodes.
+    mjx = expected["env"].startswith("balancer")
+    tolerance = {"rel": 1e-2, "abs": 2e-2} if mjx else {"abs": 1e-3}
+    keys = [k for k in expected if k in ("success_rate", "mean_return", "mean_length") or k.startswith("final_")]
+    for key in keys:
+        assert got[key] == pytest.approx(expected[key], **tolerance), key
