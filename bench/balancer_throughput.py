@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from bench.timing import compile_and_best
 from envs_mjx.balancer import WHEEL_RADIUS_M, Balancer, load_model
 from envs_mjx.core import AutoReset
 
@@ -48,17 +49,9 @@ def make_mjx_rollout(env: AutoReset, num_envs: int, steps: int):
 
 
 def time_mjx(env: AutoReset, num_envs: int, steps: int) -> dict:
-    run = make_mjx_rollout(env, num_envs, steps)
-    start = time.perf_counter()
-    jax.block_until_ready(run(jax.random.key(0)))
-    compile_s = time.perf_counter() - start
-    times = []
-    for i in range(3):
-        start = time.perf_counter()
-        jax.block_until_ready(run(jax.random.key(i + 1)))
-        times.append(time.perf_counter() - start)
-    return {"num_envs": num_envs, "steps": steps, "compile_s": compile_s, "best_s": min(times),
-            "env_steps_per_s": num_envs * steps / min(times)}
+    compile_s, best_s = compile_and_best(make_mjx_rollout(env, num_envs, steps))
+    return {"num_envs": num_envs, "steps": steps, "compile_s": compile_s, "best_s": best_s,
+            "env_steps_per_s": num_envs * steps / best_s}
 
 
 def c_single_thread(model: mujoco.MjModel, actions: int, substeps: int, dt: float) -> float:

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bench.timing import compile_and_best
 from envs_mjx.core import AutoReset
 from envs_mjx.panda import FLANGE_D_M, PANDA_MDH, PandaReach
 
@@ -78,17 +79,9 @@ def main() -> None:
     env = AutoReset(PandaReach())
     records = []
     for n in [int(s) for s in args.sizes.split(",")]:
-        rollout = make_rollout(env, n, args.steps)
-        start = time.perf_counter()
-        jax.block_until_ready(rollout(jax.random.key(0)))
-        compile_s = time.perf_counter() - start
-        times = []
-        for i in range(3):
-            start = time.perf_counter()
-            jax.block_until_ready(rollout(jax.random.key(i + 1)))
-            times.append(time.perf_counter() - start)
-        rate = n * args.steps / min(times)
-        records.append({"num_envs": n, "steps": args.steps, "compile_s": compile_s, "best_s": min(times),
+        compile_s, best_s = compile_and_best(make_rollout(env, n, args.steps))
+        rate = n * args.steps / best_s
+        records.append({"num_envs": n, "steps": args.steps, "compile_s": compile_s, "best_s": best_s,
                         "env_steps_per_s": rate})
         print(f"N={n:>8}: {rate:.3g} env steps/s (compile {compile_s:.1f} s)", flush=True)
     np_rate = numpy_steps_per_s(1024, 50)
