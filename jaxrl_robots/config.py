@@ -47,6 +47,23 @@ class AgentConfig:
     target_noise: float = 0.2  # TD3: target-action noise std, in action half-ranges
     target_noise_clip: float = 0.5  # TD3: clip of that noise, in action half-ranges
     critic_action_layer: int = 0  # DDPG family: 0 = action at the critic's input, 1 = after its first hidden layer
+    actor_hidden: tuple = ()  # DDPG family: the actor's hidden widths; () = agent.hidden
+    critic_hidden: tuple = ()  # DDPG family: the critic's hidden widths; () = agent.hidden
+    actor_branch_layer: int = 0  # DDPG family: 0 = one actor MLP; k >= 1 = the first k hidden layers
+    #                              shared, then per action dim its own remaining layers and scalar output
+    #                              (seeds/002 Fig. 6: 3)
+    actor_layer_norm: bool = False  # DDPG family: layer norm in the actor's hidden layers also when
+    #                                 agent.layer_norm (both networks) is off (seeds/002: the actor only)
+
+    @property
+    def actor_widths(self) -> tuple:
+        """The actor's hidden widths: `actor_hidden`, or `hidden` when that is empty."""
+        return self.actor_hidden or self.hidden
+
+    @property
+    def critic_widths(self) -> tuple:
+        """The critic's hidden widths: `critic_hidden`, or `hidden` when that is empty."""
+        return self.critic_hidden or self.hidden
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,9 +71,16 @@ class ExploreConfig:
     eps_start: float = 1.0  # epsilon at the first env step
     eps_end: float = 0.05  # epsilon after the decay
     eps_decay_steps: int = 1_000_000  # env steps (all envs together) over which epsilon falls
-    noise_std: float = 0.1  # DDPG family: the noise's per-step std (OU: its sigma), in action half-ranges
-    noise: str = "gaussian"  # DDPG family: "gaussian" (independent per step) or "ou" (Ornstein-Uhlenbeck)
+    noise_std: float = 0.1  # DDPG family: the noise's per-step std (OU: its sigma; sinusoid: a factor on
+    #                         the paper's noise, 1 = seeds/002), in action half-ranges
+    noise: str = "gaussian"  # DDPG family: "gaussian" (independent per step), "ou" (Ornstein-Uhlenbeck) or
+    #                          "sinusoid" (seeds/002 eqs. 3.1-3.5: a sinusoid drawn per episode, plus Gaussian)
     ou_theta: float = 0.15  # OU: mean reversion per env step (Lillicrap et al. 2016: 0.15)
+    sinusoid_dt: float = 0.05  # sinusoid: seconds per env step, the t of eq. 3.1 (t = steps in the episode * dt)
+    sinusoid_p_min: float = 0.25  # sinusoid: the probability p(n) that an episode is noisy, after the decay
+    sinusoid_decay_episodes: int = 4000  # sinusoid: episodes (all envs) over which p(n) falls from 1 to p_min.
+    #   Eq. 3.5 as printed, p = -18.75e-5 n + 1 for n < 1500 and 0.25 after, is inconsistent (the line
+    #   is at 0.72 at n = 1500 and reaches 0.25 at n = 4000); the default keeps the slope.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +168,7 @@ CHOICES = {
     "agent.algo": ("dqn", "ddpg", "td3", "d4pg"),
     "agent.loss": ("huber", "mse"),
     "agent.target_update": ("hard", "soft"),
-    "explore.noise": ("gaussian", "ou"),
+    "explore.noise": ("gaussian", "ou", "sinusoid"),
     "replay.kind": ("uniform", "two_bucket", "prioritized"),
 }
 
@@ -167,10 +191,18 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.target_noise", a.target_noise >= 0, ">= 0"),
         ("agent.target_noise_clip", a.target_noise_clip >= 0, ">= 0"),
         ("agent.critic_action_layer", a.critic_action_layer in (0, 1), "0 or 1"),
+        ("agent.actor_hidden", all(h >= 1 for h in a.actor_hidden), "a list of positive widths (empty: agent.hidden)"),
+        ("agent.critic_hidden", all(h >= 1 for h in a.critic_hidden),
+         "a list of positive widths (empty: agent.hidden)"),
+        ("agent.actor_branch_layer", 0 <= a.actor_branch_layer <= len(a.actor_widths),
+         f"in [0, {len(a.actor_widths)}] (0 = no branching; at most the actor's {len(a.actor_widths)} hidden layers)"),
         ("explore.noise_std", e.noise_std >= 0, ">= 0"),
         ("explore.ou_theta", 0 < e.ou_theta <= 1, "in (0, 1]"),
-        ("explore.noise", e.noise != "ou" or a.algo != "dqn",
+        ("explore.noise", e.noise not in ("ou", "sinusoid") or a.algo != "dqn",
          '"gaussian" with agent.algo = "dqn" (DQN explores by epsilon)'),
+        ("explore.sinusoid_dt", e.sinusoid_dt > 0, "> 0 (seconds per env step)"),
+        ("explore.sinusoid_p_min", 0 <= e.sinusoid_p_min <= 1, "in [0, 1]"),
+        ("explore.sinusoid_decay_episodes", e.sinusoid_decay_episodes >= 1, ">= 1"),
         ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
         ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),
         ("explore.eps_decay_steps", e.eps_decay_steps >= 0, ">= 0"),

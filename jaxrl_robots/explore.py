@@ -1,9 +1,47 @@
-"""Exploration: epsilon schedules and epsilon-greedy action choice; Ornstein-Uhlenbeck action noise."""
+"""Exploration: epsilon schedules and epsilon-greedy action choice; action noise for the DDPG family
+(Ornstein-Uhlenbeck, and the spherical-robot paper's per-episode sinusoid).
+
+The sinusoid noise is seeds/002's section 3, eqs. (3.1)-(3.5). At the start of each episode, per
+env, A, omega, sigma ~ N(0, 1) and one phase phi_j ~ U(-pi, pi) per action dimension (the paper's
+phi_p, phi_w for its two torques) are drawn and kept for the episode; at each step the noise on
+action dimension j is eps_j ~ N(mu_j, sigma^2), mu_j = A sin(omega t + phi_j), t the time in the
+episode in seconds (steps * dt), with |sigma| as the std (the paper draws it from N(0, 1) too).
+Whether the episode gets this noise at all is drawn once at its start, with probability p(n),
+n the episodes finished so far in the whole run, all envs together:
+
+    p(n) = 1 - (1 - p_min) n / decay_episodes  for n < decay_episodes,  p_min after.   (3.5)
+
+Two readings of the paper are ours. (3.5) as printed, "-18.75e-5 n + 1, n < 1500; 0.25,
+n >= 1500", is inconsistent: that line is at 0.72 at n = 1500 and reaches 0.25 only at n = 4000;
+the default decay_episodes = 4000 keeps the printed slope and the stated "decreases linearly to
+0.25, and then remains constant". And "random variables are added with some probability p(n),
+depending on the episode number" could mean a coin per step; we draw it per episode, because p
+depends only on the episode number and every other quantity of the noise (A, omega, sigma, the
+phases) is fixed per episode: the noise is an episode-long sinusoidal excursion, which a coin
+per step would chop into pieces averaging 1 / (1 - p) steps (1.3 steps at p = 0.25). (The
+paper's Algorithm 1 forms the noise inside its per-step loop, line 7; that fits both readings,
+since the eps_j of (3.3)-(3.4) are drawn per step in both.)
+"""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+
+from envs_mjx.core import pytree_dataclass
+
+
+@pytree_dataclass
+class SinusoidNoise:
+    """Per-env state of the sinusoid noise: the episode's draws, its step count, and the run's episodes."""
+
+    amplitude: jax.Array  # (N,) float32, A ~ N(0, 1), action half-ranges
+    omega: jax.Array  # (N,) float32, omega ~ N(0, 1), rad/s
+    sigma: jax.Array  # (N,) float32, sigma ~ N(0, 1); |sigma| is the std around the sinusoid, half-ranges
+    phase: jax.Array  # (N, action_dim) float32, phi_j ~ U(-pi, pi), rad
+    noisy: jax.Array  # (N,) bool, whether this episode is explored (probability p(n) at its start)
+    steps: jax.Array  # (N,) int32, env steps taken so far in the episode
+    episodes: jax.Array  # () int32, episodes finished so far in the whole run, all envs: the n of eq. 3.5
 
 
 def linear_epsilon(step: jax.Array, start: jax.Array, end: jax.Array, decay_steps: jax.Array) -> jax.Array:
@@ -33,3 +71,53 @@ def ou_step(noise: jax.Array, key: jax.Array, theta: float, sigma: jax.Array) ->
     correlated over about 1 / theta steps. noise: (N, action_dim); sigma: () or (N, 1).
     """
     return (1.0 - theta) * noise + sigma * jax.random.normal(key, noise.shape, noise.dtype)
+
+
+def sinusoid_probability(episodes: jax.Array, p_min: float, decay_episodes: int) -> jax.Array:
+    """p(n) of eq. 3.5: 1 at n = 0, linearly down to `p_min` at n = `decay_episodes`, then flat. () float32."""
+    return linear_epsilon(episodes, 1.0, p_min, decay_episodes)
+
+
+def draw_sinusoid(key: jax.Array, num_envs: int, action_dim: int, probability: jax.Array,
+                  episodes: jax.Array) -> SinusoidNoise:
+    """Fresh episode draws for all `num_envs` envs (steps 0), each noisy with `probability`."""
+    key_normal, key_phase, key_noisy = jax.random.split(key, 3)
+    amplitude, omega, sigma = jax.random.normal(key_normal, (3, num_envs), jnp.float32)
+    return SinusoidNoise(
+        amplitude=amplitude, omega=omega, sigma=sigma,
+        phase=jax.random.uniform(key_phase, (num_envs, action_dim), jnp.float32, -jnp.pi, jnp.pi),
+        noisy=jax.random.uniform(key_noisy, (num_envs,)) < probability,
+        steps=jnp.zeros((num_envs,), jnp.int32),
+        episodes=jnp.asarray(episodes, jnp.int32),
+    )
+
+
+def init_sinusoid(key: jax.Array, num_envs: int, action_dim: int) -> SinusoidNoise:
+    """The state at the start of a run: every env at the start of an episode, n = 0 (so p = 1)."""
+    return draw_sinusoid(key, num_envs, action_dim, jnp.float32(1.0), jnp.zeros((), jnp.int32))
+
+
+def sinusoid_noise(state: SinusoidNoise, key: jax.Array, dt: float) -> jax.Array:
+    """This step's noise, eqs. 3.1-3.4: eps_j ~ N(A sin(omega t + phi_j), sigma^2), t = steps * dt
+    seconds, and 0 in envs whose episode is not noisy. (N, action_dim) float32, action half-ranges."""
+    t = state.steps.astype(jnp.float32) * dt
+    mean = state.amplitude[:, None] * jnp.sin(state.omega[:, None] * t[:, None] + state.phase)
+    eps = mean + jnp.abs(state.sigma)[:, None] * jax.random.normal(key, state.phase.shape, jnp.float32)
+    return jnp.where(state.noisy[:, None], eps, 0.0)
+
+
+def next_sinusoid(state: SinusoidNoise, key: jax.Array, done: jax.Array, p_min: float,
+                  decay_episodes: int) -> SinusoidNoise:
+    """After an env step: count the episodes that ended (done (N,) bool) and redraw their envs'
+    noise, each noisy with p(n) at the new count; the others advance one step, draws kept."""
+    episodes = state.episodes + jnp.sum(done, dtype=jnp.int32)
+    fresh = draw_sinusoid(key, *state.phase.shape, sinusoid_probability(episodes, p_min, decay_episodes), episodes)
+    return SinusoidNoise(
+        amplitude=jnp.where(done, fresh.amplitude, state.amplitude),
+        omega=jnp.where(done, fresh.omega, state.omega),
+        sigma=jnp.where(done, fresh.sigma, state.sigma),
+        phase=jnp.where(done[:, None], fresh.phase, state.phase),
+        noisy=jnp.where(done, fresh.noisy, state.noisy),
+        steps=jnp.where(done, 0, state.steps + 1),
+        episodes=episodes,
+    )

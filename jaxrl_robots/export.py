@@ -1,24 +1,28 @@
 """Export a trained greedy policy to the numpy-only file that `policy_runtime` runs on small CPUs.
 
 `export_run(run_dir, path)` reads a run or results directory (as `jaxrl-robots eval` does) and
-writes one `.npz` file: the Q network's weights as float32 arrays and a JSON `meta` text (the
-layout is in `policy_runtime`'s docstring). `meta` holds:
+writes one `.npz` file: the policy network's weights as float32 arrays (a DQN's Q network, or a
+DDPG-family actor, branched or not) and a JSON `meta` text (the layout is in `policy_runtime`'s
+docstring). `meta` holds:
 
     format      "jaxrl-robots-policy-1"
     framework   {"name": "jaxrl-robots", "version": installed version or null, "jax_version"}
     env         {"name", "params" (the config's overrides), "obs_shape", "obs_dtype": "float32",
                  "obs_names": one name per observation slot where the env has `obs_names`, else null}
-    action      {"type": "discrete", "num_actions"}
+    action      {"type": "discrete", "num_actions"} or {"type": "box", "low", "high"} (per dimension)
     network     {"sizes": [obs_dim, hidden..., outputs], "layer_norm", "layer_norm_eps",
                  "activation": "relu", "head": {"type": "q"} or
-                 {"type": "c51", "num_atoms", "v_min", "v_max"}}
+                 {"type": "c51", "num_atoms", "v_min", "v_max"} or {"type": "actor"},
+                 and for an actor "branch_layer" (0: one MLP; k: k shared layers, then a branch
+                 per action dimension)}
     config      the run's whole resolved config (`config.to_dict`)
-    check       {"num_obs", "max_abs_q_error"}: the exported file against `agent.q_values`
+    check       {"num_obs", "max_abs_q_error"} (actor: "max_abs_action_error"): the exported
+                file against `agent.q_values` (actor: `agent.policy`)
 
 Before it writes, the export runs the file through the runtime on `CHECK_NUM_OBS` random
-observations and refuses, with `ExportError`, a network whose Q-values the runtime does not
-reproduce: a head or input transform added to the agent but not to the runtime fails here, not
-on the robot.
+observations and refuses, with `ExportError`, a network whose Q-values (actions) the runtime does
+not reproduce: a head or input transform added to the agent but not to the runtime fails here,
+not on the robot.
 """
 
 from __future__ import annotations
@@ -34,11 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxrl_robots import config, nets, policy_runtime, run
+from jaxrl_robots.agents.ddpg import DDPG
 from jaxrl_robots.agents.dqn import DQN
 from jaxrl_robots.config import Config
 
 CHECK_NUM_OBS = 256
-CHECK_ATOL = 1e-4  # float32 Q-values, summation order of two BLAS libraries apart
+CHECK_ATOL = 1e-4  # float32 Q-values (actions), summation order of two BLAS libraries apart
 CHECK_RTOL = 1e-4
 
 
@@ -54,38 +59,72 @@ def framework_version() -> str | None:
         return None
 
 
-def head_meta(agent: DQN) -> dict:
-    """The output head of a DQN agent: plain Q-values or a C51 categorical distribution."""
+def head_meta(agent: DQN | DDPG) -> dict:
+    """The output head: a DDPG-family actor, or a DQN's plain Q-values or C51 categorical distribution."""
+    if isinstance(agent, DDPG):
+        return {"type": "actor"}
     if not getattr(agent, "distributional", False):
         return {"type": "q"}
     return {"type": "c51", "num_atoms": int(agent.num_atoms), "v_min": float(agent.v_min),
             "v_max": float(agent.v_max)}
 
 
-def network_layers(agent: Any, params: nets.Params) -> list[policy_runtime.Layer]:
-    """The params of a DQN agent's MLP as runtime layers; refuses agents and params it does not know."""
-    if not isinstance(agent, DQN):
-        raise ExportError(f"cannot export a {type(agent).__name__} agent: the numpy runtime runs DQN Q networks only")
-    head = head_meta(agent)
-    outputs = agent.num_actions * head.get("num_atoms", 1)
-    sizes = (agent.obs_dim, *agent.hidden, outputs)
-    if not isinstance(params, list) or len(params) != len(sizes) - 1:
-        raise ExportError(f"cannot export these params: expected an MLP of {len(sizes) - 1} layers {sizes}")
-    layers = []
-    for i, (layer, fan_in, fan_out) in enumerate(zip(params, sizes[:-1], sizes[1:], strict=True)):
-        norm = agent.layer_norm and i < len(sizes) - 2
-        names = {"w", "b", "scale", "offset"} if norm else {"w", "b"}
-        if not isinstance(layer, dict) or set(layer) != names:
-            found = sorted(layer) if isinstance(layer, dict) else type(layer).__name__
-            raise ExportError(f"cannot export layer {i}: it holds {found}, the runtime runs {sorted(names)}")
-        arrays = {name: np.asarray(value, np.float32) for name, value in layer.items()}
-        wanted = {"w": (fan_in, fan_out), "b": (fan_out,), "scale": (fan_out,), "offset": (fan_out,)}
-        for name, x in arrays.items():
-            if x.shape != wanted[name]:
-                raise ExportError(f"cannot export layer {i}: {name} is {x.shape}, the agent's network needs "
-                                  f"{wanted[name]}")
-        layers.append(policy_runtime.Layer(**arrays))
-    return layers
+def network_sizes(agent: DQN | DDPG) -> list[int]:
+    """[obs_dim, hidden..., outputs] of the agent's policy network (a DDPG-family agent's actor)."""
+    if isinstance(agent, DDPG):
+        return [agent.obs_dim, *agent.actor_widths, agent.action_dim]
+    return [agent.obs_dim, *agent.hidden, agent.num_actions * head_meta(agent).get("num_atoms", 1)]
+
+
+def _runtime_layer(layer: Any, name: str, fan_in: int, fan_out: int, norm: bool) -> policy_runtime.Layer:
+    """One layer of params as a runtime layer; ExportError when its leaves or shapes are not those expected."""
+    names = {"w", "b", "scale", "offset"} if norm else {"w", "b"}
+    if not isinstance(layer, dict) or set(layer) != names:
+        found = sorted(layer) if isinstance(layer, dict) else type(layer).__name__
+        raise ExportError(f"cannot export {name}: it holds {found}, the runtime runs {sorted(names)}")
+    arrays = {key: np.asarray(value, np.float32) for key, value in layer.items()}
+    wanted = {"w": (fan_in, fan_out), "b": (fan_out,), "scale": (fan_out,), "offset": (fan_out,)}
+    for key, x in arrays.items():
+        if x.shape != wanted[key]:
+            raise ExportError(f"cannot export {name}: {key} is {x.shape}, the agent's network needs {wanted[key]}")
+    return policy_runtime.Layer(**arrays)
+
+
+def _mlp_layers(params: Any, sizes: list[int], layer_norm: bool, first: int = 0, prefix: str = "") -> list:
+    """An MLP's params (layers `first`.. of the network `sizes`, the last one linear) as runtime layers."""
+    count = len(sizes) - 1
+    if not isinstance(params, list) or len(params) != count:
+        raise ExportError(f"cannot export these params: expected {prefix or 'an MLP'} of {count} layers {sizes}")
+    return [_runtime_layer(layer, f"{prefix}layer {first + i}", fan_in, fan_out, layer_norm and i < count - 1)
+            for i, (layer, fan_in, fan_out) in enumerate(zip(params, sizes[:-1], sizes[1:], strict=True))]
+
+
+def network_layers(agent: Any, params: nets.Params) -> tuple[list[policy_runtime.Layer], list[list]]:
+    """The params of a DQN's Q network or of a DDPG-family actor as runtime layers: (layers, branches);
+    branches is [] unless the actor forks (then layers is the shared trunk). Refuses agents and
+    params it does not know."""
+    if not isinstance(agent, (DQN, DDPG)):
+        raise ExportError(f"cannot export a {type(agent).__name__} agent: the numpy runtime runs DQN Q networks "
+                          f"and DDPG-family actors only")
+    sizes = network_sizes(agent)
+    norm = agent.actor_norm if isinstance(agent, DDPG) else agent.layer_norm
+    branch_layer = agent.actor_branch_layer if isinstance(agent, DDPG) else 0
+    if branch_layer == 0:
+        return _mlp_layers(params, sizes, norm), []
+    if not isinstance(params, dict) or set(params) != {"trunk", "heads"}:
+        raise ExportError(f"cannot export these params: expected a branched actor {{'trunk', 'heads'}}, got "
+                          f"{sorted(params) if isinstance(params, dict) else type(params).__name__}")
+    trunk, heads = params["trunk"], params["heads"]
+    if not isinstance(trunk, list) or len(trunk) != branch_layer:
+        raise ExportError(f"cannot export these params: expected a trunk of {branch_layer} layers "
+                          f"{sizes[:branch_layer + 1]}")
+    if not isinstance(heads, (list, tuple)) or len(heads) != sizes[-1]:
+        raise ExportError(f"cannot export these params: expected {sizes[-1]} branches, one per action dimension")
+    layers = [_runtime_layer(layer, f"layer {i}", sizes[i], sizes[i + 1], norm) for i, layer in enumerate(trunk)]
+    branch_sizes = [*sizes[branch_layer:-1], 1]
+    branches = [_mlp_layers(list(head), branch_sizes, norm, branch_layer, f"branch {j} ")
+                for j, head in enumerate(heads)]
+    return layers, branches
 
 
 def _obs_names(env: Any, obs_dim: int) -> list[str] | None:
@@ -101,33 +140,41 @@ def _obs_names(env: Any, obs_dim: int) -> list[str] | None:
     return None
 
 
-def policy_meta(cfg: Config, env: Any, agent: DQN) -> dict:
+def policy_meta(cfg: Config, env: Any, agent: DQN | DDPG) -> dict:
     """The file's `meta` (without `check`) for an agent bound to `env` by `cfg`; see the module docstring."""
-    head = head_meta(agent)
+    network = {"sizes": network_sizes(agent), "layer_norm": agent.layer_norm, "layer_norm_eps": nets.LAYER_NORM_EPS,
+               "activation": "relu", "head": head_meta(agent)}
+    if isinstance(agent, DDPG):
+        action = {"type": "box", "low": list(agent.low), "high": list(agent.high)}
+        network = {**network, "layer_norm": agent.actor_norm, "branch_layer": agent.actor_branch_layer}
+    else:
+        action = {"type": "discrete", "num_actions": agent.num_actions}
     return {
         "format": policy_runtime.FORMAT,
         "framework": {"name": "jaxrl-robots", "version": framework_version(), "jax_version": jax.__version__},
         "env": {"name": cfg.env.name, "params": cfg.env_params, "obs_shape": [agent.obs_dim], "obs_dtype": "float32",
                 "obs_names": _obs_names(env, agent.obs_dim)},
-        "action": {"type": "discrete", "num_actions": agent.num_actions},
-        "network": {"sizes": [agent.obs_dim, *agent.hidden, agent.num_actions * head.get("num_atoms", 1)],
-                    "layer_norm": agent.layer_norm, "layer_norm_eps": nets.LAYER_NORM_EPS, "activation": "relu",
-                    "head": head},
+        "action": action,
+        "network": network,
         "config": config.to_dict(cfg),
     }
 
 
-def check_against_agent(policy: policy_runtime.Policy, agent: DQN, params: nets.Params, key: jax.Array) -> float:
-    """Max |Q_runtime - Q_agent| over CHECK_NUM_OBS standard-normal observations; ExportError past tolerance."""
+def check_against_agent(policy: policy_runtime.Policy, agent: DQN | DDPG, params: nets.Params,
+                        key: jax.Array) -> float:
+    """Max |runtime - agent| over CHECK_NUM_OBS standard-normal observations, of the Q-values (DQN)
+    or the actions (DDPG family: `agent.policy`); ExportError past tolerance."""
     obs = jax.random.normal(key, (CHECK_NUM_OBS, agent.obs_dim), jnp.float32)
+    actor = isinstance(agent, DDPG)
     with jax.default_matmul_precision("float32"):  # no TF32 or bf16 passes on accelerators
-        q_agent = np.asarray(agent.q_values(params, obs))
-    q_runtime = policy.q_values(np.asarray(obs))
-    if q_runtime.shape != q_agent.shape:
-        raise ExportError(f"the runtime's Q-values have shape {q_runtime.shape}, the agent's {q_agent.shape}")
-    error = np.abs(q_runtime - q_agent)
-    if not np.all(error <= CHECK_ATOL + CHECK_RTOL * np.abs(q_agent)):
-        raise ExportError(f"the numpy runtime does not reproduce this agent's Q-values (max error "
+        want = np.asarray(agent.policy(params, obs) if actor else agent.q_values(params, obs))
+    got = policy.act(np.asarray(obs)) if actor else policy.q_values(np.asarray(obs))
+    what = "actions" if actor else "Q-values"
+    if got.shape != want.shape:
+        raise ExportError(f"the runtime's {what} have shape {got.shape}, the agent's {want.shape}")
+    error = np.abs(got - want)
+    if not np.all(error <= CHECK_ATOL + CHECK_RTOL * np.abs(want)):
+        raise ExportError(f"the numpy runtime does not reproduce this agent's {what} (max error "
                           f"{float(error.max()):.3g}): its network has something the runtime does not run")
     return float(error.max())
 
@@ -142,9 +189,10 @@ def check_out_path(path: str | Path) -> Path:
     return path
 
 
-def file_arrays(layers: list[policy_runtime.Layer], meta: dict, support: np.ndarray | None) -> dict[str, np.ndarray]:
-    """The file's arrays by name: the meta JSON text, the layers' weights and the c51 support."""
-    arrays = {"meta": np.array(json.dumps(meta)), **policy_runtime.layer_arrays(layers)}
+def file_arrays(layers: list[policy_runtime.Layer], meta: dict, support: np.ndarray | None,
+                branches: list[list[policy_runtime.Layer]] = ()) -> dict[str, np.ndarray]:
+    """The file's arrays by name: the meta JSON text, the layers' (and branches') weights and the c51 support."""
+    arrays = {"meta": np.array(json.dumps(meta)), **policy_runtime.layer_arrays(layers, branches)}
     if support is not None:
         arrays["head/support"] = support
     return arrays
@@ -167,14 +215,15 @@ def write_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
 def export_policy(path: str | Path, cfg: Config, env: Any, agent: Any, params: nets.Params) -> dict:
     """Check and write the greedy policy of `agent` with `params` to `path`; returns the written meta."""
     check_out_path(path)
-    layers = network_layers(agent, params)
+    layers, branches = network_layers(agent, params)
     meta = policy_meta(cfg, env, agent)
     # The agent's own support, so the runtime takes the expectation over the very same atoms.
     support = np.asarray(agent.support, np.float32) if meta["network"]["head"]["type"] == "c51" else None
-    policy = policy_runtime.Policy.from_arrays(file_arrays(layers, meta, support))
+    policy = policy_runtime.Policy.from_arrays(file_arrays(layers, meta, support, branches))
     max_error = check_against_agent(policy, agent, params, jax.random.key(0))
-    meta = {**meta, "check": {"num_obs": CHECK_NUM_OBS, "max_abs_q_error": max_error}}
-    write_arrays(path, file_arrays(layers, meta, support))
+    error_name = "max_abs_action_error" if isinstance(agent, DDPG) else "max_abs_q_error"
+    meta = {**meta, "check": {"num_obs": CHECK_NUM_OBS, error_name: max_error}}
+    write_arrays(path, file_arrays(layers, meta, support, branches))
     return meta
 
 

@@ -29,7 +29,8 @@ class TrainState:
     key: jax.Array  # PRNG key of the run
     iteration: jax.Array  # () int32, iterations done (each N env steps)
     window: Any = None  # replay.NStepWindow when replay.n_step > 1, else None
-    noise: Any = None  # (N, action_dim) Ornstein-Uhlenbeck state when explore.noise = "ou", else None
+    noise: Any = None  # explore.noise = "ou": the (N, action_dim) Ornstein-Uhlenbeck state; "sinusoid":
+    #                    an explore.SinusoidNoise (per-env episode draws); "gaussian": None
 
 
 # Per-iteration sums, accumulated over a chunk.
@@ -75,6 +76,9 @@ class Trainer:
         noise = None
         if self.cfg.explore.noise == "ou":
             noise = jnp.zeros((self.cfg.train.num_envs, *example.action.shape), jnp.float32)
+        elif self.cfg.explore.noise == "sinusoid":  # static; the other modes draw the same keys as before
+            key_run, key_noise = jax.random.split(key_run)
+            noise = explore.init_sinusoid(key_noise, self.cfg.train.num_envs, example.action.shape[0])
         return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
                           iteration=jnp.zeros((), jnp.int32), window=window, noise=noise)
 
@@ -82,15 +86,38 @@ class Trainer:
     def env_steps(self, state: TrainState) -> jax.Array:
         return state.iteration * self.cfg.train.num_envs
 
+    def action_noise(self, noise_state: Any, key: jax.Array, hparams: Any) -> tuple[Any, jax.Array | None]:
+        """This step's exploration noise (N, action_dim) in action half-ranges, and the noise state
+        it leaves; None for "gaussian", whose fresh noise the agent draws itself."""
+        e = self.cfg.explore
+        if e.noise == "ou":
+            noise = explore.ou_step(noise_state, key, e.ou_theta, hparams.noise_std)
+            return noise, noise
+        if e.noise == "sinusoid":
+            return noise_state, hparams.noise_std * explore.sinusoid_noise(noise_state, key, e.sinusoid_dt)
+        return noise_state, None
+
+    def end_episodes(self, noise_state: Any, key: jax.Array | None, done: jax.Array) -> Any:
+        """The noise state after a step whose ended episodes are `done` (N,): OU restarts at 0 there,
+        the sinusoid redraws there (and counts them)."""
+        e = self.cfg.explore
+        if e.noise == "ou":
+            return jnp.where(done[:, None], 0.0, noise_state)  # each episode's process starts at 0
+        if e.noise == "sinusoid":
+            return explore.next_sinusoid(noise_state, key, done, e.sinusoid_p_min, e.sinusoid_decay_episodes)
+        return noise_state
+
     def act_and_step(self, state: TrainState, hparams: Any) -> tuple[TrainState, Transition, jax.Array]:
         """Act in all N envs; returns the new state, the (N,) transitions and whether each ended."""
-        key, key_act = jax.random.split(state.key)
+        if self.cfg.explore.noise == "sinusoid":  # static; the other modes keep their keys as before
+            key, key_act, key_redraw = jax.random.split(state.key, 3)
+        else:
+            (key, key_act), key_redraw = jax.random.split(state.key), None
         obs = state.env_state.obs
-        noise = state.noise
+        noise_state, noise = self.action_noise(state.noise, key_act, hparams)
         if noise is None:
             action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams)
         else:
-            noise = explore.ou_step(noise, key_act, self.cfg.explore.ou_theta, hparams.noise_std)
             action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams, noise=noise)
         env_state = jax.vmap(self.env.step)(state.env_state, action)
         batch = Transition(
@@ -101,9 +128,8 @@ class Trainer:
             discount_t=1.0 - env_state.terminated.astype(jnp.float32),
         )
         done = env_state.terminated | env_state.truncated
-        if noise is not None:
-            noise = jnp.where(done[:, None], 0.0, noise)  # each episode's process starts at 0
-        return dataclasses.replace(state, env_state=env_state, key=key, noise=noise), batch, done
+        noise_state = self.end_episodes(noise_state, key_redraw, done)
+        return dataclasses.replace(state, env_state=env_state, key=key, noise=noise_state), batch, done
 
     def insert(self, state: TrainState, batch: Transition, done: jax.Array, hparams: Any) -> TrainState:
         """Store the N transitions (as n-step transitions once the window is full, if n_step > 1)."""

@@ -1,7 +1,9 @@
-"""Multi-layer perceptrons as (init, apply) pure functions on dict pytrees.
+"""Multi-layer perceptrons, plain and branched, as (init, apply) pure functions on dict pytrees.
 
 Params of an MLP are a list of layers, each `{"w": (in, out), "b": (out,)}`, plus
-`{"scale": (out,), "offset": (out,)}` on hidden layers when layer norm is on.
+`{"scale": (out,), "offset": (out,)}` on hidden layers when layer norm is on. A branched MLP
+(one scalar head per output, e.g. per action dimension) is `{"trunk": [hidden layers shared by
+all outputs], "heads": (one MLP per output, ending in a (., 1) layer, ...)}`.
 """
 
 from __future__ import annotations
@@ -16,26 +18,57 @@ Params = Any
 LAYER_NORM_EPS = 1e-5
 
 
-def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> Params:
-    """Params for an MLP with layer widths `sizes` = (in, hidden..., out), each layer's weights and
-    biases Uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) (PyTorch's default for linear layers).
+def init_layers(key: jax.Array, pairs: Sequence[tuple[int, int]], norms: Sequence[bool]) -> list:
+    """Affine layers of shapes `pairs` = ((fan_in, fan_out), ...), weights and biases each
+    Uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) (PyTorch's default for linear layers); layer i gets
+    layer norm params when norms[i].
 
     All layers are cut from one uniform draw: each separate draw adds a threefry hash to the
     compiled program, and on a CPU those cost about 0.1-0.2 s of compile time apiece.
     """
-    pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
     counts = [fan_in * fan_out + fan_out for fan_in, fan_out in pairs]
     unit = jax.random.uniform(key, (sum(counts),), jnp.float32, -1.0, 1.0)
     layers, start = [], 0
-    for i, ((fan_in, fan_out), count) in enumerate(zip(pairs, counts, strict=True)):
+    for (fan_in, fan_out), count, norm in zip(pairs, counts, norms, strict=True):
         flat = unit[start:start + count] / jnp.sqrt(jnp.float32(fan_in))
         start += count
         layer = {"w": flat[: fan_in * fan_out].reshape(fan_in, fan_out), "b": flat[fan_in * fan_out:]}
-        if layer_norm and i < len(sizes) - 2:
+        if norm:
             layer["scale"] = jnp.ones((fan_out,), jnp.float32)
             layer["offset"] = jnp.zeros((fan_out,), jnp.float32)
         layers.append(layer)
     return layers
+
+
+def init_mlp(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> Params:
+    """Params for an MLP with layer widths `sizes` = (in, hidden..., out); layer norm (when on) on
+    the hidden layers, never on the linear output layer. Init as `init_layers`."""
+    pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
+    return init_layers(key, pairs, [layer_norm and i < len(pairs) - 1 for i in range(len(pairs))])
+
+
+def init_branched(key: jax.Array, sizes: Sequence[int], branch_layer: int, layer_norm: bool = False) -> Params:
+    """Params for an MLP that forks after its `branch_layer`-th hidden layer into one sub-network
+    per output: sizes = (in, h_1, ..., h_L, num_outputs), 1 <= branch_layer <= L.
+
+    The trunk is hidden layers 1..k (k = branch_layer), shared; each of the num_outputs heads has
+    its own hidden layers k+1..L and a (h_L, 1) linear output. Layer norm (when on) on every
+    hidden layer, trunk and heads. With k = L each head is one column of the output layer, the
+    plain MLP's function. One uniform draw for all layers, as `init_layers`.
+    """
+    *widths, num_outputs = sizes
+    if not 1 <= branch_layer <= len(widths) - 1:
+        raise ValueError(f"branch_layer = {branch_layer}: must be in [1, {len(widths) - 1}] for hidden widths "
+                         f"{tuple(widths[1:])}")
+    trunk_pairs = list(zip(widths[:branch_layer], widths[1:branch_layer + 1], strict=True))
+    head_sizes = (*widths[branch_layer:], 1)
+    head_pairs = list(zip(head_sizes[:-1], head_sizes[1:], strict=True))
+    head_norms = [layer_norm] * (len(head_pairs) - 1) + [False]
+    layers = init_layers(key, trunk_pairs + head_pairs * num_outputs,
+                         [layer_norm] * len(trunk_pairs) + head_norms * num_outputs)
+    heads = layers[branch_layer:]
+    return {"trunk": layers[:branch_layer],
+            "heads": tuple(heads[j * len(head_pairs):(j + 1) * len(head_pairs)] for j in range(num_outputs))}
 
 
 def layer_norm(x: jax.Array, scale: jax.Array, offset: jax.Array) -> jax.Array:
@@ -58,3 +91,11 @@ def apply_mlp(params: Params, x: jax.Array) -> jax.Array:
     for layer in params[:-1]:
         x = apply_hidden(layer, x)
     return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def apply_branched(params: Params, x: jax.Array) -> jax.Array:
+    """Branched ReLU MLP (`init_branched`): the shared trunk, then each head on the trunk's output,
+    their scalar outputs side by side. x: (..., in) -> (..., num_outputs); batched over leading axes."""
+    for layer in params["trunk"]:
+        x = apply_hidden(layer, x)
+    return jnp.concatenate([apply_mlp(head, x) for head in params["heads"]], axis=-1)

@@ -5,7 +5,8 @@ robot needs nothing else:
 
     from jaxrl_robots.policy_runtime import Policy
     policy = Policy.load("policy.npz")
-    action = policy.act(obs)               # obs (obs_dim,) float32 -> int
+    action = policy.act(obs)               # obs (obs_dim,) float32 -> int (discrete actions)
+                                           # or (action_dim,) float32 in [low, high] (box actions)
 
 The file (written by `jaxrl_robots.export`; read with `allow_pickle=False`) is an `.npz` archive:
 
@@ -16,23 +17,32 @@ The file (written by `jaxrl_robots.export`; read with `allow_pickle=False`) is a
     layer{i}/offset  (out,) float32
     head/support     (num_atoms,) float32   "c51" head only: the return of each atom
 
-The forward pass is `jaxrl_robots.nets.apply_mlp`'s, in float32: each hidden layer is affine, then
-layer norm (epsilon `network.layer_norm_eps`) when on, then ReLU; the output layer is affine.
+A branched network (`network.branch_layer` = k >= 1, "actor" head only; absent or 0: none) has
+`layer{i}/...` for the shared hidden layers i = 0 .. k-1 only, and for each output j its own
+layers i = k .. L-1 as `branch{j}/layer{i}/w`, `/b` (and `/scale`, `/offset` on its hidden
+layers), with the widths of `network.sizes` except that each branch's last layer has width 1.
+
+The forward pass is `jaxrl_robots.nets.apply_mlp`'s (branched: `nets.apply_branched`'s), in
+float32: each hidden layer is affine, then layer norm (epsilon `network.layer_norm_eps`) when on,
+then ReLU; the output layer is affine (branched: the branches' outputs side by side).
 Head "q": the outputs are the Q-values. Head "c51": the num_actions * num_atoms outputs are logits
 laid out action-major, (num_actions, num_atoms); p = softmax over atoms, Q(a) = sum_k p[a, k] z_k.
+Head "actor" (action type "box", a DDPG-family actor): the action_dim outputs x are squashed onto
+the bounds, a = (high + low) / 2 + (high - low) / 2 * tanh(x).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 FORMAT = "jaxrl-robots-policy-1"
-HEADS = ("q", "c51")
+HEADS = ("q", "c51", "actor")
 ACTIVATIONS = ("relu",)
 _ZERO, _ONE = np.float32(0.0), np.float32(1.0)
 
@@ -51,14 +61,18 @@ class Layer:
     offset: np.ndarray | None = None  # (out,) float32
 
 
-def layer_arrays(layers: list[Layer]) -> dict[str, np.ndarray]:
-    """The file's weight arrays by name (`layer{i}/w`, ...) for `layers`."""
+def layer_arrays(layers: list[Layer], branches: list[list[Layer]] = ()) -> dict[str, np.ndarray]:
+    """The file's weight arrays by name for `layers` (`layer{i}/w`, ...) and, for a branched
+    network, the `branches` after them (`branch{j}/layer{i}/w`, ..., i from len(layers) on)."""
     arrays = {}
-    for i, layer in enumerate(layers):
+    named = [(f"layer{i}", layer) for i, layer in enumerate(layers)]
+    named += [(f"branch{j}/layer{len(layers) + i}", layer) for j, branch in enumerate(branches)
+              for i, layer in enumerate(branch)]
+    for prefix, layer in named:
         for name in ("w", "b", "scale", "offset"):
             value = getattr(layer, name)
             if value is not None:
-                arrays[f"layer{i}/{name}"] = value
+                arrays[f"{prefix}/{name}"] = value
     return arrays
 
 
@@ -83,31 +97,53 @@ def _hidden_into(layer: Layer, x: np.ndarray, h: np.ndarray, eps: np.float32, in
 
 
 class Policy:
-    """A greedy policy over discrete actions from an exported file; see `Policy.load`.
+    """A greedy policy from an exported file: discrete actions (Q or C51 head) or box actions (an
+    actor head); see `Policy.load`.
 
     Single observations run on buffers allocated at load time, so `act(obs)` allocates almost
     nothing; a `Policy` is therefore not safe to call from several threads at once.
     """
 
-    def __init__(self, layers: list[Layer], meta: dict, support: np.ndarray | None = None):
-        network = meta["network"]
+    def __init__(self, layers: list[Layer], meta: dict, support: np.ndarray | None = None,
+                 branches: list[list[Layer]] = ()):
+        network, action = meta["network"], meta["action"]
         self.meta = meta
         self.obs_dim = int(layers[0].w.shape[0])
-        self.num_actions = int(meta["action"]["num_actions"])
+        self.action_type = action["type"]
         self.head = network["head"]["type"]
-        self._layers = layers
+        self.num_actions = int(action["num_actions"]) if self.action_type == "discrete" else None
+        self.action_dim = len(action["low"]) if self.action_type == "box" else None
+        if self.action_type == "box":
+            low, high = np.asarray(action["low"], np.float32), np.asarray(action["high"], np.float32)
+            self._centre, self._half = (high + low) / np.float32(2), (high - low) / np.float32(2)
+        self._layers = layers  # without branches: all layers, the output layer last; with: the shared trunk
+        self._branches = [list(branch) for branch in branches]
+        self._hidden = layers if self._branches else layers[:-1]
         self._eps = np.float32(network["layer_norm_eps"])
-        self._inv_widths = [np.float32(1.0 / layer.w.shape[1]) for layer in layers]
+        self._inv_widths = [np.float32(1.0 / layer.w.shape[1]) for layer in self._hidden]
+        self._branch_inv_widths = [[np.float32(1.0 / layer.w.shape[1]) for layer in branch[:-1]]
+                                   for branch in self._branches]
         self._support = support
-        # Buffers of the single-observation path: one per layer output, then the head's.
-        self._buffers = [np.empty(layer.w.shape[1], np.float32) for layer in layers]
-        self._q = np.empty(self.num_actions, np.float32)
+        # Buffers of the single-observation path: one per hidden layer, then the outputs'; with
+        # branches, also one per branch layer.
+        self._buffers = self._new_buffers(())
+        self._branch_buffers = self._new_branch_buffers(())
+        self._q = np.empty(self.num_actions or 0, np.float32)
         if self.head == "c51":
             num_atoms = support.shape[0]
             self._logits = self._buffers[-1].reshape(self.num_actions, num_atoms)  # a view, action-major
             self._probs = np.empty((self.num_actions, num_atoms), np.float32)
             self._max = np.empty((self.num_actions, 1), np.float32)
             self._sum = np.empty((self.num_actions, 1), np.float32)
+
+    def _new_buffers(self, batch: tuple[int, ...]) -> list[np.ndarray]:
+        """Outputs of the hidden layers outside any branch, then of the network: (*batch, width) float32 each."""
+        outputs = self._layers[-1].w.shape[1] if not self._branches else len(self._branches)
+        return [np.empty(batch + (layer.w.shape[1],), np.float32) for layer in self._hidden] + [
+            np.empty(batch + (outputs,), np.float32)]
+
+    def _new_branch_buffers(self, batch: tuple[int, ...]) -> list[list[np.ndarray]]:
+        return [[np.empty(batch + (layer.w.shape[1],), np.float32) for layer in branch] for branch in self._branches]
 
     @classmethod
     def load(cls, path: str | Path) -> Policy:
@@ -129,38 +165,66 @@ class Policy:
         meta = _read_meta(arrays, source)
         network = meta["network"]
         sizes = network["sizes"]
-        layers = []
-        for i in range(len(sizes) - 1):
-            fan_in, fan_out = sizes[i], sizes[i + 1]
-            norm = network["layer_norm"] and i < len(sizes) - 2
+        num_layers, branch_layer = len(sizes) - 1, network.get("branch_layer", 0)
+
+        def read(prefix: str, i: int, fan_out: int) -> Layer:
+            fan_in = sizes[i]
+            norm = network["layer_norm"] and i < num_layers - 1
             shapes = {"w": (fan_in, fan_out), "b": (fan_out,), **({"scale": (fan_out,), "offset": (fan_out,)}
                                                                      if norm else {})}
-            layers.append(Layer(**{name: _array(arrays, f"layer{i}/{name}", shape, source)
-                                   for name, shape in shapes.items()}))
+            return Layer(**{name: _array(arrays, f"{prefix}/{name}", shape, source) for name, shape in shapes.items()})
+
+        layers = [read(f"layer{i}", i, sizes[i + 1]) for i in range(branch_layer or num_layers)]
+        branches = [[read(f"branch{j}/layer{i}", i, 1 if i == num_layers - 1 else sizes[i + 1])
+                     for i in range(branch_layer, num_layers)] for j in range(sizes[-1] if branch_layer else 0)]
         head = network["head"]
         support = None
         if head["type"] == "c51":
             support = _array(arrays, "head/support", (head["num_atoms"],), source)
-        expected = set(layer_arrays(layers)) | {"meta"} | ({"head/support"} if support is not None else set())
+        expected = (set(layer_arrays(layers, branches)) | {"meta"}
+                    | ({"head/support"} if support is not None else set()))
         extra = sorted(set(arrays) - expected)
         if extra:
             raise PolicyFileError(f"policy file {source!r} has arrays this runtime does not use: {', '.join(extra)}")
-        return cls(layers, meta, support)
+        return cls(layers, meta, support, branches)
 
-    def _output_into(self, x: np.ndarray, buffers: list[np.ndarray]) -> np.ndarray:
-        """The MLP output for x (..., obs_dim) in `buffers` (one per layer); returns the last buffer."""
-        # zip stops at the hidden layers; no strict= (Python 3.10+): the runtime runs on 3.9 too.
-        for layer, h, inv_width in zip(self._layers[:-1], buffers, self._inv_widths):  # noqa: B905
+    def _output_into(self, x: np.ndarray, buffers: list[np.ndarray], branch_buffers: list[list[np.ndarray]]
+                     ) -> np.ndarray:
+        """The network's outputs for x (..., obs_dim) in `buffers` (one per hidden layer outside
+        any branch, then the outputs') and `branch_buffers`; returns the last buffer."""
+        # zip stops at the shorter list; no strict= (Python 3.10+): the runtime runs on 3.9 too.
+        for layer, h, inv_width in zip(self._hidden, buffers, self._inv_widths):  # noqa: B905
             _hidden_into(layer, x, h, self._eps, inv_width)
             x = h
         out = buffers[-1]
-        np.matmul(x, self._layers[-1].w, out=out)
-        np.add(out, self._layers[-1].b, out=out)
+        if not self._branches:
+            np.matmul(x, self._layers[-1].w, out=out)
+            np.add(out, self._layers[-1].b, out=out)
+            return out
+        for j, (branch, hs, inv_widths) in enumerate(zip(self._branches, branch_buffers,  # noqa: B905
+                                                         self._branch_inv_widths)):
+            y = x
+            for layer, h, inv_width in zip(branch[:-1], hs, inv_widths):  # noqa: B905
+                _hidden_into(layer, y, h, self._eps, inv_width)
+                y = h
+            last = hs[-1]  # (..., 1)
+            np.matmul(y, branch[-1].w, out=last)
+            np.add(last, branch[-1].b, out=last)
+            out[..., j] = last[..., 0]
         return out
+
+    def _output_one(self, obs: np.ndarray) -> np.ndarray:
+        """The outputs of one (obs_dim,) observation, in a buffer the next call overwrites."""
+        return self._output_into(obs, self._buffers, self._branch_buffers)
+
+    def _output_batch(self, obs: np.ndarray) -> np.ndarray:
+        """The (B, outputs) outputs of (B, obs_dim) observations, in fresh arrays."""
+        batch = (obs.shape[0],)
+        return self._output_into(obs, self._new_buffers(batch), self._new_branch_buffers(batch))
 
     def _q_one(self, obs: np.ndarray) -> np.ndarray:
         """(A,) float32 Q-values of one (obs_dim,) observation, in a buffer the next call overwrites."""
-        out = self._output_into(obs, self._buffers)
+        out = self._output_one(obs)
         if self.head == "q":
             return out
         # Softmax over atoms as jax.nn.softmax (shift by the max), then the expectation over z.
@@ -173,8 +237,7 @@ class Policy:
 
     def _q_batch(self, obs: np.ndarray) -> np.ndarray:
         """(B, A) float32 Q-values of (B, obs_dim) observations, in fresh arrays."""
-        buffers = [np.empty((obs.shape[0], layer.w.shape[1]), np.float32) for layer in self._layers]
-        out = self._output_into(obs, buffers)
+        out = self._output_batch(obs)
         if self.head == "q":
             return out
         logits = out.reshape(obs.shape[0], self.num_actions, -1)
@@ -189,13 +252,21 @@ class Policy:
         return obs
 
     def q_values(self, obs) -> np.ndarray:
-        """Q-values: obs (obs_dim,) or (B, obs_dim) -> (num_actions,) or (B, num_actions) float32."""
+        """Q-values: obs (obs_dim,) or (B, obs_dim) -> (num_actions,) or (B, num_actions) float32.
+        Discrete actions only: an actor has none (ValueError)."""
+        if self.head == "actor":
+            raise ValueError("this policy is an actor (box actions): it has no Q-values; use act(obs)")
         obs = self._as_obs(obs)
         return self._q_one(obs).copy() if obs.ndim == 1 else self._q_batch(obs)
 
     def act(self, obs) -> int | np.ndarray:
-        """Greedy action (first of ties, as jnp.argmax): obs (obs_dim,) -> int; (B, obs_dim) -> (B,) int32."""
+        """Greedy action. Discrete (first of ties, as jnp.argmax): obs (obs_dim,) -> int;
+        (B, obs_dim) -> (B,) int32. Box: (obs_dim,) -> (action_dim,), (B, obs_dim) -> (B,
+        action_dim) float32 in [low, high], a fresh array either way."""
         obs = self._as_obs(obs)
+        if self.head == "actor":
+            out = self._output_one(obs) if obs.ndim == 1 else self._output_batch(obs)
+            return self._centre + self._half * np.tanh(out)
         if obs.ndim == 1:
             return int(self._q_one(obs).argmax())
         return np.argmax(self._q_batch(obs), axis=-1).astype(np.int32)
@@ -213,9 +284,12 @@ def _read_meta(arrays: dict[str, np.ndarray], source: str) -> dict:
     if found != FORMAT:
         raise PolicyFileError(f"policy file {source!r} has format {found!r}; this runtime reads {FORMAT!r}")
     try:
-        network, head, num_actions = meta["network"], meta["network"]["head"], meta["action"]["num_actions"]
+        network, head, action = meta["network"], meta["network"]["head"], meta["action"]
         sizes = network["sizes"]
         layer_norm, eps, activation = network["layer_norm"], network["layer_norm_eps"], network["activation"]
+        action_type = action["type"]
+        num_actions = action["num_actions"] if action_type == "discrete" else None
+        low, high = (action["low"], action["high"]) if action_type == "box" else (None, None)
     except (KeyError, TypeError) as err:
         raise PolicyFileError(f"policy file {source!r}: its meta lacks {err}") from None
     if not (isinstance(sizes, list) and len(sizes) >= 2 and all(isinstance(s, int) and s >= 1 for s in sizes)):
@@ -229,10 +303,27 @@ def _read_meta(arrays: dict[str, np.ndarray], source: str) -> dict:
     if kind not in HEADS:
         raise PolicyFileError(f"policy file {source!r}: network.head.type = {kind!r}; this runtime runs "
                               f"{', '.join(HEADS)}")
-    atoms = head.get("num_atoms", 1) if kind == "c51" else 1
-    if not isinstance(atoms, int) or atoms < 1 or sizes[-1] != num_actions * atoms:
-        raise PolicyFileError(f"policy file {source!r}: output width {sizes[-1]} does not fit {num_actions} "
-                              f"actions x {atoms} atoms of head {kind!r}")
+    wanted_action = "box" if kind == "actor" else "discrete"
+    if action_type != wanted_action:
+        raise PolicyFileError(f"policy file {source!r}: action.type = {action_type!r} with head {kind!r}; "
+                              f"that head needs {wanted_action!r} actions")
+    if kind == "actor":
+        is_number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+        bounds_ok = (isinstance(low, list) and isinstance(high, list) and len(low) == len(high) == sizes[-1]
+                     and all(is_number(v) for v in low + high) and all(lo <= hi for lo, hi in zip(low, high)))  # noqa: B905
+        if not bounds_ok:
+            raise PolicyFileError(f"policy file {source!r}: action.low / action.high must be {sizes[-1]} finite "
+                                  f"bounds each, low <= high, for the output width {sizes[-1]}")
+    else:
+        atoms = head.get("num_atoms", 1) if kind == "c51" else 1
+        if not isinstance(atoms, int) or atoms < 1 or sizes[-1] != num_actions * atoms:
+            raise PolicyFileError(f"policy file {source!r}: output width {sizes[-1]} does not fit {num_actions} "
+                                  f"actions x {atoms} atoms of head {kind!r}")
+    branch_layer = network.get("branch_layer", 0)
+    if not (isinstance(branch_layer, int) and not isinstance(branch_layer, bool)
+            and 0 <= branch_layer <= len(sizes) - 2 and (branch_layer == 0 or kind == "actor")):
+        raise PolicyFileError(f"policy file {source!r}: network.branch_layer = {branch_layer!r}; must be 0, or with "
+                              f"head 'actor' in [1, {len(sizes) - 2}] (the hidden layers)")
     return meta
 
 

@@ -158,7 +158,15 @@ BAD_OVERRIDES = [
     ("eval.envs=3", "eval.envs", "divisor of eval.episodes (100)"),
     ("explore.ou_theta=0", "explore.ou_theta", "(0, 1]"),
     ("explore.noise=ou", "explore.noise", "DQN explores by epsilon"),
-    ("explore.noise=pink", "explore.noise", "'gaussian', 'ou'"),
+    ("explore.noise=sinusoid", "explore.noise", "DQN explores by epsilon"),
+    ("explore.noise=pink", "explore.noise", "'gaussian', 'ou', 'sinusoid'"),
+    ("explore.sinusoid_dt=0", "explore.sinusoid_dt", "> 0"),
+    ("explore.sinusoid_p_min=1.5", "explore.sinusoid_p_min", "[0, 1]"),
+    ("explore.sinusoid_decay_episodes=0", "explore.sinusoid_decay_episodes", ">= 1"),
+    ("agent.actor_hidden=[8, 0]", "agent.actor_hidden", "positive widths"),
+    ("agent.critic_hidden=[0]", "agent.critic_hidden", "positive widths"),
+    ("agent.actor_branch_layer=4", "agent.actor_branch_layer", "in [0, 3]"),
+    ("agent.actor_branch_layer=-1", "agent.actor_branch_layer", "in [0, 3]"),
     ("imitation.steps=-1", "imitation.steps", ">= 0"),
     ("imitation.steps=1.5", "imitation.steps", "integer"),
     ("imitation.rollout_steps=0", "imitation.rollout_steps", ">= 1"),
@@ -182,6 +190,17 @@ def test_bad_override_raises_config_error_naming_field(override, field, allowed)
     assert message.startswith(field), message
     assert allowed in message, message
     assert "\n" not in message
+
+
+def test_actor_and_critic_widths_default_to_hidden_and_the_branch_fits_the_actor():
+    cfg = config.load(None, ["agent.algo=ddpg", "agent.hidden=[32, 32]"])
+    assert (cfg.agent.actor_widths, cfg.agent.critic_widths) == ((32, 32), (32, 32))
+    assert (cfg.agent.actor_branch_layer, cfg.agent.actor_layer_norm) == (0, False)
+    cfg = config.load(None, ["agent.algo=ddpg", "agent.hidden=[32, 32]", "agent.actor_hidden=[8, 8, 8, 4]",
+                             "agent.critic_hidden=[16, 16, 16, 16, 16]", "agent.actor_branch_layer=4"])
+    assert (cfg.agent.actor_widths, cfg.agent.critic_widths) == ((8, 8, 8, 4), (16,) * 5)
+    with pytest.raises(ConfigError, match=r"^agent.actor_branch_layer = 3: must be in \[0, 2\]"):
+        config.load(None, ["agent.algo=ddpg", "agent.actor_hidden=[8, 8]", "agent.actor_branch_layer=3"])
 
 
 def test_imitation_needs_a_q_learner():

@@ -1,7 +1,8 @@
-"""DDPG, TD3 and D4PG: the squashed policy and its bounds, the exploration noise, the critic target
-(twin minimum, terminal rows, TD3's smoothing, D4PG's projected distribution), the delayed
-actor, the semi-gradient, and two
-continuous probes learnt through the real `make_train`:
+"""DDPG, TD3 and D4PG: the squashed policy and its bounds, the exploration noise (Gaussian, OU and
+the spherical paper's sinusoid in the loop), the critic target (twin minimum, terminal rows,
+TD3's smoothing, D4PG's projected distribution), the delayed actor, the semi-gradient, the
+network shapes (separate actor and critic widths, the branched actor, the default unchanged),
+and two continuous probes learnt through the real `make_train`:
 
   bandit      obs x ~ U[-1, 1], one step, reward 1 - (a - x)^2, terminal:
               mu*(x) = x, Q*(x, a) = 1 - (a - x)^2
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 
 from envs_mjx.core import Box, Discrete, EnvSpec, State, pytree_dataclass
-from jaxrl_robots import config, explore
+from jaxrl_robots import config, explore, nets
 from jaxrl_robots.agents import make_agent
 from jaxrl_robots.agents.ddpg import DDPG, DDPGHParams, make_ddpg
 from jaxrl_robots.config import ConfigError
@@ -161,6 +162,58 @@ def test_critic_action_layer_one_feeds_the_action_after_the_first_hidden_layer()
     assert dq_da.shape == (3, 2) and np.any(np.asarray(dq_da) != 0)
 
 
+# ---- network shapes ------------------------------------------------------------------------------
+
+SPEC_2D = EnvSpec(obs_shape=(6,), action=Box(low=(-1.0, 0.0), high=(1.0, 2.0)), max_steps=10)
+
+
+def test_the_default_config_builds_the_same_params_as_before():
+    """Empty actor_hidden / critic_hidden and no branch: the actor and critic are `agent.hidden`
+    MLPs drawn from the same keys as before those options existed (bit-identical)."""
+    for layer_norm in (False, True):
+        norm = "true" if layer_norm else "false"
+        cfg = config.load(None, ["agent.algo=td3", "agent.hidden=[16, 8]", f"agent.layer_norm={norm}"])
+        state = make_ddpg(cfg, SPEC_2D).init(jax.random.key(0))
+        key_actor, *key_critics = jax.random.split(jax.random.key(0), 3)
+        expected_actor = nets.init_mlp(key_actor, (6, 16, 8, 2), layer_norm)
+        expected_critics = tuple(nets.init_mlp(k, (6 + 2, 16, 8, 1), layer_norm) for k in key_critics)
+        for got, want in ((state.actor, expected_actor), (state.critics, expected_critics)):
+            assert jax.tree.structure(got) == jax.tree.structure(want)
+            for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_the_spherical_papers_networks_a_branched_normed_actor_and_a_five_layer_critic():
+    cfg = config.load(None, ["agent.algo=ddpg", "agent.actor_hidden=[32, 32, 32, 16]", "agent.actor_branch_layer=3",
+                             "agent.actor_layer_norm=true", "agent.critic_hidden=[24, 24, 24, 24, 24]",
+                             "agent.critic_action_layer=1"])
+    agent = make_ddpg(cfg, SPEC_2D)
+    state = agent.init(jax.random.key(0))
+    trunk, heads = state.actor["trunk"], state.actor["heads"]
+    assert [layer["w"].shape for layer in trunk] == [(6, 32), (32, 32), (32, 32)]
+    assert [[layer["w"].shape for layer in head] for head in heads] == [[(32, 16), (16, 1)]] * 2
+    assert all("scale" in layer for layer in [*trunk, heads[0][0], heads[1][0]]) and "scale" not in heads[0][1]
+    critic = state.critics[0]  # 5 hidden layers, the action after the first, no layer norm
+    assert critic["obs"]["w"].shape == (6, 24) and "scale" not in critic["obs"]
+    assert [layer["w"].shape for layer in critic["joint"]] == [(24 + 2, 24)] + [(24, 24)] * 3 + [(24, 1)]
+    assert all(set(layer) == {"w", "b"} for layer in critic["joint"])
+    action = np.asarray(agent.greedy(state, jax.random.normal(jax.random.key(1), (64, 6))))
+    assert action.shape == (64, 2) and np.all(action[:, 1] >= 0) and np.all(action[:, 1] <= 2)
+
+
+def test_a_zero_low_bound_makes_tanh_the_papers_sigmoid_wheel_output():
+    """tanh onto [0, high] is high (1 + tanh(x)) / 2 = high sigmoid(2x): the paper's sigmoid output
+    for the non-negative wheel torque, with no activation option."""
+    agent = make_ddpg(config.load(None, ["agent.algo=ddpg", "agent.hidden=[8]", "agent.actor_branch_layer=1"]),
+                      SPEC_2D)
+    actor = agent.init(jax.random.key(0)).actor
+    obs = 3 * jax.random.normal(jax.random.key(1), (256, 6))
+    pre = np.asarray(agent.actor_out(actor, obs))
+    action = np.asarray(agent.policy(actor, obs))
+    np.testing.assert_allclose(action[:, 1], 2.0 * np.asarray(jax.nn.sigmoid(2 * pre[:, 1])), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(action[:, 0], np.tanh(pre[:, 0]), rtol=1e-5, atol=1e-6)
+
+
 def test_make_ddpg_refuses_discrete_actions_and_builds_td3_from_config():
     discrete = EnvSpec(obs_shape=(3,), action=Discrete(2), max_steps=10)
     with pytest.raises(ConfigError, match="continuous"):
@@ -244,6 +297,12 @@ BANDIT_VARIANTS = {
     "ddpg_action_at_layer_1": ("agent.algo=ddpg", "agent.critic_action_layer=1", "train.total_env_steps=16384"),
     # One-step episodes restart the OU process every step: it explores as Gaussian noise does.
     "ddpg_ou": ("agent.algo=ddpg", "explore.noise=ou"),
+    # One-step episodes: t = 0, noise N(A sin(phi), sigma^2) per episode, on in p(n) of them
+    # (1 down to 0.25 over the first 4000 of the run's 8192 episodes).
+    "ddpg_sinusoid": ("agent.algo=ddpg", "explore.noise=sinusoid"),
+    # The branched, layer-normed actor (one branch for the one action) on its own widths.
+    "ddpg_branched_actor": ("agent.algo=ddpg", "agent.actor_hidden=[32, 32]", "agent.actor_branch_layer=1",
+                            "agent.actor_layer_norm=true", "agent.critic_hidden=[32, 32, 32]"),
 }
 
 
@@ -268,12 +327,14 @@ def test_two_steps_bootstrap_through_the_target_actor():
     np.testing.assert_allclose(q0, 0.5, atol=0.1)  # gamma * max_a (1 - (a - x)^2) = gamma
 
 
-def test_a_td3_run_writes_its_actor_as_the_policy_and_evaluates_from_it(tmp_path):
-    """The runner saves the actor (the greedy policy) to policy.npz, `eval` rebuilds the agent from
-    it, and the numpy export refuses the continuous agent by name."""
+def test_a_td3_run_writes_its_branched_actor_as_the_policy_evaluates_and_exports_it(tmp_path):
+    """The runner saves the actor (the greedy policy, here branched) to policy.npz, `eval` rebuilds
+    the agent from it, and the numpy export runs it as the JAX actor does."""
     from jaxrl_robots import checkpoint, export, run
+    from jaxrl_robots.policy_runtime import Policy
 
-    cfg = config.load(None, ["env.name=pendulum", "agent.algo=td3", "agent.hidden=[16]", "train.num_envs=4",
+    cfg = config.load(None, ["env.name=pendulum", "agent.algo=td3", "agent.hidden=[16]", "agent.actor_hidden=[16, 8]",
+                             "agent.actor_branch_layer=1", "agent.actor_layer_norm=true", "train.num_envs=4",
                              "train.total_env_steps=512", "train.chunk_env_steps=256", "train.learning_starts=128",
                              "replay.kind=uniform", "replay.capacity=1024", "replay.batch_size=32",
                              "train.eval_envs=2", "train.eval_episodes=1", "eval.episodes=2"])
@@ -286,8 +347,12 @@ def test_a_td3_run_writes_its_actor_as_the_policy_and_evaluates_from_it(tmp_path
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     result = run.evaluate(tmp_path / "run")
     assert result["episodes"] == 2.0 and result["mean_length"] == 200.0 and result["mean_return"] < 0
-    with pytest.raises(export.ExportError):
-        export.export_run(tmp_path / "run", tmp_path / "policy.npz")
+    assert set(policy) == {"trunk", "heads"} and len(policy["heads"]) == 1
+    meta = export.export_run(tmp_path / "run", tmp_path / "policy.npz")
+    assert meta["network"]["branch_layer"] == 1 and meta["action"] == {"type": "box", "low": [-2.0], "high": [2.0]}
+    obs = np.random.default_rng(0).standard_normal((512, 3)).astype(np.float32)
+    greedy = np.asarray(jax.jit(trainer.agent.greedy)(state.agent, obs))
+    np.testing.assert_allclose(Policy.load(tmp_path / "policy.npz").act(obs), greedy, rtol=0, atol=1e-5)
 
 
 def test_ou_noise_has_its_stationary_std_and_lag_one_correlation():
@@ -318,3 +383,28 @@ def test_ou_state_carries_within_an_episode_and_restarts_at_zero_after_it():
     np.testing.assert_allclose(np.asarray(batch.action), taken, atol=1e-6)
     second, _, done = trainer.act_and_step(first, hparams)
     assert np.all(np.asarray(done)) and not np.any(np.asarray(second.noise))
+
+
+def test_sinusoid_state_is_fixed_within_an_episode_and_redrawn_after_it():
+    env = ContinuousProbe(two_steps=True)  # every episode: 2 steps
+    cfg = config.load(None, [*PROBE, "agent.algo=ddpg", "explore.noise=sinusoid", "explore.sinusoid_dt=0.1"])
+    agent, hparams = make_agent(cfg, env.spec)
+    trainer = make_train(env, agent, cfg)
+    state = trainer.init(jax.random.key(0), hparams)
+    noise = state.noise
+    assert isinstance(noise, explore.SinusoidNoise) and noise.phase.shape == (8, 1)
+    assert np.all(np.asarray(noise.noisy)) and not np.any(np.asarray(noise.steps))
+    first, batch, done = trainer.act_and_step(state, hparams)
+    assert not np.any(np.asarray(done))
+    for name in ("amplitude", "omega", "sigma", "phase", "noisy"):
+        np.testing.assert_array_equal(np.asarray(getattr(first.noise, name)), np.asarray(getattr(noise, name)))
+    assert np.all(np.asarray(first.noise.steps) == 1) and int(first.noise.episodes) == 0
+    # The action is mu(s) + noise_std * eps, eps of eqs. 3.1-3.4 at t = 0 (half-range 1 here).
+    _, key_act, _ = jax.random.split(state.key, 3)
+    eps = explore.sinusoid_noise(noise, key_act, 0.1)
+    mu = agent.greedy(state.agent, state.env_state.obs)
+    np.testing.assert_allclose(np.asarray(batch.action), np.clip(np.asarray(mu + 0.3 * eps), -1, 1), atol=1e-6)
+    second, _, done = trainer.act_and_step(first, hparams)
+    assert np.all(np.asarray(done)) and int(second.noise.episodes) == 8 and not np.any(np.asarray(second.noise.steps))
+    for name in ("amplitude", "omega", "sigma", "phase"):
+        assert np.all(np.asarray(getattr(second.noise, name)) != np.asarray(getattr(noise, name))), name

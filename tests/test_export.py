@@ -5,7 +5,9 @@ obs)` under `jax.jit`, on 10 000 observations spread as the env's own (Acrobot: 
 coordinates and angular velocities up to its bounds). Each network variant (Q head or C51, with and
 without layer norm; 6-512-256-3 as on the robot) is built, jitted and exported once per module.
 Layer norm's scale and offset are drawn at random, not left at 1 and 0, so a runtime that skipped
-them would fail.
+them would fail. DDPG-family actors (plain, and branched with layer norm as in the spherical
+paper) are checked the same way against `agent.greedy`, on a two-dimensional box whose second
+dimension has a zero lower bound (the paper's fork and wheel torques).
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ import numpy as np
 import pytest
 
 import envs_mjx
+from envs_mjx.core import Box, EnvSpec
 from jaxrl_robots import checkpoint, cli, config, export, nets, run
 from jaxrl_robots.agents import make_agent
+from jaxrl_robots.agents.ddpg import make_ddpg
 from jaxrl_robots.policy_runtime import Policy, PolicyFileError
 
 REPO = Path(__file__).resolve().parent.parent
@@ -44,6 +48,14 @@ VARIANTS = {
     "c51": {"distributional": True, "num_atoms": 51, "v_min": -5.0, "v_max": 5.0},
     "c51_layer_norm": {"distributional": True, "num_atoms": 51, "v_min": -5.0, "v_max": 5.0, "layer_norm": True},
 }
+
+
+ACTOR_VARIANTS = {
+    "actor": {},
+    "actor_branched_layer_norm": {"actor_hidden": (64, 64, 64, 32), "actor_branch_layer": 3, "actor_layer_norm": True},
+}
+ACTOR_SPEC = EnvSpec(obs_shape=(6,), action=Box(low=(-1.0, 0.0), high=(1.0, 2.0)), max_steps=10)
+ACTION_ATOL = 1e-5
 
 
 def call(*argv: str) -> SimpleNamespace:
@@ -72,6 +84,15 @@ def randomise_layer_norm(params: nets.Params, key: jax.Array) -> nets.Params:
                          offset=0.3 * jax.random.normal(key_offset, layer["offset"].shape))
         out.append(layer)
     return out
+
+
+def randomise_actor_layer_norm(actor: nets.Params, key: jax.Array) -> nets.Params:
+    """`randomise_layer_norm` on a plain actor, or on the trunk and each head of a branched one."""
+    if isinstance(actor, list):
+        return randomise_layer_norm(actor, key)
+    return {"trunk": randomise_layer_norm(actor["trunk"], key),
+            "heads": tuple(randomise_layer_norm(head, jax.random.fold_in(key, 100 + j))
+                           for j, head in enumerate(actor["heads"]))}
 
 
 def assert_same_greedy_actions(actions: np.ndarray, q_jax: np.ndarray, greedy_jax: np.ndarray):
@@ -108,6 +129,19 @@ def exported(request, tmp_path_factory, observations) -> SimpleNamespace:
         q_jax=np.asarray(jax.jit(agent.q_values)(state.params, observations)),
         greedy_jax=np.asarray(jax.jit(agent.greedy)(state, observations)),
     )
+
+
+@pytest.fixture(scope="module", params=list(ACTOR_VARIANTS))
+def exported_actor(request, tmp_path_factory, observations) -> SimpleNamespace:
+    """A random-initialised DDPG actor of one variant on ACTOR_SPEC, exported, loaded, and its JAX actions."""
+    cfg = config.replace(config.load(), agent={"algo": "ddpg", "hidden": (64, 64), **ACTOR_VARIANTS[request.param]})
+    agent = make_ddpg(cfg, ACTOR_SPEC)
+    state = agent.init(jax.random.key(1))
+    state = dataclasses.replace(state, actor=randomise_actor_layer_norm(state.actor, jax.random.key(2)))
+    path = tmp_path_factory.mktemp(request.param) / "policy.npz"
+    meta = export.export_policy(path, cfg, None, agent, state.actor)
+    return SimpleNamespace(name=request.param, cfg=cfg, agent=agent, path=path, meta=meta, policy=Policy.load(path),
+                           greedy_jax=np.asarray(jax.jit(agent.greedy)(state, observations)))
 
 
 @pytest.fixture(scope="module")
@@ -173,6 +207,50 @@ def test_observations_of_another_width_are_refused(exported):
         exported.policy.act(np.zeros(7, np.float32))
     with pytest.raises(ValueError, match="shape"):
         exported.policy.act(np.zeros((2, 3, 6), np.float32))
+
+
+def test_actor_actions_match_the_jax_actor_batched_and_one_by_one(exported_actor, observations):
+    batched = exported_actor.policy.act(observations)
+    assert batched.dtype == np.float32 and batched.shape == (NUM_OBS, 2)
+    np.testing.assert_allclose(batched, exported_actor.greedy_jax, rtol=0, atol=ACTION_ATOL)
+    single = np.stack([exported_actor.policy.act(obs) for obs in observations[:2000]])
+    assert single.dtype == np.float32
+    np.testing.assert_allclose(single, exported_actor.greedy_jax[:2000], rtol=0, atol=ACTION_ATOL)
+    assert np.all(batched[:, 1] >= 0) and np.all(batched[:, 1] <= 2) and np.all(np.abs(batched[:, 0]) <= 1)
+    # Both dimensions vary, so neither branch (nor the trunk) is dead in this check.
+    assert np.all(exported_actor.greedy_jax.std(0) > 0.01)
+
+
+def test_actor_single_calls_return_fresh_arrays(exported_actor, observations):
+    first = exported_actor.policy.act(observations[0])
+    exported_actor.policy.act(observations[1])
+    np.testing.assert_array_equal(first, exported_actor.policy.act(observations[0]))
+
+
+def test_actor_file_holds_the_trunk_and_one_branch_per_action_dimension(exported_actor):
+    meta = exported_actor.meta
+    assert meta["action"] == {"type": "box", "low": [-1.0, 0.0], "high": [1.0, 2.0]}
+    assert meta["network"]["head"] == {"type": "actor"}
+    assert meta["check"]["num_obs"] == export.CHECK_NUM_OBS and meta["check"]["max_abs_action_error"] < ACTION_ATOL
+    with np.load(exported_actor.path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    assert json.loads(arrays["meta"].item()) == meta
+    if exported_actor.name == "actor":
+        assert (meta["network"]["sizes"], meta["network"]["branch_layer"]) == ([6, 64, 64, 2], 0)
+        assert set(arrays) == {f"layer{i}/{p}" for i in range(3) for p in ("w", "b")} | {"meta"}
+        return
+    assert (meta["network"]["sizes"], meta["network"]["branch_layer"]) == ([6, 64, 64, 64, 32, 2], 3)
+    assert meta["network"]["layer_norm"] is True
+    trunk = {f"layer{i}/{p}" for i in range(3) for p in ("w", "b", "scale", "offset")}
+    branches = {f"branch{j}/layer3/{p}" for j in range(2) for p in ("w", "b", "scale", "offset")}
+    branches |= {f"branch{j}/layer4/{p}" for j in range(2) for p in ("w", "b")}
+    assert set(arrays) == trunk | branches | {"meta"}
+    assert arrays["branch1/layer3/w"].shape == (64, 32) and arrays["branch1/layer4/w"].shape == (32, 1)
+
+
+def test_an_actor_has_no_q_values(exported_actor, observations):
+    with pytest.raises(ValueError, match="no Q-values"):
+        exported_actor.policy.q_values(observations[0])
 
 
 # ---- the file --------------------------------------------------------------------------------
@@ -291,6 +369,17 @@ BAD_FILES = {
     "float64": (lambda a: {**a, "layer0/b": a["layer0/b"].astype(np.float64)}, "layer0/b is"),
     "extra-array": (lambda a: {**a, "layer9/w": a["layer0/w"]}, "does not use: layer9/w"),
     "no-meta": (lambda a: {k: v for k, v in a.items() if k != "meta"}, "no `meta`"),
+    "branch-on-q": (lambda a: _with_meta(a, network__branch_layer=1), "network.branch_layer = 1"),
+    "actor-on-discrete": (lambda a: _with_meta(a, network__head={"type": "actor"}),
+                          "action.type = 'discrete' with head 'actor'"),
+}
+BAD_ACTOR_FILES = {
+    "bounds": (lambda a: _with_meta(a, action__low=[-1.0]), "action.low / action.high"),
+    "low-above-high": (lambda a: _with_meta(a, action__low=[-1.0, 3.0]), "action.low / action.high"),
+    "missing-branch-array": (lambda a: {k: v for k, v in a.items() if k != "branch1/layer4/w"},
+                             "lacks array 'branch1/layer4/w'"),
+    "extra-branch": (lambda a: {**a, "branch2/layer4/w": a["branch1/layer4/w"]}, "does not use: branch2/layer4/w"),
+    "branch-too-deep": (lambda a: _with_meta(a, network__branch_layer=5), "network.branch_layer = 5"),
 }
 
 
@@ -299,6 +388,16 @@ def test_a_malformed_policy_file_is_refused_naming_the_problem(cartpole_run, tmp
     edit, words = BAD_FILES[case]
     path = tmp_path / "bad.npz"
     np.savez(path, **edit(_arrays(cartpole_run.exported)))
+    with pytest.raises(PolicyFileError, match=re.escape(words)):
+        Policy.load(path)
+
+
+@pytest.mark.parametrize("exported_actor", ["actor_branched_layer_norm"], indirect=True)
+@pytest.mark.parametrize("case", list(BAD_ACTOR_FILES))
+def test_a_malformed_actor_file_is_refused_naming_the_problem(exported_actor, tmp_path, case):
+    edit, words = BAD_ACTOR_FILES[case]
+    path = tmp_path / "bad.npz"
+    np.savez(path, **edit(_arrays(exported_actor.path)))
     with pytest.raises(PolicyFileError, match=re.escape(words)):
         Policy.load(path)
 

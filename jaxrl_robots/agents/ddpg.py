@@ -3,7 +3,14 @@
 Actor mu(s): an MLP obs -> (action_dim,), squashed by tanh onto [low, high]. Critic Q(s, a): an
 MLP on the concatenation of obs and the action rescaled to [-1, 1], -> (); with
 `critic_action_layer` = 1 the action joins after the first hidden layer instead (Lillicrap et
-al.'s critic, the thesis's 2.3.3). One update:
+al.'s critic, the thesis's 2.3.3). The two networks' widths may differ (`actor_hidden`,
+`critic_hidden`; empty = `hidden`). With `actor_branch_layer` = k >= 1 the actor is the
+spherical-robot paper's (seeds/002 section 5, Fig. 6): k hidden layers shared, then per action
+dimension its own remaining hidden layers and a scalar output (`nets.init_branched`), layer norm
+after each hidden layer when `actor_layer_norm` (or `layer_norm`, which also covers the critic).
+The paper's tanh fork output and sigmoid wheel output need no activation option: tanh onto
+[low, high] is centre + half tanh(x), and with low = 0 that is high (1 + tanh(x)) / 2 =
+high sigmoid(2 x), the paper's non-negative wheel torque. One update:
 
     a'   = mu_target(s')                      TD3: + clip(N(0, target_noise), -c, c), onto the bounds
     y    = r + gamma d min_i Q_target_i(s', a')   (DDPG: one critic, so no min)
@@ -81,6 +88,23 @@ class DDPG:
     num_atoms: int = 51
     v_min: float = -10.0
     v_max: float = 10.0
+    actor_hidden: tuple[int, ...] = ()  # the actor's hidden widths; () = hidden
+    critic_hidden: tuple[int, ...] = ()  # the critic's hidden widths; () = hidden
+    actor_branch_layer: int = 0  # 0: one MLP; k >= 1: k shared hidden layers, then one sub-network per action dim
+    actor_layer_norm: bool = False  # layer norm in the actor's hidden layers even when layer_norm is off
+
+    @property
+    def actor_widths(self) -> tuple[int, ...]:
+        return self.actor_hidden or self.hidden
+
+    @property
+    def critic_widths(self) -> tuple[int, ...]:
+        return self.critic_hidden or self.hidden
+
+    @property
+    def actor_norm(self) -> bool:
+        """Whether the actor's hidden layers have layer norm."""
+        return self.layer_norm or self.actor_layer_norm
 
     @property
     def support(self) -> jax.Array:
@@ -97,7 +121,7 @@ class DDPG:
 
     def init(self, key: jax.Array) -> DDPGState:
         key_actor, *key_critics = jax.random.split(key, 3)
-        actor = nets.init_mlp(key_actor, (self.obs_dim, *self.hidden, self.action_dim), self.layer_norm)
+        actor = self.init_actor(key_actor)
         critics = tuple(self.init_critic(k) for k in key_critics[: 2 if self.twin else 1])
         return DDPGState(
             actor=actor,
@@ -109,22 +133,36 @@ class DDPG:
             updates=jnp.zeros((), jnp.int32),
         )
 
+    def init_actor(self, key: jax.Array) -> nets.Params:
+        """An MLP obs -> action_dim (`actor_branch_layer` 0), or a branched one with a scalar head per action dim."""
+        sizes = (self.obs_dim, *self.actor_widths, self.action_dim)
+        if self.actor_branch_layer == 0:
+            return nets.init_mlp(key, sizes, self.actor_norm)
+        return nets.init_branched(key, sizes, self.actor_branch_layer, self.actor_norm)
+
     def init_critic(self, key: jax.Array) -> nets.Params:
         """An MLP on (obs, action) (`critic_action_layer` 0), or {"obs": the first hidden layer on
         obs alone, "joint": an MLP on (its output, action)} (1)."""
         out = self.num_atoms if self.distributional else 1
+        widths = self.critic_widths
         if self.critic_action_layer == 0:
-            return nets.init_mlp(key, (self.obs_dim + self.action_dim, *self.hidden, out), self.layer_norm)
+            return nets.init_mlp(key, (self.obs_dim + self.action_dim, *widths, out), self.layer_norm)
         key_obs, key_joint = jax.random.split(key)
-        first = nets.init_mlp(key_obs, (self.obs_dim, self.hidden[0], 1), self.layer_norm)[0]
-        joint = nets.init_mlp(key_joint, (self.hidden[0] + self.action_dim, *self.hidden[1:], out), self.layer_norm)
+        first = nets.init_mlp(key_obs, (self.obs_dim, widths[0], 1), self.layer_norm)[0]
+        joint = nets.init_mlp(key_joint, (widths[0] + self.action_dim, *widths[1:], out), self.layer_norm)
         return {"obs": first, "joint": joint}
 
     # ---- networks --------------------------------------------------------------------------
+    def actor_out(self, actor: nets.Params, obs: jax.Array) -> jax.Array:
+        """The actor's pre-squash outputs: (..., obs_dim) -> (..., action_dim)."""
+        if self.actor_branch_layer == 0:
+            return nets.apply_mlp(actor, obs)
+        return nets.apply_branched(actor, obs)
+
     def policy(self, actor: nets.Params, obs: jax.Array) -> jax.Array:
         """mu(s): (..., obs_dim) -> (..., action_dim) in [low, high]."""
         centre, half = self._bounds()
-        return centre + half * jnp.tanh(nets.apply_mlp(actor, obs))
+        return centre + half * jnp.tanh(self.actor_out(actor, obs))
 
     def critic_out(self, critic: nets.Params, obs: jax.Array, action: jax.Array) -> jax.Array:
         """The critic on (obs, action in [-1, 1]): (..., 1), or (..., num_atoms) logits (D4PG)."""
@@ -150,8 +188,8 @@ class DDPG:
             noise: jax.Array | None = None) -> jax.Array:
         """mu(s) plus noise, clipped to the bounds: (N, action_dim).
 
-        noise: (N, action_dim) in action half-ranges (the loop's Ornstein-Uhlenbeck state), or
-        None for fresh Gaussian noise of `noise_std` half-ranges.
+        noise: (N, action_dim) in action half-ranges (from the loop: Ornstein-Uhlenbeck or
+        sinusoid noise), or None for fresh Gaussian noise of `noise_std` half-ranges.
         """
         del env_steps
         centre, half = self._bounds()
@@ -257,6 +295,10 @@ def make_ddpg(cfg: Config, spec: EnvSpec) -> DDPG:
         num_atoms=a.num_atoms,
         v_min=a.v_min,
         v_max=a.v_max,
+        actor_hidden=tuple(a.actor_hidden),
+        critic_hidden=tuple(a.critic_hidden),
+        actor_branch_layer=a.actor_branch_layer,
+        actor_layer_norm=a.actor_layer_norm,
     )
 
 
