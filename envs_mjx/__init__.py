@@ -17,6 +17,10 @@ _REGISTRY = {
 }
 
 
+# "brax:NAME" is brax's registered env NAME as one of ours (envs_mjx.brax_compat, imported only then).
+BRAX_PREFIX = "brax:"
+
+
 class UnknownEnvError(ValueError):
     """The registry has no env of that name, or the env has no setting of that name."""
 
@@ -26,9 +30,13 @@ def names() -> tuple[str, ...]:
 
 
 def make(name: str, **overrides):
-    """The env registered as `name`, with settings of its config dataclass replaced by `overrides`."""
+    """The env registered as `name`, with settings of its config dataclass replaced by `overrides`;
+    "brax:NAME" is brax's env NAME (`envs_mjx.brax_compat.make`: brax's settings, and `max_steps`)."""
+    if name.startswith(BRAX_PREFIX):
+        return importlib.import_module("envs_mjx.brax_compat").make(name[len(BRAX_PREFIX):], **overrides)
     if name not in _REGISTRY:
-        raise UnknownEnvError(f"env.name = {name!r}: unknown env; known envs are {', '.join(names())}")
+        raise UnknownEnvError(f"env.name = {name!r}: unknown env; known envs are {', '.join(names())}, "
+                              f"and brax's as {BRAX_PREFIX}NAME")
     module_name, env_cls, config_cls = _REGISTRY[name]
     module = importlib.import_module(module_name)
     config_type = getattr(module, config_cls)
