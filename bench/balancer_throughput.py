@@ -26,32 +26,9 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from bench.timing import compile_and_best
+from bench.timing import time_env
 from envs_mjx.balancer import WHEEL_RADIUS_M, Balancer, load_model
 from envs_mjx.core import AutoReset
-
-
-def make_mjx_rollout(env: AutoReset, num_envs: int, steps: int):
-    limit = env.spec.action.high[0]
-
-    def run(key):
-        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
-
-        def body(carry, key_t):
-            action = jax.random.uniform(key_t, (num_envs, 1), minval=-limit, maxval=limit)
-            carry = jax.vmap(env.step)(carry, action)
-            return carry, jnp.sum(carry.metrics["done"])
-
-        state, done = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return jnp.sum(done)
-
-    return jax.jit(run)
-
-
-def time_mjx(env: AutoReset, num_envs: int, steps: int) -> dict:
-    compile_s, best_s = compile_and_best(make_mjx_rollout(env, num_envs, steps))
-    return {"num_envs": num_envs, "steps": steps, "compile_s": compile_s, "best_s": best_s,
-            "env_steps_per_s": num_envs * steps / best_s}
 
 
 def c_single_thread(model: mujoco.MjModel, actions: int, substeps: int, dt: float) -> float:
@@ -99,7 +76,7 @@ def main() -> None:
     model = load_model(c)
     records = []
     for n in [int(s) for s in args.sizes.split(",")]:
-        rec = time_mjx(env, n, args.steps)
+        rec = time_env(env, n, args.steps)
         records.append(rec)
         print(f"MJX N={n:>6}: {rec['env_steps_per_s']:.3g} env steps/s (compile {rec['compile_s']:.1f} s)", flush=True)
     single = c_single_thread(model, args.c_actions, c.substeps, c.timestep_s)

@@ -14,6 +14,7 @@ _REGISTRY = {
     "cartpole": ("envs_mjx.classic", "CartPole", "CartPoleConfig"),
     "explorer": ("envs_mjx.explorer", "Explorer", "ExplorerConfig"),
     "pendulum": ("envs_mjx.classic", "Pendulum", "PendulumConfig"),
+    "spherical": ("envs_mjx.spherical", "Spherical", "SphericalConfig"),
 }
 
 

@@ -1,0 +1,165 @@
+"""The paper's tables for a trained spherical-robot run (seeds/002, Tables 1-3, Figs. 8 and 10).
+
+    python -m experiments.spherical_tables RUN_DIR [RUN_DIR ...] --out DIR [--curves 100] [--seed 2002]
+    python -m experiments.spherical_tables --baseline --out DIR      # the hand-written follower only
+
+Each policy (every RUN_DIR's greedy actor, and the hand-written `stanley_policy` baseline) follows,
+for one lap or until it loses the curve (h_e >= 0.1 m) or t_max:
+  * `--curves` fresh random curves of eqs. (4.6)-(4.8) drawn from `--seed` (not the training bank):
+    Table 3's protocol (min / max / mean / std of Error over the fully traversed curves, and how
+    many were), and the first 10 of them as Table 1 (Error, l_d, l, %path);
+  * the classic curves of Table 2 (rectangle, circle, lemniscate).
+Every episode starts at the curve's point 0, heading along it, so all policies meet the same starts.
+Writes DIR/tables.json (every number) and DIR/paths.png (desired vs travelled paths, Figs. 8/10),
+and prints the tables. One `jit` per policy and curve set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs_mjx import spherical, trajectories
+from envs_mjx.spherical import Spherical
+
+SEED = 2002  # key of the held-out curves; the training bank uses env.params.curve_seed (0)
+CLASSIC = ("rectangle", "circle", "lemniscate")
+PAPER_TABLE2 = {"rectangle": 0.004893, "circle": 0.003729, "lemniscate": 0.004866}
+
+
+def follow(env: Spherical, policy, curves: jax.Array) -> dict:
+    """Greedy laps of policy(obs (N, D)) -> (N, 2) on curves (N, P, 2), from point 0 of each.
+
+    Returns numpy: per-curve metrics at the episode's end (error, path_pct, length_m,
+    desired_length_m, success, steps) and the travelled positions (N, T + 1, 2), NaN after the end.
+    """
+    n = curves.shape[0]
+    def run(curves):
+        state = jax.vmap(lambda c, k: env.start_on(c, k, 0))(curves, jax.random.split(jax.random.key(0), n))
+
+        def body(state, _):
+            stepped = jax.vmap(env.step)(state, policy(state.obs))
+            ended = state.terminated | state.truncated
+            stepped = jax.tree.map(
+                lambda new, old: jnp.where(jnp.reshape(ended, ended.shape + (1,) * (new.ndim - 1)), old, new),
+                stepped, state)
+            position = jnp.where(ended[:, None], jnp.nan, stepped.info.position)
+            return stepped, position
+
+        final, positions = jax.lax.scan(body, state, None, length=env.config.max_steps)
+        positions = jnp.concatenate([state.info.position[None], positions], 0)
+        return final.metrics, final.info.steps, jnp.swapaxes(positions, 0, 1)
+
+    metrics, steps, positions = jax.device_get(jax.jit(run)(curves))
+    out = {k: np.asarray(v) for k, v in metrics.items()}
+    out["steps"] = np.asarray(steps)
+    out["positions"] = np.asarray(positions)
+    return out
+
+
+def table3(result: dict) -> dict:
+    """Table 3's row: Error statistics over the fully traversed curves, and their number."""
+    full = result["path_pct"] >= 100.0
+    errors = result["error"][full]
+    stats = {"min": float(errors.min()), "max": float(errors.max()), "mean": float(errors.mean()),
+             "std": float(errors.std())} if full.any() else {}
+    return {**stats, "fully_traversed": int(full.sum()), "curves": int(full.size)}
+
+
+def rows(result: dict, names) -> list[dict]:
+    return [{"curve": str(name), "error": float(result["error"][i]), "l_d": float(result["desired_length_m"][i]),
+             "l": float(result["length_m"][i]), "path_pct": float(result["path_pct"][i])}
+            for i, name in enumerate(names)]
+
+
+def policies(run_dirs: list[str], baseline: bool) -> tuple[dict, spherical.SphericalConfig]:
+    """name -> (env, policy fn); the env of the first run (or the default one for the baseline)."""
+    from jaxrl_robots.run import load_policy  # jaxrl_robots only when a run is evaluated
+
+    out, config = {}, None
+    for run_dir in run_dirs:
+        cfg, trainer, agent_state = load_policy(run_dir)
+        if cfg.env.name != "spherical":
+            raise SystemExit(f"{run_dir}: env {cfg.env.name!r}, not a spherical run")
+        env_config = dataclasses.replace(trainer.env.config, curve="random", curve_bank=0)
+        config = config or env_config
+        out[str(run_dir)] = (Spherical(env_config),
+                             lambda obs, t=trainer, s=agent_state: t.agent.greedy(s, obs))
+    config = config or spherical.SphericalConfig()
+    if baseline or not run_dirs:
+        out["stanley"] = (Spherical(config), jax.vmap(spherical.stanley_policy))
+    return out, config
+
+
+def plot(results: dict, curves: np.ndarray, names: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = list(range(min(6, len(names))))
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
+    for ax, i in zip(axes[0], shown):
+        closed = np.concatenate([curves[i], curves[i][:1]])
+        ax.plot(closed[:, 0], closed[:, 1], "k-", lw=1.5, label="desired")
+        for name, result in results.items():
+            ax.plot(result["positions"][i, :, 0], result["positions"][i, :, 1], "--", lw=1, label=Path(name).name)
+        ax.set_title(names[i], fontsize=9)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dirs", nargs="*")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--curves", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=SEED)
+    parser.add_argument("--baseline", action="store_true", help="also run the hand-written follower")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    named, config = policies(args.run_dirs, args.baseline)
+    keys = jax.random.split(jax.random.key(args.seed), args.curves)
+    random = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, config.curve_points)))(keys)
+    classic = jnp.stack([trajectories.classic_curves(config.curve_points)[name] for name in CLASSIC])
+    report, shown = {"seed": args.seed, "policies": {}}, {}
+    for name, (env, policy) in named.items():
+        held_out = follow(env, policy, random)
+        classic_result = follow(env, policy, classic)
+        report["policies"][name] = {
+            "table1": rows({k: v[:10] for k, v in held_out.items()}, range(1, 11)),
+            "table2": rows(classic_result, CLASSIC),
+            "table3": table3(held_out),
+        }
+        shown[name] = classic_result
+        t3 = report["policies"][name]["table3"]
+        print(f"\n== {name}")
+        print("Table 1 (10 held-out random curves): No  Error  l_d  l  %path")
+        for row in report["policies"][name]["table1"]:
+            print(f"  {row['curve']:>3}  {row['error']:.6f}  {row['l_d']:.3f}  {row['l']:.3f}  {row['path_pct']:.1f}")
+        print("Table 2: curve  Error (paper)  l_d  l  %path")
+        for row in report["policies"][name]["table2"]:
+            print(f"  {row['curve']:<10}  {row['error']:.6f} ({PAPER_TABLE2[row['curve']]})  {row['l_d']:.3f}  "
+                  f"{row['l']:.3f}  {row['path_pct']:.1f}")
+        print(f"Table 3 ({t3['curves']} held-out curves, n = {config.num_points}): fully traversed "
+              f"{t3['fully_traversed']}; Error over those: " +
+              (f"min {t3['min']:.6f} max {t3['max']:.6f} mean {t3['mean']:.6f} std {t3['std']:.6f}"
+               if t3["fully_traversed"] else "none"))
+    (out / "tables.json").write_text(json.dumps(report, indent=2))
+    plot(shown, np.asarray(classic), list(CLASSIC), out / "paths.png")
+    return report
+
+
+if __name__ == "__main__":
+    main()
