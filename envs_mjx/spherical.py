@@ -23,12 +23,13 @@ inside of the shell (R_in 0.145 m). A desk-sized robot of 2.05 kg. Model:
                 `wheel_torque_nm`); the motors' back-EMF is joint damping. The fork command
                 is rate-limited: it moves at most `fork_slew` per action towards the asked value.
     Reward, eqs. (4.3)-(4.5), our reading (the print is garbled; docs/spherical.md):
-                h_e the distance to the curve, d = cos of the angle between the platform's
-                horizontal velocity and the curve's direction v_d (point 0 to point 1);
+                h_e the distance to the curve, d the platform's horizontal velocity along the
+                curve's direction v_d (point 0 to point 1), m/s;
                 r = 10 + r_v(d)               if h_e < 0.01 m
                 r = 1 / (4 h_e) - 15 + r_v(d) if 0.01 <= h_e < 0.1   (10 at 0.01: continuous)
                 r = -15                        if h_e >= 0.1, or speed < `min_speed` (stopped)
-                r_v(d) = 10 (d^(1/3) - 1) if d >= 0 (0 on course), -20 if d < 0 (backwards)
+                r_v(d) = 10 ((d / `speed_scale`)^(1/3) - 1) for d >= 0 (0 at full speed along
+                the curve, -10 stopped), -20 for d < 0 (backwards)
     Termination: h_e >= `lose_distance_m` (0.1 m, section 4), a lap of the curve completed
                 (metrics["success"] = 1), or a non-finite state; truncation at `max_steps`
                 (t_max, 60 s at 20 Hz)
@@ -102,6 +103,7 @@ class SphericalConfig:
     lose_distance_m: float = 0.1  # h_e that ends the episode, m (section 4)
     band_m: float = 0.01  # h_e below which the reward is the top one, m (eq. 4.3)
     min_speed: float = 0.02  # platform speed below which the robot counts as stopped, m/s
+    speed_scale: float = 0.83  # speed along the curve at which eq. (4.5)'s term is 0 (no-load), m/s
     track_window: int = 3  # curve segments searched ahead of the current one per step
     max_steps: int = 1200  # t_max in actions (60 s)
 
@@ -183,9 +185,10 @@ def observe(data: mjx.Data, points: Array) -> Array:
     return jnp.concatenate(parts).astype(jnp.float32)
 
 
-def reward_eq_4_3(deviation: Array, direction_cos: Array, speed: Array, config: SphericalConfig) -> Array:
-    """Eqs. (4.3)-(4.5) as read in the module docstring. All () float32; speed in m/s."""
-    heading_term = jnp.where(direction_cos >= 0, 10.0 * (jnp.cbrt(direction_cos) - 1.0), -20.0)
+def reward_eq_4_3(deviation: Array, along_speed: Array, speed: Array, config: SphericalConfig) -> Array:
+    """Eqs. (4.3)-(4.5) as read in the module docstring. All () float32; speeds in m/s."""
+    progress = jnp.cbrt(jnp.clip(along_speed / config.speed_scale, 0.0, 1.0)) - 1.0
+    heading_term = jnp.where(along_speed >= 0, 10.0 * progress, -20.0)
     distance_term = jnp.where(deviation < config.band_m, 10.0, 1.0 / (4.0 * jnp.maximum(deviation, 1e-6)) - 15.0)
     lost = (deviation >= config.lose_distance_m) | (speed < config.min_speed)
     return jnp.where(lost, -15.0, distance_term + heading_term)
@@ -294,8 +297,8 @@ class Spherical:
         speed = jnp.linalg.norm(velocity)
         start = info.curve[segment]
         direction = info.curve[jnp.mod(segment + 1, c.curve_points)] - start
-        direction_cos = jnp.dot(velocity, direction) / jnp.maximum(speed * jnp.linalg.norm(direction), 1e-9)
-        reward = reward_eq_4_3(deviation, direction_cos, speed, c)
+        along_speed = jnp.dot(velocity, direction) / jnp.maximum(jnp.linalg.norm(direction), 1e-9)
+        reward = reward_eq_4_3(deviation, along_speed, speed, c)
 
         lost = (deviation >= c.lose_distance_m) | ~finite
         lapped = (advanced >= c.curve_points) & ~lost

@@ -276,14 +276,16 @@ def test_leaving_the_curve_ends_the_episode_with_the_penalty(rollout):
 
 def test_reward_reading_of_eqs_4_3_to_4_5():
     c = SphericalConfig()
+    full = c.speed_scale
     r = lambda h, d, v=0.3: float(spherical.reward_eq_4_3(jnp.float32(h), jnp.float32(d), jnp.float32(v), c))  # noqa: E731
-    assert r(0.005, 1.0) == pytest.approx(10.0)
-    assert r(0.01, 1.0) == pytest.approx(10.0)  # continuous at the band's edge
-    assert r(0.05, 1.0) == pytest.approx(1.0 / 0.2 - 15.0)
-    assert r(0.05, 0.125) == pytest.approx(-10.0 + 10.0 * (0.5 - 1.0))
+    assert r(0.005, full) == pytest.approx(10.0)
+    assert r(0.01, full) == pytest.approx(10.0)  # continuous at the band's edge
+    assert r(0.05, full) == pytest.approx(1.0 / 0.2 - 15.0)
+    assert r(0.05, full / 8) == pytest.approx(-10.0 + 10.0 * (0.5 - 1.0))
     assert r(0.005, -0.1) == pytest.approx(10.0 - 20.0)  # backwards along the curve
-    assert r(0.1, 1.0) == -15.0 and r(0.005, 1.0, v=0.0) == -15.0
-    assert r(0.02, 1.0) > r(0.05, 1.0) > r(0.09, 1.0)  # monotone in the deviation
+    assert r(0.1, full) == -15.0 and r(0.005, full, v=0.0) == -15.0
+    assert r(0.02, full) > r(0.05, full) > r(0.09, full)  # monotone in the deviation
+    assert r(0.005, 0.4) > r(0.005, 0.2) > r(0.005, 0.05)  # and in the progress along the curve
 
 
 def test_fork_commands_are_rate_limited(env):
