@@ -87,7 +87,8 @@ def policies(run_dirs: list[str], baseline: bool) -> tuple[dict, spherical.Spher
         cfg, trainer, agent_state = load_policy(run_dir)
         if cfg.env.name != "spherical":
             raise SystemExit(f"{run_dir}: env {cfg.env.name!r}, not a spherical run")
-        env_config = dataclasses.replace(trainer.env.config, curve="random", curve_bank=0)
+        base = trainer.env.env if hasattr(trainer.env, "env") else trainer.env  # inside AutoReset
+        env_config = dataclasses.replace(base.config, curve="random", curve_bank=0)
         config = config or env_config
         out[str(run_dir)] = (Spherical(env_config),
                              lambda obs, t=trainer, s=agent_state: t.agent.greedy(s, obs))

@@ -27,7 +27,7 @@ def test_committed_policy_reproduces_its_eval(name):
     # Same policy, same seed, same program: equal up to float32 summation order on another CPU.
     # MJX's solver sums in an order the CPU's vector width decides, and over hundreds of steps a
     # last-bit difference can move an episode's end by a step: 1 % on the totals, 2 episodes.
-    mjx = expected["env"].startswith("balancer")
+    mjx = expected["env"].startswith(("balancer", "spherical"))
     tolerance = {"rel": 1e-2, "abs": 2e-2} if mjx else {"abs": 1e-3}
     keys = [k for k in expected if k in ("success_rate", "mean_return", "mean_length") or k.startswith("final_")]
     for key in keys:
