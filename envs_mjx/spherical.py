@@ -259,11 +259,12 @@ class Spherical:
         c = self.config
         desired = trajectories.curve_length(info.curve)
         steps = jnp.maximum(info.steps, 1).astype(jnp.float32)
+        passed = trajectories.passed_points(info.advanced, c.curve_points)
         return {
             "success": success,
             "deviation_m": deviation,
             "error": trajectories.path_error(info.deviation_sum, steps, desired),
-            "path_pct": trajectories.path_percent(trajectories.passed_points(info.advanced, c.curve_points), c.curve_points),
+            "path_pct": trajectories.path_percent(passed, c.curve_points),
             "length_m": info.length_m,
             "desired_length_m": desired,
         }

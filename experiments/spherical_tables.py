@@ -106,7 +106,7 @@ def plot(results: dict, curves: np.ndarray, names: list[str], path: Path) -> Non
 
     shown = list(range(min(6, len(names))))
     fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.4), squeeze=False)
-    for ax, i in zip(axes[0], shown):
+    for ax, i in zip(axes[0], shown, strict=True):
         closed = np.concatenate([curves[i], curves[i][:1]])
         ax.plot(closed[:, 0], closed[:, 1], "k-", lw=1.5, label="desired")
         for name, result in results.items():
