@@ -14,19 +14,15 @@ steps, so every number counts the same physics. Writes DIR/balancer_throughput.j
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import os
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
 
-from bench.timing import time_env
+from bench.timing import mujoco_rollout_rate, run_header, time_env
 from envs_mjx.balancer import WHEEL_RADIUS_M, Balancer, load_model
 from envs_mjx.core import AutoReset
 
@@ -48,19 +44,11 @@ def c_single_thread(model: mujoco.MjModel, actions: int, substeps: int, dt: floa
 
 def c_rollout(model: mujoco.MjModel, batch: int, actions: int, substeps: int, threads: int) -> float:
     """Env steps/s of mujoco.rollout: `batch` open-loop trajectories of random-walk servo targets."""
-    data = [mujoco.MjData(model) for _ in range(threads)]
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
-    mujoco.mj_getState(model, data[0], state0, spec)
     nstep = actions * substeps
     rng = np.random.default_rng(1)
     ramp = rng.uniform(-4.0, 4.0, (batch, actions, 1, model.nu)) / WHEEL_RADIUS_M * model.opt.timestep
     control = np.clip(np.cumsum(np.repeat(ramp, substeps, axis=2).reshape(batch, nstep, model.nu), axis=1), -50, 50)
-    initial = np.repeat(state0[None], batch, axis=0)
-    mj_rollout.rollout(model, data, initial[:1], control[:1, :10])  # warm the thread pool
-    start = time.perf_counter()
-    mj_rollout.rollout(model, data, initial, control)
-    return batch * actions / (time.perf_counter() - start)
+    return mujoco_rollout_rate(model, control, threads) / substeps
 
 
 def main() -> None:
@@ -84,9 +72,7 @@ def main() -> None:
     multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
     print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
     result = {
-        "device": jax.devices()[0].device_kind, "jax": jax.__version__, "mujoco": mujoco.__version__,
-        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"),
-        "float": str(jnp.zeros(()).dtype), "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        **run_header(),
         "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
         "mjx": records,
         "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},

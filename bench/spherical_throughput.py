@@ -15,19 +15,15 @@ the physics). Writes DIR/spherical_throughput.json.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import os
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import rollout as mj_rollout
 
-from bench.timing import time_env
+from bench.timing import mujoco_rollout_rate, run_header, time_env
 from envs_mjx.core import AutoReset
 from envs_mjx.spherical import Spherical, SphericalConfig, load_model
 
@@ -49,16 +45,9 @@ def c_single_thread(model: mujoco.MjModel, actions: int, substeps: int) -> float
 
 
 def c_rollout(model: mujoco.MjModel, batch: int, actions: int, substeps: int, threads: int) -> float:
-    data = [mujoco.MjData(model) for _ in range(threads)]
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
-    mujoco.mj_getState(model, data[0], state0, spec)
+    """Env steps/s of mujoco.rollout: `batch` open-loop trajectories of random commands."""
     control = np.repeat(random_controls(np.random.default_rng(1), (batch, actions)), substeps, axis=1)
-    initial = np.repeat(state0[None], batch, axis=0)
-    mj_rollout.rollout(model, data, initial[:1], control[:1, :10])  # warm the thread pool
-    start = time.perf_counter()
-    mj_rollout.rollout(model, data, initial, control)
-    return batch * actions / (time.perf_counter() - start)
+    return mujoco_rollout_rate(model, control, threads) / substeps
 
 
 def main() -> None:
@@ -83,9 +72,7 @@ def main() -> None:
     print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
     best = max(r["env_steps_per_s"] for r in records)
     result = {
-        "device": jax.devices()[0].device_kind, "jax": jax.__version__, "mujoco": mujoco.__version__,
-        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"),
-        "float": str(jnp.zeros(()).dtype), "matmul_precision": str(jax.config.jax_default_matmul_precision),
+        **run_header(),
         "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
         "mjx": records,
         "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},

@@ -1,12 +1,17 @@
-"""Timing a compiled program the way every bench script reports it: compile apart, best of repeats."""
+"""Timing a compiled program the way every bench script reports it (compile apart, best of repeats),
+and the pieces the env benches share: a random-action env rollout, a MuJoCo C rollout rate, a record's header."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import time
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
 
 
 def compile_and_best(run: Callable[[jax.Array], object], repeats: int = 3) -> tuple[float, float]:
@@ -49,3 +54,24 @@ def time_env(env, num_envs: int, steps: int) -> dict:
     compile_s, best_s = compile_and_best(make_env_rollout(env, num_envs, steps))
     return {"num_envs": num_envs, "steps": steps, "compile_s": compile_s, "best_s": best_s,
             "env_steps_per_s": num_envs * steps / best_s}
+
+
+def mujoco_rollout_rate(model, control, threads: int) -> float:
+    """Physics steps/s of `mujoco.rollout` of control (B, T, nu) open-loop from the model's
+    initial state on `threads` threads, after a short warm-up of the thread pool."""
+    data = [mujoco.MjData(model) for _ in range(threads)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, data[0], state0, spec)
+    initial = np.repeat(state0[None], control.shape[0], axis=0)
+    mj_rollout.rollout(model, data, initial[:1], control[:1, :10])
+    start = time.perf_counter()
+    mj_rollout.rollout(model, data, initial, control)
+    return control.shape[0] * control.shape[1] / (time.perf_counter() - start)
+
+
+def run_header() -> dict:
+    """Device kind, library versions, float dtype and matmul precision: the head of every record."""
+    return {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "mujoco": mujoco.__version__,
+            "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "float": str(jnp.zeros(()).dtype),
+            "matmul_precision": str(jax.config.jax_default_matmul_precision)}

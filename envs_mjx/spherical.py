@@ -64,6 +64,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from envs_mjx import trajectories
@@ -145,6 +146,14 @@ def curve_bank(size: int, seed: int, num_points: int) -> Array:
         return jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, num_points)))(keys)
 
 
+@functools.lru_cache(maxsize=8)
+def classic_curve(name: str, num_points: int) -> np.ndarray:
+    """(num_points, 2) float32 classic curve of Table 2, computed once: a constant of the program,
+    not recomputed at every (auto-)reset."""
+    with jax.ensure_compile_time_eval():
+        return jax.device_get(trajectories.classic_curves(num_points)[name])
+
+
 def _physics_dtype_name() -> str:
     return jnp.dtype(jax.dtypes.canonicalize_dtype(jnp.float64)).name
 
@@ -218,7 +227,7 @@ class Spherical:
             return bank[jax.random.randint(key, (), 0, c.curve_bank)]
         if c.curve == "random":
             return trajectories.random_curve(key, c.curve_points)
-        return trajectories.classic_curves(c.curve_points)[c.curve]
+        return jnp.asarray(classic_curve(c.curve, c.curve_points))
 
     def place(self, curve: Array, index: Array) -> tuple[mjx.Data, Array]:
         """The robot at rest on point `index` of `curve`, heading to the next one. -> (data, segment)."""
