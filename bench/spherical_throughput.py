@@ -61,30 +61,30 @@ def main() -> None:
     c = SphericalConfig(curve_bank=1024)
     env = AutoReset(Spherical(c))
     model = load_model(c)
+    single = c_single_thread(model, args.c_actions, c.substeps)
+    threads = os.cpu_count() or 1
+    multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
+    print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     records = []
     for n in [int(s) for s in args.sizes.split(",")]:
         rec = time_env(env, n, args.steps)
         records.append(rec)
         print(f"MJX N={n:>6}: {rec['env_steps_per_s']:.3g} env steps/s (compile {rec['compile_s']:.1f} s)", flush=True)
-    single = c_single_thread(model, args.c_actions, c.substeps)
-    threads = os.cpu_count() or 1
-    multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
-    print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
-    best = max(r["env_steps_per_s"] for r in records)
-    result = {
-        **run_header(),
-        "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
-        "mjx": records,
-        "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},
-        "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": args.rollout_batch,
-                      "actions": args.steps},
-        "ratio_mjx_best_to_c_1_thread": best / single,
-        "ratio_mjx_best_to_c_rollout": best / multi,
-    }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "spherical_throughput.json").write_text(json.dumps(result, indent=2))
-
+        best = max(r["env_steps_per_s"] for r in records)
+        result = {
+            **run_header(),
+            "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
+            "mjx": records,
+            "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},
+            "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": args.rollout_batch,
+                          "actions": args.steps},
+            "ratio_mjx_best_to_c_1_thread": best / single,
+            "ratio_mjx_best_to_c_rollout": best / multi,
+        }
+        # After each size: a run cut at a time limit keeps the sizes it finished.
+        (out / "spherical_throughput.json").write_text(json.dumps(result, indent=2))
 
 if __name__ == "__main__":
     main()

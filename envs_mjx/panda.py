@@ -68,19 +68,43 @@ TARGET_CANDIDATES = 8
 WORKSPACE_SLACK_RAD = 1e-4
 
 
-def _mdh_transform(a: Array, d: Array, alpha: Array, theta: Array) -> Array:
-    """Rot_x(alpha) Trans_x(a) Rot_z(theta) Trans_z(d); scalars or (...,) -> (..., 4, 4)."""
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    ca, sa = jnp.cos(alpha), jnp.sin(alpha)
-    zero, one = jnp.zeros_like(theta), jnp.ones_like(theta)
-    ca, sa, a, d = (jnp.broadcast_to(v, theta.shape) for v in (ca, sa, a, d))
-    rows = [
-        [ct, -st, zero, a],
-        [st * ca, ct * ca, -sa, -d * sa],
-        [st * sa, ct * sa, ca, d * ca],
-        [zero, zero, zero, one],
-    ]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+def _cos_sin(angle: float) -> tuple[float, float]:
+    """cos and sin of a constant DH twist, exact at multiples of pi/2 so that zero terms drop out."""
+    return float(np.round(np.cos(angle), 12)), float(np.round(np.sin(angle), 12))
+
+
+def _combine(x_coef: float, x: Array, y_coef: float, y: Array) -> Array:
+    """x_coef * x + y_coef * y for constant coefficients, without the terms whose coefficient is 0."""
+    terms = [v if c == 1.0 else c * v for c, v in ((x_coef, x), (y_coef, y)) if c != 0.0]
+    return terms[0] if len(terms) == 1 else terms[0] + terms[1]
+
+
+def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
+    """Axes and origin of the flange frame in the base frame.
+
+    q: (..., 7) joint angles, rad. Returns ((x, y, z), p), each (..., 3): the frame's unit axes
+    (the columns of its rotation) and its origin, metres. Batched over leading axes.
+
+    Each link transform Rot_x(alpha) Trans_x(a) Rot_z(theta) Trans_z(d) is applied to the axes
+    directly rather than as a 4x4 matrix product: with the constant twists folded in, the chain
+    is a few dozen multiply-adds and 14 sines and cosines, all element-wise, so XLA fuses a
+    whole batch of chains into one loop. Batched 4x4 products were 50x slower than numpy on CPU.
+    """
+    q = jnp.asarray(q)
+    eye = jnp.eye(3, dtype=q.dtype)
+    shape = q.shape[:-1] + (3,)
+    x, y, z = (jnp.broadcast_to(eye[k], shape) for k in range(3))
+    p = jnp.zeros(shape, q.dtype)
+    for i, (a, d, alpha) in enumerate(PANDA_MDH):
+        ca, sa = _cos_sin(alpha)
+        y_twisted, z = _combine(ca, y, sa, z), _combine(ca, z, -sa, y)  # after Rot_x(alpha)
+        if a:
+            p = p + a * x  # Trans_x(a): Rot_x leaves the x axis alone
+        if d:
+            p = p + d * z  # Trans_z(d): Rot_z leaves the z axis alone
+        ct, st = jnp.cos(q[..., i, None]), jnp.sin(q[..., i, None])
+        x, y = ct * x + st * y_twisted, ct * y_twisted - st * x  # Rot_z(theta)
+    return (x, y, z), p + FLANGE_D_M * z
 
 
 def flange_transform(q: Array) -> Array:
@@ -88,19 +112,15 @@ def flange_transform(q: Array) -> Array:
 
     q: (..., 7) joint angles, rad. Returns (..., 4, 4), metres. Batched over leading axes.
     """
-    q = jnp.asarray(q)
-    pose = jnp.broadcast_to(jnp.eye(4, dtype=q.dtype), q.shape[:-1] + (4, 4))
-    for i, (a, d, alpha) in enumerate(PANDA_MDH):
-        pose = pose @ _mdh_transform(
-            jnp.asarray(a, q.dtype), jnp.asarray(d, q.dtype), jnp.asarray(alpha, q.dtype), q[..., i]
-        )
-    flange = jnp.eye(4, dtype=q.dtype).at[2, 3].set(FLANGE_D_M)
-    return pose @ flange
+    (x, y, z), p = flange_frame(q)
+    top = jnp.stack([x, y, z, p], axis=-1)  # (..., 3, 4)
+    bottom = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 0.0, 1.0], top.dtype), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], axis=-2)
 
 
 def forward_kinematics(q: Array) -> Array:
     """Flange position in the base frame: q (..., 7) rad -> (..., 3) m."""
-    return flange_transform(q)[..., :3, 3]
+    return flange_frame(q)[1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,11 +169,13 @@ class PandaReach:
         q6 = jnp.clip(q[:NUM_CONTROLLED] + scale * offset, -self._limit_rad, self._limit_rad)
         return jnp.concatenate([q6, jnp.zeros((TARGET_CANDIDATES, 1), q6.dtype)], axis=-1)
 
-    def _draw_target(self, key: Key, q: Array) -> Array:
+    def _draw_target(self, key: Key, q: Array, flange: Array | None = None) -> Array:
         """The flange position of the first candidate at least `min_target_distance_m` from the
-        flange (the last if none is), so an episode does not start solved: (7,) -> (3,) m."""
+        flange (the last if none is), so an episode does not start solved: (7,) -> (3,) m.
+        flange: (3,) the flange position at q, if already computed."""
         targets = forward_kinematics(self.target_candidates(key, q))
-        far = jnp.linalg.norm(targets - forward_kinematics(q), axis=-1) >= self.config.min_target_distance_m
+        flange = forward_kinematics(q) if flange is None else flange
+        far = jnp.linalg.norm(targets - flange, axis=-1) >= self.config.min_target_distance_m
         first = jnp.where(jnp.any(far), jnp.argmax(far), TARGET_CANDIDATES - 1)
         return targets[first]
 
@@ -162,11 +184,12 @@ class PandaReach:
 
     def _start(self, key: Key, q: Array) -> State:
         key_target, key_next = jax.random.split(key)
-        target = self._draw_target(key_target, q)
+        flange = forward_kinematics(q)
+        target = self._draw_target(key_target, q, flange)
         obs = self._observe(q, target)
         zero = jnp.zeros((), jnp.float32)
         info = ReachInfo(target=target, steps=jnp.zeros((), jnp.int32))
-        metrics = {"success": zero, "distance_m": jnp.linalg.norm(forward_kinematics(q) - target)}
+        metrics = {"success": zero, "distance_m": jnp.linalg.norm(flange - target)}
         return start_state(obs, q, info, metrics, key_next)
 
     def _random_pose(self, key: Key) -> Array:

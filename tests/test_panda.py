@@ -306,8 +306,8 @@ def test_episode_start_draws_target_around_start_pose(monkeypatch, start):
     calls = []
     draw = PandaReach._draw_target
 
-    def spy_draw(self, key, q):
-        target = draw(self, key, q)
+    def spy_draw(self, key, q, *flange):
+        target = draw(self, key, q, *flange)
         calls.append((np.asarray(q), np.asarray(target)))
         return target
 
