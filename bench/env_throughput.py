@@ -16,7 +16,8 @@ References, in the same run:
     `steps` env steps on all cores (bench/balancer_throughput.py, bench/spherical_throughput.py;
     C rates are physics steps / substeps, so they count env steps of the same physics;
     balancer_discrete shares the balancer's: the same model and physics, continuous commands);
-  * panda_reach: the numpy kinematics step of bench/panda_env_throughput.py, N = 1024, 50 steps;
+  * panda_reach: bench/panda_env_throughput.py's numpy kinematics step batched over N = 1024 (50
+    steps), and its numpy env stepped one at a time, gym-style (20 000 steps);
   * cartpole, acrobot, pendulum: gymnax's CartPole-v1, Acrobot-v1, Pendulum-v1 in the same
     vmapped scan at the same N and steps, if gymnax imports (it is not a dependency; it lives in
     bench/.venv-peers and travels to the GPU machine as a wheel), else "not installed".
@@ -59,7 +60,7 @@ import jax.numpy as jnp
 
 import envs_mjx
 from bench import balancer_throughput, spherical_throughput
-from bench.panda_env_throughput import numpy_steps_per_s
+from bench.panda_env_throughput import numpy_single_env_steps_per_s, numpy_steps_per_s
 from bench.timing import (
     compile_and_best,
     make_random_actions,
@@ -79,7 +80,8 @@ ALIASES = {"panda": "panda_reach"}
 BENCH_SETTINGS = {"spherical": {"curve_bank": 1024}}
 GYMNAX_IDS = {"cartpole": "CartPole-v1", "acrobot": "Acrobot-v1", "pendulum": "Pendulum-v1"}
 ROLLOUT_BATCH = 256  # trajectories of the mujoco.rollout reference, as the older scripts
-NUMPY_NUM_ENVS, NUMPY_STEPS = 1024, 50  # the numpy Panda reference, as bench/panda_env_throughput.py
+NUMPY_NUM_ENVS, NUMPY_STEPS = 1024, 50  # the batched numpy Panda reference, as bench/panda_env_throughput.py
+NUMPY_SINGLE_STEPS = 20_000  # the one-env-at-a-time numpy Panda reference
 ERROR_CHARS = 500  # an error message is cut to this many characters (XLA's OOM report is long)
 
 
@@ -132,10 +134,14 @@ def spherical_references(config, steps: int) -> dict:
 
 
 def numpy_reference(config, steps: int) -> dict:
-    """The numpy Panda step of bench/panda_env_throughput.py on the host CPU (its default settings)."""
-    del config, steps  # the numpy step hard-codes the default task, at its own N and steps
+    """The numpy Panda references of bench/panda_env_throughput.py on the host CPU (their default
+    settings): the kinematics step batched over 1024 poses, and the whole env one at a time."""
+    del config, steps  # the numpy steps hard-code the default task, at their own N and steps
     return {"numpy_host_cpu": guarded(lambda: {"env_steps_per_s": numpy_steps_per_s(NUMPY_NUM_ENVS, NUMPY_STEPS),
-                                               "num_envs": NUMPY_NUM_ENVS, "steps": NUMPY_STEPS})}
+                                               "num_envs": NUMPY_NUM_ENVS, "steps": NUMPY_STEPS}),
+            "numpy_single_env_host_cpu": guarded(lambda: {
+                "env_steps_per_s": numpy_single_env_steps_per_s(NUMPY_SINGLE_STEPS), "num_envs": 1,
+                "steps": NUMPY_SINGLE_STEPS})}
 
 
 # Env name -> references measured once per run: (env config, steps) -> {name: measurement}.

@@ -3,8 +3,10 @@
     python -m bench.panda_env_throughput --out DIR [--sizes 1,64,1024,16384,262144] [--steps 200]
 
 Each size N runs `steps` auto-reset steps of N envs as one compiled program; compile time is
-reported apart from the best of 3 timed runs. Beside it, in the same run, a plain numpy version
-of the same kinematics step (FK of N poses plus the reward test) on the host CPU. Writes
+reported apart from the best of 3 timed runs. Beside it, in the same run, two plain numpy
+references on the host CPU: the kinematics step batched over N = 1024 poses (FK plus the reward
+test, no target draws: less work than the env's step), and the whole env one at a time as a
+gym-style env steps it (step, and at an episode's end the reset's 8 target candidates). Writes
 DIR/panda_env_throughput.json.
 """
 
@@ -70,6 +72,36 @@ def numpy_steps_per_s(num_envs: int, steps: int) -> float:
     return num_envs * steps / (time.perf_counter() - start)
 
 
+def numpy_single_env_steps_per_s(steps: int, seed: int = 0) -> float:
+    """One env at a time, as a gym-style numpy env steps: the env's step (FK, reward, workspace
+    test) and, when an episode ends, its reset (8 target candidates around the pose, the first
+    at least 5 cm away), in a Python loop. Env steps/s on the host CPU."""
+    rng = np.random.default_rng(seed)
+    limit, span, omega = np.deg2rad(120.0), np.deg2rad(60.0), np.deg2rad(1.0)
+    q = np.zeros(7)
+
+    def draw_target(q: np.ndarray) -> np.ndarray:
+        cand = np.zeros((8, 7))
+        cand[:, :6] = np.clip(q[:6] + rng.uniform(0, 1, (8, 1)) * rng.uniform(-span, span, (8, 6)), -limit, limit)
+        xyz = numpy_fk(cand)
+        far = np.linalg.norm(xyz - numpy_fk(q[None])[0], axis=-1) >= 0.05
+        return xyz[np.argmax(far) if far.any() else -1]
+
+    target, t = draw_target(q), 0
+    start = time.perf_counter()
+    for _ in range(steps):
+        a = rng.integers(0, 12)
+        q[a // 2] += omega * (1 - 2 * (a % 2))
+        t += 1
+        left = np.any(np.abs(q[:6]) > limit)
+        reached = np.linalg.norm(numpy_fk(q[None])[0] - target) <= 0.02 and not left
+        if reached or left or t >= 200:
+            if left:
+                q[:6] = rng.uniform(-limit, limit, 6)
+            target, t = draw_target(q), 0
+    return steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", required=True)
@@ -85,10 +117,13 @@ def main() -> None:
                         "env_steps_per_s": rate})
         print(f"N={n:>8}: {rate:.3g} env steps/s (compile {compile_s:.1f} s)", flush=True)
     np_rate = numpy_steps_per_s(1024, 50)
-    print(f"numpy N=1024 on the host CPU: {np_rate:.3g} env steps/s", flush=True)
+    single_rate = numpy_single_env_steps_per_s(20_000)
+    print(f"numpy N=1024 on the host CPU: {np_rate:.3g} env steps/s; one env at a time: {single_rate:.3g}",
+          flush=True)
     result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__,
               "matmul_precision": str(jax.config.jax_default_matmul_precision), "records": records,
-              "numpy_host_cpu": {"num_envs": 1024, "env_steps_per_s": np_rate}}
+              "numpy_host_cpu": {"num_envs": 1024, "env_steps_per_s": np_rate},
+              "numpy_single_env_host_cpu": {"num_envs": 1, "env_steps_per_s": single_rate}}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "panda_env_throughput.json").write_text(json.dumps(result, indent=2))
