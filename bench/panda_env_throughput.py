@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bench.timing import compile_and_best
-from envs_mjx.core import AutoReset
+from envs_mjx.core import AutoReset, step_batch
 from envs_mjx.panda import FLANGE_D_M, PANDA_MDH, PandaReach
 
 
@@ -32,7 +32,7 @@ def make_rollout(env: AutoReset, num_envs: int, steps: int):
 
         def body(carry, key_t):
             action = jax.random.randint(key_t, (num_envs,), 0, env.spec.action.n)
-            carry = jax.vmap(env.step)(carry, action)
+            carry = step_batch(env, carry, action)
             return carry, jnp.sum(carry.metrics["done"])
 
         state, done = jax.lax.scan(body, state, jax.random.split(key, steps))

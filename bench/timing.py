@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from envs_mjx.core import ActionSpace, Discrete
+from envs_mjx.core import ActionSpace, Discrete, step_batch
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
@@ -59,7 +59,7 @@ def make_env_rollout(env, num_envs: int, steps: int):
         state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
 
         def body(carry, key_t):
-            carry = jax.vmap(env.step)(carry, random_actions(key_t, num_envs))
+            carry = step_batch(env, carry, random_actions(key_t, num_envs))
             return carry, jnp.sum(carry.metrics["done"])
 
         _, done = jax.lax.scan(body, state, jax.random.split(key, steps))

@@ -147,9 +147,16 @@ class AutoReset:
 
     The env's own `metrics` may hold `success` (() float32, 1 where the task was achieved at this
     step); it is reported per ended episode as `done_success`.
+
+    `step` is per-example: under `jax.vmap` it computes a restart for every env at every step and
+    keeps it where the episode ended. `step_batch` steps a batch and computes restarts only for
+    the envs that ended, `reset_slots` of them at a time (ceil(N / 8) by default): the same
+    states, at a fraction of the reset's cost where resets are dear (a Panda reset draws eight
+    target candidates, each a kinematic chain).
     """
 
     env: Env
+    reset_slots: int | None = None  # restarts per round of `step_batch`; None: ceil(N / 8)
 
     @property
     def spec(self) -> EnvSpec:
@@ -163,29 +170,31 @@ class AutoReset:
         zero = jnp.zeros((), jnp.float32)
         return self._with_episode_metrics(state, **{k: zero for k in EPISODE_METRICS})
 
-    def step(self, state: State, action: Array) -> State:
-        ret = state.metrics["episode_return"]
-        length = state.metrics["episode_length"]
+    def _inner_step(self, state: State, action: Array) -> State:
         inner = dataclasses.replace(
             state, metrics={k: v for k, v in state.metrics.items() if k not in EPISODE_METRICS}
         )
-        stepped = self.env.step(inner, action)
-        done = jnp.logical_or(stepped.terminated, stepped.truncated)
-        ret = ret + stepped.reward
-        length = length + 1.0
-        success = stepped.metrics.get("success", jnp.zeros((), jnp.float32))
+        return self.env.step(inner, action)
 
+    @staticmethod
+    def _reset_keys(stepped: State) -> tuple[Key, State]:
+        """The restart's key and the stepped state holding the key the restart goes on with."""
         key_reset, key_next = jax.random.split(stepped.key)
-        restarted = reset_from(self.env, dataclasses.replace(stepped, key=key_next), key_reset)
-        # The restarted state keeps the stepped reward and flags: they describe the step taken.
-        restarted = dataclasses.replace(
-            restarted,
-            reward=stepped.reward,
-            terminated=stepped.terminated,
-            truncated=stepped.truncated,
-            final_obs=stepped.obs,
-            metrics=stepped.metrics,
-        )
+        return key_reset, dataclasses.replace(stepped, key=key_next)
+
+    def _restart(self, stepped: State, key: Key) -> State:
+        """The next episode's first state after `stepped`; it keeps the stepped reward and flags:
+        they describe the step taken."""
+        restarted = reset_from(self.env, stepped, key)
+        return dataclasses.replace(restarted, reward=stepped.reward, terminated=stepped.terminated,
+                                   truncated=stepped.truncated, final_obs=stepped.obs, metrics=stepped.metrics)
+
+    def _finish(self, state: State, stepped: State, restarted: State) -> State:
+        """The restarted state where the episode ended, else the stepped one; episode statistics."""
+        done = jnp.logical_or(stepped.terminated, stepped.truncated)
+        ret = state.metrics["episode_return"] + stepped.reward
+        length = state.metrics["episode_length"] + 1.0
+        success = stepped.metrics.get("success", jnp.zeros_like(stepped.reward))
         out = _tree_where(done, restarted, dataclasses.replace(stepped, final_obs=stepped.obs))
         done_f = done.astype(jnp.float32)
         return self._with_episode_metrics(
@@ -197,3 +206,38 @@ class AutoReset:
             done_length=length * done_f,
             done_success=success * done_f,
         )
+
+    def step(self, state: State, action: Array) -> State:
+        """One env, per-example (the caller vmaps)."""
+        stepped = self._inner_step(state, action)
+        key_reset, pre = self._reset_keys(stepped)
+        return self._finish(state, stepped, self._restart(pre, key_reset))
+
+    def step_batch(self, state: State, action: Array) -> State:
+        """A batch of N envs (every leaf with a leading axis N): equal to `jax.vmap(self.step)`, but
+        restarts are computed only for the envs whose episode ended, `reset_slots` per round of a
+        `lax.while_loop` (one round unless more than that many ended at once)."""
+        stepped = jax.vmap(self._inner_step)(state, action)
+        key_reset, pre = jax.vmap(self._reset_keys)(stepped)
+        done = jnp.logical_or(stepped.terminated, stepped.truncated)
+        n = done.shape[0]
+        slots = -(-n // 8) if self.reset_slots is None else min(self.reset_slots, n)
+
+        def one_round(carry):
+            restarted, pending = carry
+            index = jnp.nonzero(pending, size=slots, fill_value=n)[0]  # n: an unused slot
+            take = jnp.minimum(index, n - 1)
+            part = jax.vmap(self._restart)(jax.tree.map(lambda x: x[take], pre), key_reset[take])
+            restarted = jax.tree.map(lambda full, new: full.at[index].set(new, mode="drop"), restarted, part)
+            return restarted, pending.at[index].set(False, mode="drop")
+
+        # Rows of envs that did not end keep `pre`, which `_finish` does not use there.
+        restarted, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), one_round, (pre, done))
+        return jax.vmap(self._finish)(state, stepped, restarted)
+
+
+def step_batch(env: Env, state: State, action: Array) -> State:
+    """Step a batch of envs (leading axis on every leaf): `env.step_batch` where the env has one
+    (`AutoReset`), else `jax.vmap(env.step)`."""
+    batched = getattr(env, "step_batch", None)
+    return batched(state, action) if batched is not None else jax.vmap(env.step)(state, action)

@@ -9,7 +9,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import EPISODE_METRICS, AutoReset, pytree_dataclass
+from envs_mjx.core import EPISODE_METRICS, AutoReset, pytree_dataclass, step_batch
 
 
 @pytree_dataclass
@@ -69,7 +69,7 @@ def make_evaluate(
 
         def body(carry):
             t, state, counted, totals = carry
-            state = jax.vmap(env.step)(state, policy(policy_state, state.obs))
+            state = step_batch(env, state, policy(policy_state, state.obs))
             m = state.metrics
             take = (m["done"] > 0) & (counted < episodes_per_env)
             w = take.astype(jnp.float32)

@@ -27,7 +27,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import pytree_dataclass
+from envs_mjx.core import pytree_dataclass, step_batch
 from jaxrl_robots import optim
 from jaxrl_robots.config import ImitationConfig
 
@@ -62,7 +62,7 @@ def collect(env: Any, teacher: Teacher, key: jax.Array, num_envs: int, rollout_s
 
     def body(state, _):
         action = teacher(state.obs)
-        return jax.vmap(env.step)(state, action), (state.obs, action)
+        return step_batch(env, state, action), (state.obs, action)
 
     _, (obs, action) = jax.lax.scan(body, state, None, length=rollout_steps)
     return Demonstrations(obs=obs.reshape((-1,) + obs.shape[2:]), action=action.reshape(-1).astype(jnp.int32))

@@ -14,7 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import AutoReset, Env, pytree_dataclass
+from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
 from jaxrl_robots import explore, imitation, replay
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
@@ -119,7 +119,7 @@ class Trainer:
             action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams)
         else:
             action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams, noise=noise)
-        env_state = jax.vmap(self.env.step)(state.env_state, action)
+        env_state = step_batch(self.env, state.env_state, action)
         batch = Transition(
             obs_tm1=obs,
             action=action,
