@@ -12,6 +12,7 @@ import sys
 # command -> (module with `main(argv)`, one-line help)
 COMMANDS = {
     "env": ("bench.env_throughput", "env-only steps/s of every registered env at several N, with references"),
+    "sweep": ("bench.sweep_efficiency", "the cost of a vmapped sweep of K members against one run"),
     "report": ("bench.report", "bench/REPORT.md from the results files"),
 }
 
