@@ -13,6 +13,7 @@ import sys
 COMMANDS = {
     "env": ("bench.env_throughput", "env-only steps/s of every registered env at several N, with references"),
     "sweep": ("bench.sweep_efficiency", "the cost of a vmapped sweep of K members against one run"),
+    "floor": ("bench.floor", "FLOPs and bytes per env step and the H100 rates they allow"),
     "report": ("bench.report", "bench/REPORT.md from the results files"),
 }
 

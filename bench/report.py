@@ -37,7 +37,7 @@ class Source:
 
     name: str
     data: dict
-    layout: str  # "unified", "env_throughput", "time_to_result", "vs_peers", "fig14", "tune" or "unknown"
+    layout: str  # "unified", "floor", "env_throughput", "time_to_result", "vs_peers", "fig14", "tune" or "unknown"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +91,8 @@ def layout_of(data) -> str:
         return "unknown"
     if "env_throughput" in data or "sweep_efficiency" in data:
         return "unified"
+    if isinstance(data.get("floor"), dict):
+        return "floor"
     if isinstance(data.get("mjx"), list) or (isinstance(data.get("records"), list) and "numpy_host_cpu" in data):
         return "env_throughput"
     if isinstance(data.get("table"), list) and isinstance(data.get("runs"), list):
@@ -564,6 +566,39 @@ def section_targets(items: Sequence[Throughput], sources: Sequence[Source]) -> s
                         table(["target", "measured", "from", "status"], rows)])
 
 
+def section_floor(sources: Sequence[Source], items: Sequence[Throughput]) -> str:
+    """The physical floor (`python -m bench floor`): per-env-step counts, the H100 rates they allow,
+    and the best H100 rate measured so far as a fraction of them."""
+    rows = []
+    for s in sources:
+        for name, e in section_of(s.data, "floor").items():
+            ceiling = as_dict(field(e, "h100_ceiling_env_steps_per_s"))
+            gpu = latest(items, PANDA if name in PANDA else (name,), is_h100)
+            best = max((r["env_steps_per_s"] for r in gpu.records), default=None) if gpu else None
+
+            shares = [f"{100 * best / v:.2g} %" if best and v else NOT_MEASURED
+                      for v in (number(ceiling.get(k)) for k in ("memory_floor", "xla_traffic"))]
+            ceilings = [rate(number(ceiling.get(k))) for k in ("memory_floor", "xla_traffic", "arithmetic")]
+            rows.append([name, sig(number(e.get("flops_per_env_step"))),
+                         sig(number(e.get("transcendentals_per_env_step"))),
+                         sig(number(e.get("xla_bytes_accessed_per_env_step"))),
+                         sig(number(e.get("state_bytes_per_env"))), " / ".join(ceilings),
+                         f"{rate(best)} (`{gpu.source}`)" if best else NOT_MEASURED, " / ".join(shares),
+                         f"`{s.name}`"])
+    if not rows:
+        return "## The physical floor\n\nNot measured: `python -m bench floor` writes it."
+    return "\n\n".join([
+        "## The physical floor",
+        "Per env step, XLA's cost analysis of one compiled batched auto-reset step (a loop body counted"
+        " once: lower bounds for the MJX envs, whose solver and sub-steps are loops), and the State's"
+        " bytes. H100 ceilings in env steps/s: the memory floor (the State read and written once per"
+        " step at the measured 3.0 TB/s copy rate), XLA's traffic (its bytes accessed at that rate),"
+        " arithmetic (FP32 datasheet rate, a transcendental as 20 FLOPs). `bench/floor.py` says how.",
+        table(["env", "FLOPs", "transcendentals", "XLA bytes", "state bytes",
+               "H100 ceilings: memory floor / XLA traffic / arithmetic", "best measured on the H100",
+               "fraction of memory floor / XLA traffic", "from"], rows)])
+
+
 # ---- the report ---------------------------------------------------------------------------------
 
 
@@ -573,7 +608,8 @@ def write_report(results: Path, out: Path) -> str:
     items = throughputs(sources)
     figures = out.parent / "figures"
     text = "\n\n".join([section_preface(sources), section_throughput(items, figures), section_training(sources),
-                        section_sweep(sources, figures), section_targets(items, sources)]) + "\n"
+                        section_sweep(sources, figures), section_floor(sources, items),
+                        section_targets(items, sources)]) + "\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")
     return text
