@@ -514,6 +514,12 @@ def panda_targets(items: Sequence[Throughput]) -> list[list[str]]:
     rows.append(["Panda env-only >= 1e9 env steps/s on the H100",
                  f"{rate(best['env_steps_per_s'])} at N = {int(best['num_envs'])}" if best else NOT_MEASURED,
                  f"`{gpu.source}`" if gpu else "-", verdict(best["env_steps_per_s"] if best else None, 1e9)])
+    h200 = latest(items, PANDA, lambda d: "h200" in d.lower())
+    if h200:  # context: the target names the H100; an H200 has more memory bandwidth (4.3 vs 3.0 TB/s copy)
+        top = max(h200.records, key=lambda r: r["env_steps_per_s"])
+        rows.append(["(context) the same on an H200, not the H100 the target names",
+                     f"{rate(top['env_steps_per_s'])} at N = {int(top['num_envs'])}", f"`{h200.source}`",
+                     f"{verdict(top['env_steps_per_s'], 1e9)} on the H200"])
     cpu = latest(items, PANDA, is_cpu)
     numpy_rate = reference(cpu, NUMPY) if cpu else None
     ratio = max(r["env_steps_per_s"] for r in cpu.records) / numpy_rate if cpu and numpy_rate else None
