@@ -22,7 +22,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from bench.timing import mujoco_rollout_rate, run_header, time_env
+from bench.timing import mjx_vs_c_record, mujoco_rollout_rate, time_env
 from envs_mjx.balancer import WHEEL_RADIUS_M, Balancer, load_model
 from envs_mjx.core import AutoReset
 
@@ -71,16 +71,7 @@ def main() -> None:
     threads = os.cpu_count() or 1
     multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
     print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
-    result = {
-        **run_header(),
-        "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
-        "mjx": records,
-        "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},
-        "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": args.rollout_batch,
-                      "actions": args.steps},
-        "ratio_mjx_best_to_c_1_thread": max(r["env_steps_per_s"] for r in records) / single,
-        "ratio_mjx_best_to_c_rollout": max(r["env_steps_per_s"] for r in records) / multi,
-    }
+    result = mjx_vs_c_record(c, records, single, args.c_actions, multi, threads, args.rollout_batch, args.steps)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "balancer_throughput.json").write_text(json.dumps(result, indent=2))

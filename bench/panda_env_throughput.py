@@ -18,27 +18,11 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from bench.timing import compile_and_best
-from envs_mjx.core import AutoReset, step_batch
+from bench.timing import time_env
+from envs_mjx.core import AutoReset
 from envs_mjx.panda import FLANGE_D_M, PANDA_MDH, PandaReach
-
-
-def make_rollout(env: AutoReset, num_envs: int, steps: int):
-    def rollout(key):
-        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
-
-        def body(carry, key_t):
-            action = jax.random.randint(key_t, (num_envs,), 0, env.spec.action.n)
-            carry = step_batch(env, carry, action)
-            return carry, jnp.sum(carry.metrics["done"])
-
-        state, done = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return jnp.sum(done)
-
-    return jax.jit(rollout)
 
 
 def numpy_fk(q: np.ndarray) -> np.ndarray:
@@ -111,11 +95,9 @@ def main() -> None:
     env = AutoReset(PandaReach())
     records = []
     for n in [int(s) for s in args.sizes.split(",")]:
-        compile_s, best_s = compile_and_best(make_rollout(env, n, args.steps))
-        rate = n * args.steps / best_s
-        records.append({"num_envs": n, "steps": args.steps, "compile_s": compile_s, "best_s": best_s,
-                        "env_steps_per_s": rate})
-        print(f"N={n:>8}: {rate:.3g} env steps/s (compile {compile_s:.1f} s)", flush=True)
+        records.append(time_env(env, n, args.steps))
+        print(f"N={n:>8}: {records[-1]['env_steps_per_s']:.3g} env steps/s "
+              f"(compile {records[-1]['compile_s']:.1f} s)", flush=True)
     np_rate = numpy_steps_per_s(1024, 50)
     single_rate = numpy_single_env_steps_per_s(20_000)
     print(f"numpy N=1024 on the host CPU: {np_rate:.3g} env steps/s; one env at a time: {single_rate:.3g}",

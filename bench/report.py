@@ -311,6 +311,13 @@ def throughput_table(t: Throughput) -> str:
                         "compile included."])
 
 
+def save_figure(fig, path: Path) -> None:
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_throughput(items: Sequence[Throughput], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(8, 5))
     pairs = [(t.env, t.device) for t in items]
@@ -329,10 +336,7 @@ def plot_throughput(items: Sequence[Throughput], path: Path) -> None:
            title="Env-only throughput (dashed: references timed in the same run)")
     ax.grid(True, which="major", alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def section_throughput(items: Sequence[Throughput], figures: Path) -> str:
@@ -455,10 +459,7 @@ def plot_sweep(entries: Sequence[tuple[str, str, dict]], path: Path) -> None:
     ax.plot([1, largest], [1, largest], "k:", linewidth=0.8, label="K members for the price of one")
     ax.set(xscale="log", yscale="log", xlabel="K (members)", ylabel="K t(1) / t(K)", title="Sweep efficiency")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def section_sweep(sources: Sequence[Source], figures: Path) -> str:

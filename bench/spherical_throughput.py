@@ -23,7 +23,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from bench.timing import mujoco_rollout_rate, run_header, time_env
+from bench.timing import mjx_vs_c_record, mujoco_rollout_rate, time_env
 from envs_mjx.core import AutoReset
 from envs_mjx.spherical import Spherical, SphericalConfig, load_model
 
@@ -72,17 +72,8 @@ def main() -> None:
         rec = time_env(env, n, args.steps)
         records.append(rec)
         print(f"MJX N={n:>6}: {rec['env_steps_per_s']:.3g} env steps/s (compile {rec['compile_s']:.1f} s)", flush=True)
-        best = max(r["env_steps_per_s"] for r in records)
-        result = {
-            **run_header(),
-            "substeps": c.substeps, "timestep_s": c.timestep_s, "solver_iterations": c.solver_iterations,
-            "mjx": records,
-            "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": args.c_actions},
-            "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": args.rollout_batch,
-                          "actions": args.steps},
-            "ratio_mjx_best_to_c_1_thread": best / single,
-            "ratio_mjx_best_to_c_rollout": best / multi,
-        }
+        result = mjx_vs_c_record(c, records, single, args.c_actions, multi, threads, args.rollout_batch,
+                                 args.steps)
         # After each size: a run cut at a time limit keeps the sizes it finished.
         (out / "spherical_throughput.json").write_text(json.dumps(result, indent=2))
 

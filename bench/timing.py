@@ -96,6 +96,22 @@ def run_header() -> dict:
             "matmul_precision": str(jax.config.jax_default_matmul_precision)}
 
 
+def mjx_vs_c_record(config, records: list[dict], single: float, c_actions: int, multi: float, threads: int,
+                    batch: int, steps: int) -> dict:
+    """The record of an MJX env-only bench against MuJoCo C on the same model: the header, the
+    env's physics settings, the MJX sizes, both C rates and the best MJX size's ratio to each."""
+    best = max(r["env_steps_per_s"] for r in records)
+    return {
+        **run_header(),
+        "substeps": config.substeps, "timestep_s": config.timestep_s, "solver_iterations": config.solver_iterations,
+        "mjx": records,
+        "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": c_actions},
+        "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": batch, "actions": steps},
+        "ratio_mjx_best_to_c_1_thread": best / single,
+        "ratio_mjx_best_to_c_rollout": best / multi,
+    }
+
+
 def device_slug(device_kind: str) -> str:
     """A file-name form of a device kind: "NVIDIA H100 80GB HBM3" -> "nvidia-h100-80gb-hbm3", "cpu" -> "cpu"."""
     return re.sub(r"[^a-z0-9]+", "-", device_kind.lower()).strip("-")
