@@ -68,3 +68,35 @@ def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str |
                        label=f"{name} (mean, min-max of {len(ys)} seeds)")[0]
         ax.fill_between(xs, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
     _finish(fig, ax, path, title, xlabel, ylabel, "best", ymax=ymax, fontsize="small")
+
+
+def plot_sensitivity(panels: Sequence[dict], path: str | Path, title: str) -> None:
+    """Final metrics against the value of one swept hyper-parameter: a row of panels per metric,
+    a column per swept field.
+
+    panels: one dict per (metric, field) with "field" (x label), "metric" (y label), "row", "col",
+    "log_x" (bool), "ymax" (float, or None for a free y range) and "series": label -> (xs (P,),
+    per_seed (P, S)), one line per combination of the other swept fields. Each point is the mean over
+    the seeds, with every seed drawn as a dot.
+    """
+    rows = 1 + max(p["row"] for p in panels)
+    cols = 1 + max(p["col"] for p in panels)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 3.2 * rows), squeeze=False)
+    for p in panels:
+        ax = axes[p["row"]][p["col"]]
+        for label, (xs, per_seed) in p["series"].items():
+            xs, per_seed = np.asarray(xs, np.float64), np.asarray(per_seed, np.float64)
+            line = ax.plot(xs, per_seed.mean(1), marker="o", label=f"{label} (mean of {per_seed.shape[1]} seeds)")[0]
+            ax.plot(np.repeat(xs, per_seed.shape[1]), per_seed.ravel(), ".", color=line.get_color(), alpha=0.35)
+        if p["log_x"]:
+            ax.set_xscale("log")
+        if p["ymax"] is not None:
+            ax.set_ylim(-0.02 * p["ymax"], 1.02 * p["ymax"])
+        ax.set_xlabel(p["field"])
+        ax.set_ylabel(p["metric"])
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

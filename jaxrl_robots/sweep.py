@@ -14,6 +14,7 @@ dropped. A sweep directory holds:
     metrics.json    the per-chunk metrics of every member, (K, num_chunks) per name
     summary.json    what ran where: devices, processes, padding, compile and wall times
     sweep.png       greedy success vs env steps per grid point, mean and min-max spread over seeds
+    sensitivity.png (a grid only) final greedy success and return against each swept field's value
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ AGGREGATE_FILE = "aggregate.json"
 METRICS_FILE = "metrics.json"
 SUMMARY_FILE = "summary.json"
 FIGURE_FILE = "sweep.png"
+SENSITIVITY_FILE = "sensitivity.png"
+SENSITIVITY_METRICS = (("final_eval_success_rate", "final greedy success", 1.0),
+                       ("final_eval_mean_return", "final greedy return", None))
 MESH_AXIS = "members"
 FINAL_METRICS = ("eval_success_rate", "train_success_rate", "eval_mean_return")
 BOOTSTRAP_RESAMPLES = 1000
@@ -284,6 +288,34 @@ def aggregate(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
+def sensitivity_panels(rows: Sequence[dict]) -> list[dict]:
+    """The panels of the sensitivity figure (`plots.plot_sensitivity`) from the member rows.
+
+    One column per swept field with at least two values, one row per metric of
+    `SENSITIVITY_METRICS`; within a panel one line per combination of the other swept fields, with
+    the field's values on x (log scale when all are positive and span more than 4x) and each
+    member's final metric as a seed. Empty when nothing was swept (seeds only).
+    """
+    fields = [f for f in rows[0]["values"] if len({r["values"][f] for r in rows}) > 1] if rows else []
+    panels = []
+    for col, field in enumerate(fields):
+        xs = sorted({r["values"][field] for r in rows})
+        log_x = xs[0] > 0 and xs[-1] / xs[0] > 4
+        groups: dict[str, list[dict]] = {}
+        for r in rows:
+            others = {k: v for k, v in r["values"].items() if k != field}
+            groups.setdefault(point_label(others), []).append(r)
+        for row, (key, label, ymax) in enumerate(SENSITIVITY_METRICS):
+            series = {}
+            for name, group in groups.items():
+                per_x = [[r[key] for r in group if r["values"][field] == x] for x in xs]
+                seeds = min(len(v) for v in per_x)
+                series[name] = (xs, [v[:seeds] for v in per_x])
+            panels.append({"field": field, "metric": label, "row": row, "col": col, "log_x": log_x,
+                           "ymax": ymax, "series": series})
+    return panels
+
+
 def point_label(values: dict) -> str:
     return ", ".join(f"{k}={v:g}" for k, v in values.items()) or "all members"
 
@@ -382,13 +414,16 @@ def write_results(out_dir: Path, cfg: Config, sweep: Sequence[Member], result: S
     dump(METRICS_FILE, {"members": members_index, "metrics": {k: v.tolist() for k, v in result.metrics.items()}})
     dump(SUMMARY_FILE, summary)
 
-    from jaxrl_robots.plots import plot_sweep  # matplotlib only where a figure is drawn
+    from jaxrl_robots.plots import plot_sensitivity, plot_sweep  # matplotlib only where a figure is drawn
 
     curves = {}
     for p in points:
         idx = [r["member"] for r in rows if r["values"] == p["values"]]
         curves[point_label(p["values"])] = result.metrics["eval_success_rate"][idx]
     env_steps = result.metrics["env_steps"][0]
-    plot_sweep(env_steps, curves, out_dir / FIGURE_FILE,
-               f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.agent.double else ''}, "
-               f"{len(sweep) // len(points)} seeds per point")
+    title = (f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.agent.double else ''}, "
+             f"{len(sweep) // len(points)} seeds per point")
+    plot_sweep(env_steps, curves, out_dir / FIGURE_FILE, title)
+    panels = sensitivity_panels(rows)
+    if panels:
+        plot_sensitivity(panels, out_dir / SENSITIVITY_FILE, title)

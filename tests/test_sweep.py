@@ -53,7 +53,8 @@ GRID_ARGS = ("--seeds", str(NUM_SEEDS), "--grid", "agent.lr=" + ",".join(map(str
 NUM_MEMBERS = NUM_SEEDS * len(LRS)
 ATOL = 1e-5
 SUBPROCESS_TIMEOUT_S = 300
-OUT_FILES = {"config.toml", "members.json", "aggregate.json", "metrics.json", "summary.json", "sweep.png"}
+OUT_FILES = {"config.toml", "members.json", "aggregate.json", "metrics.json", "summary.json", "sweep.png",
+             "sensitivity.png"}
 
 # The sharded sweep in a fresh interpreter: the device count is fixed when JAX starts.
 SHARDED_SCRIPT = """
@@ -189,6 +190,25 @@ def cli_sweep(tmp_path_factory, tiny_toml, unsharded) -> SimpleNamespace:
 # ---- pure pieces: padding, statistics, the criterion ---------------------------------------------
 
 
+def test_sensitivity_panels_put_each_swept_field_on_x():
+    rows = [{"seed": seed, "values": {"agent.lr": lr, "agent.gamma": gamma},
+             "final_eval_success_rate": 10 * lr + seed, "final_eval_mean_return": -gamma - seed}
+            for lr in (1e-3, 1e-4) for gamma in (0.9, 0.99) for seed in (0, 1)]
+    panels = sweep.sensitivity_panels(rows)
+    assert [(p["field"], p["row"], p["col"]) for p in panels] == [
+        ("agent.lr", 0, 0), ("agent.lr", 1, 0), ("agent.gamma", 0, 1), ("agent.gamma", 1, 1)]
+    assert [p["log_x"] for p in panels] == [True, True, False, False]
+    lr_success = panels[0]["series"]
+    assert set(lr_success) == {"agent.gamma=0.9", "agent.gamma=0.99"}
+    xs, per_seed = lr_success["agent.gamma=0.9"]
+    assert xs == [1e-4, 1e-3]  # sorted
+    np.testing.assert_allclose(per_seed, [[1e-3, 1 + 1e-3], [1e-2, 1 + 1e-2]])
+    xs, per_seed = panels[3]["series"]["agent.lr=0.001"]
+    np.testing.assert_allclose(per_seed, [[-0.9, -1.9], [-0.99, -1.99]])
+    seeds_only = [{**r, "values": {}} for r in rows]
+    assert sweep.sensitivity_panels(seeds_only) == []
+
+
 def test_num_padding_fills_the_last_device():
     assert [sweep.num_padding(k, 4) for k in (1, 4, 6, 8, 9)] == [3, 0, 2, 0, 3]
     assert sweep.num_padding(6, 1) == 0
@@ -290,7 +310,8 @@ def test_members_differ_by_seed_and_learning_rate(unsharded):
 def test_cli_writes_the_sweep_directory(cli_sweep, tiny_toml):
     assert {p.name for p in cli_sweep.dir.iterdir()} == OUT_FILES
     assert config.load(cli_sweep.dir / "config.toml") == config.load(tiny_toml)
-    assert (cli_sweep.dir / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for figure in ("sweep.png", "sensitivity.png"):
+        assert (cli_sweep.dir / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     s = cli_sweep.summary
     assert (s["num_members"], s["num_devices"], s["num_processes"], s["num_padded"]) == (NUM_MEMBERS, 1, 1, 0)
     assert s["wall_s"] >= s["compile_s"] + s["run_s"] > 0
