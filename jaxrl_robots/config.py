@@ -109,6 +109,7 @@ class TrainConfig:
     eval_episodes: int = 10  # consecutive greedy episodes per evaluation env
     stop_success: float = 0.0  # stop after a chunk whose greedy success is at least this; 0 never
     stop_return: float = -math.inf  # ... or whose greedy mean return is at least this; -inf never
+    keep_best: bool = False  # policy.npz: the chunk with the best greedy check (success, then return), not the last
 
     def reached_stop(self, eval_success_rate: float, eval_mean_return: float) -> bool:
         """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set)."""

@@ -4,7 +4,9 @@ A run directory holds:
     config.toml         the resolved config (what `--resume` and `eval` rebuild the run from)
     metrics.jsonl       one JSON object per chunk (env steps, episodes, success rates, loss, wall time)
     checkpoint.npz      the whole TrainState after the last finished chunk (atomic)
-    policy.npz          the greedy policy's params only (DQN: Q-net, DDPG: actor); what results/ commits, `eval` reads
+    policy.npz          the greedy policy's params only (DQN: Q-net, DDPG: actor); what results/ commits, `eval` reads.
+                        The last chunk's, or with `train.keep_best` the best chunk's by its greedy check
+                        (success rate, ties broken by mean return; the earlier chunk on a full tie)
     learning_curve.png  success rate vs training episodes
     summary.json        final numbers, wall times, time to the stop criterion
 The host touches the compiled program only between chunks. SIGINT and SIGTERM set a flag; the
@@ -123,6 +125,20 @@ def _read_metrics(path: Path, upto_chunk: int) -> list[dict]:
     return [r for r in rows if r["chunk"] < upto_chunk]
 
 
+def check_score(row: dict) -> tuple[float, float]:
+    """How `train.keep_best` ranks a chunk: greedy success rate first, then greedy mean return."""
+    return row["eval_success_rate"], row["eval_mean_return"]
+
+
+def best_chunk(rows: list[dict]) -> dict | None:
+    """The row of the best chunk by `check_score`, the earliest among equals; None for no rows."""
+    best = None
+    for row in rows:
+        if best is None or check_score(row) > check_score(best):
+            best = row
+    return best
+
+
 def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
     """Train (or resume) a run in `run_dir`; returns the summary dict also written to summary.json.
 
@@ -155,6 +171,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
     reached_rows = [r for r in rows if t.reached_stop(r["eval_success_rate"], r["eval_mean_return"])]
     time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
+    best = best_chunk(rows) if t.keep_best else (rows[-1] if rows else None)
 
     bar = None
     if progress:
@@ -173,8 +190,11 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             wall = wall_before + time.perf_counter() - start
             row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "wall_s": wall}
             checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
-            policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo}
-            checkpoint.save(run_dir / POLICY_FILE, getattr(state.agent, trainer.agent.policy_field), meta=policy_meta)
+            if not t.keep_best or best is None or check_score(row) > check_score(best):
+                best = row
+                policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo, "chunk": chunk}
+                checkpoint.save(run_dir / POLICY_FILE, getattr(state.agent, trainer.agent.policy_field),
+                                meta=policy_meta)
             with open(run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
                 f.write(json.dumps(row) + "\n")
             rows.append(row)
@@ -212,6 +232,9 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         "episodes": sum(r["episodes"] for r in rows),
         "final_eval_success_rate": last.get("eval_success_rate"),
         "final_train_success_rate": last.get("train_success_rate"),
+        "policy_chunk": best["chunk"] if best else None,  # the chunk policy.npz holds
+        "policy_eval_success_rate": best["eval_success_rate"] if best else None,
+        "policy_eval_mean_return": best["eval_mean_return"] if best else None,
         "stop_success": t.stop_success,
         "stop_return": t.stop_return if t.stop_return > -math.inf else None,
         "stopped_early": stopped_early,

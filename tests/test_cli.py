@@ -213,6 +213,36 @@ def test_policy_file_holds_the_checkpointed_params(full_run):
     assert checkpoint.read_meta(full_run.dir / run.CHECKPOINT_FILE)["chunk"] == NUM_CHUNKS - 1
 
 
+def test_best_chunk_ranks_by_success_then_return_and_keeps_the_earlier_tie():
+    rows = [{"chunk": c, "eval_success_rate": s, "eval_mean_return": r}
+            for c, (s, r) in enumerate([(0.5, 3.0), (1.0, -2.0), (1.0, -1.0), (1.0, -1.0), (0.0, 9.0)])]
+    assert run.best_chunk(rows)["chunk"] == 2
+    assert run.best_chunk([]) is None
+
+
+def test_keep_best_saves_the_best_chunks_policy_and_trains_the_same(tmp_path, tiny_toml, full_run):
+    """keep_best changes what policy.npz holds, not the training: the rows are the uninterrupted run's,
+    and the policy is bit for bit that of a run cut after the best chunk."""
+    best_dir, cut_dir = tmp_path / "best", tmp_path / "cut"
+    result = call("train", str(tiny_toml), "--out", str(best_dir), "--no-progress", "--set", "train.keep_best=true")
+    assert result.rc == 0, result.stderr
+    rows = read_rows(best_dir)
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in rs]  # noqa: E731
+    assert strip(rows) == strip(read_rows(full_run.dir))
+    best = run.best_chunk(rows)["chunk"]
+    summary = json.loads(result.stdout)
+    assert summary["policy_chunk"] == best == checkpoint.read_meta(best_dir / run.POLICY_FILE)["chunk"]
+    assert summary["policy_eval_success_rate"] == rows[best]["eval_success_rate"]
+    assert best < NUM_CHUNKS - 1  # else this test would not tell the best from the last
+    steps = (best + 1) * 400
+    result = call("train", str(tiny_toml), "--out", str(cut_dir), "--no-progress",
+                  "--set", f"train.total_env_steps={steps}")
+    assert result.rc == 0, result.stderr
+    assert_bitwise_equal(load_params(best_dir), load_params(cut_dir))
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(load_params(best_dir)),
+                                                        jax.tree.leaves(load_params(full_run.dir)), strict=True))
+
+
 # ---- eval ----------------------------------------------------------------------------------
 
 
