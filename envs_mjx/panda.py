@@ -179,6 +179,25 @@ class PandaReach:
         first = jnp.where(jnp.any(far), jnp.argmax(far), TARGET_CANDIDATES - 1)
         return targets[first]
 
+    def demonstration_policy(self):
+        """A teacher for imitation pre-training (`jaxrl_robots.imitation`) that knows the kinematics:
+        the one-step greedy controller, which takes the action whose joint increment brings the
+        flange closest to the target (staying in the workspace). Batched: obs (N, 9) -> (N,) int32.
+        It reaches about 99 % of this task's targets at 2 cm (docs/envs.md); the paper's learner
+        has no such model, so this is a probe and an option, not the paper's method."""
+        omega = float(np.deg2rad(self.config.omega_deg))
+        steps = omega * np.repeat(np.eye(NUM_CONTROLLED), 2, axis=0) * np.tile([1.0, -1.0], NUM_CONTROLLED)[:, None]
+        steps = jnp.asarray(steps, jnp.float32)  # (12, 6): row a is action a's increment
+
+        def policy(obs: Array) -> Array:
+            q6, target = obs[:, None, :NUM_CONTROLLED] + steps, obs[:, None, NUM_CONTROLLED:]  # (N, 12, 6), (N, 1, 3)
+            q = jnp.concatenate([q6, jnp.zeros(q6.shape[:-1] + (1,), q6.dtype)], axis=-1)
+            distance = jnp.linalg.norm(forward_kinematics(q) - target, axis=-1)  # (N, 12)
+            inside = jnp.all(jnp.abs(q6) <= self._limit_rad, axis=-1)
+            return jnp.argmin(jnp.where(inside, distance, jnp.inf), axis=-1).astype(jnp.int32)
+
+        return policy
+
     def _observe(self, q: Array, target: Array) -> Array:
         return jnp.concatenate([q[:NUM_CONTROLLED], target]).astype(jnp.float32)
 

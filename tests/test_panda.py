@@ -540,3 +540,44 @@ def test_vmap_autoreset_step_matches_per_example_calls():
     assert np.asarray(stepped.metrics["done"])[::2].tolist() == [1.0] * (NUM_ENVS // 2)
     for i, single in enumerate(singles):
         _assert_row_matches(stepped, i, wrapped_step(single, actions[i]))
+
+
+# ---- the kinematic teacher (imitation pre-training) -----------------------------------------------
+
+
+def test_teacher_takes_the_step_that_brings_the_flange_closest():
+    env = PandaReach()
+    teacher = env.demonstration_policy()
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 16))
+    chosen = np.asarray(teacher(states.obs))
+    for i, action in enumerate(chosen):
+        q0 = np.asarray(states.physics[i])
+        target = np.asarray(states.info.target[i])
+        moves = [q0 + np.deg2rad(env.config.omega_deg) * (1 - 2 * (a % 2)) * np.eye(7)[a // 2] for a in range(12)]
+        distances = [np.linalg.norm(np.asarray(forward_kinematics(jnp.asarray(q))) - target) for q in moves]
+        assert distances[action] <= min(distances) + 1e-5  # float32 FK
+
+
+def test_teacher_reaches_nearly_every_target():
+    """The one-step greedy controller succeeds in about 99 % of episodes (docs/envs.md)."""
+    env = AutoReset(PandaReach())
+    teacher = env.env.demonstration_policy()
+    n = 200
+
+    @jax.jit
+    def first_episodes(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, n))
+
+        def body(carry, _):
+            state, done, success = carry
+            state = jax.vmap(env.step)(state, teacher(state.obs))
+            ended = (state.metrics["done"] > 0) & ~done
+            return (state, done | ended, success + jnp.where(ended, state.metrics["done_success"], 0.0)), None
+
+        (_, done, success), _ = jax.lax.scan(body, (state, jnp.zeros(n, bool), jnp.zeros(n)), None,
+                                             length=env.spec.max_steps)
+        return done, success
+
+    done, success = first_episodes(jax.random.key(0))
+    assert bool(jnp.all(done))
+    assert float(success.mean()) >= 0.97
