@@ -86,10 +86,14 @@ def plot_sensitivity(panels: Sequence[dict], path: str | Path, title: str) -> No
         ax = axes[p["row"]][p["col"]]
         for label, (xs, per_seed) in p["series"].items():
             xs, per_seed = np.asarray(xs, np.float64), np.asarray(per_seed, np.float64)
-            line = ax.plot(xs, per_seed.mean(1), marker="o", label=f"{label} (mean of {per_seed.shape[1]} seeds)")[0]
+            mean = f"mean of {per_seed.shape[1]} seeds"
+            line = ax.plot(xs, per_seed.mean(1), marker="o", label=f"{label} ({mean})" if label else mean)[0]
             ax.plot(np.repeat(xs, per_seed.shape[1]), per_seed.ravel(), ".", color=line.get_color(), alpha=0.35)
         if p["log_x"]:
             ax.set_xscale("log")
+        ticks = sorted({float(x) for xs, _ in p["series"].values() for x in xs})
+        ax.set_xticks(ticks, [f"{x:g}" for x in ticks])  # the swept values, not log decades
+        ax.minorticks_off()
         if p["ymax"] is not None:
             ax.set_ylim(-0.02 * p["ymax"], 1.02 * p["ymax"])
         ax.set_xlabel(p["field"])

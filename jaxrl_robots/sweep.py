@@ -304,7 +304,7 @@ def sensitivity_panels(rows: Sequence[dict]) -> list[dict]:
         groups: dict[str, list[dict]] = {}
         for r in rows:
             others = {k: v for k, v in r["values"].items() if k != field}
-            groups.setdefault(point_label(others), []).append(r)
+            groups.setdefault(point_label(others) if others else "", []).append(r)
         for row, (key, label, ymax) in enumerate(SENSITIVITY_METRICS):
             series = {}
             for name, group in groups.items():

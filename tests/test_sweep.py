@@ -200,6 +200,8 @@ def test_sensitivity_panels_put_each_swept_field_on_x():
     assert [p["log_x"] for p in panels] == [True, True, False, False]
     lr_success = panels[0]["series"]
     assert set(lr_success) == {"agent.gamma=0.9", "agent.gamma=0.99"}
+    one_field = [{**r, "values": {"agent.lr": r["values"]["agent.lr"]}} for r in rows]
+    assert set(sweep.sensitivity_panels(one_field)[0]["series"]) == {""}  # no other field: one unlabelled line
     xs, per_seed = lr_success["agent.gamma=0.9"]
     assert xs == [1e-4, 1e-3]  # sorted
     np.testing.assert_allclose(per_seed, [[1e-3, 1 + 1e-3], [1e-2, 1 + 1e-2]])
