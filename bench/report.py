@@ -600,7 +600,10 @@ def section_floor(sources: Sequence[Source], items: Sequence[Throughput]) -> str
         " once: lower bounds for the MJX envs, whose solver and sub-steps are loops), and the State's"
         " bytes. H100 ceilings in env steps/s: the memory floor (the State read and written once per"
         " step at the measured 3.0 TB/s copy rate), XLA's traffic (its bytes accessed at that rate),"
-        " arithmetic (FP32 datasheet rate, a transcendental as 20 FLOPs). `bench/floor.py` says how.",
+        " arithmetic (FP32 datasheet rate, a transcendental as 20 FLOPs). `bench/floor.py` says how."
+        " The cost analysis is of the CPU backend's program; the GPU's fusions can move fewer bytes, so"
+        " a GPU rate above the XLA-traffic figure is possible (it is not a bound there), unlike one"
+        " above the memory floor.",
         table(["env", "FLOPs", "transcendentals", "XLA bytes", "state bytes",
                "H100 ceilings: memory floor / XLA traffic / arithmetic", "best measured on the H100",
                "fraction of memory floor / XLA traffic", "from"], rows)])
