@@ -110,6 +110,7 @@ class TrainConfig:
     stop_success: float = 0.0  # stop after a chunk whose greedy success is at least this; 0 never
     stop_return: float = -math.inf  # ... or whose greedy mean return is at least this; -inf never
     keep_best: bool = False  # policy.npz: the chunk with the best greedy check (success, then return), not the last
+    shard_envs: bool = False  # lay the N envs over all devices (num_envs a multiple of the device count)
 
     def reached_stop(self, eval_success_rate: float, eval_mean_return: float) -> bool:
         """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set)."""

@@ -11,6 +11,11 @@ A run directory holds:
     summary.json        final numbers, wall times, time to the stop criterion
 The host touches the compiled program only between chunks. SIGINT and SIGTERM set a flag; the
 runner writes a checkpoint at the next chunk boundary and exits with 130 or 143.
+
+With `train.shard_envs`, one run's N envs are laid over all devices (`env_shardings`): the env
+states are split on their leading axis, everything else (params, optimiser, replay, key) is
+replicated, and `jit` keeps that layout from chunk to chunk; the numbers are those of the
+unsharded run up to the summation order of the per-chunk statistics.
 """
 
 from __future__ import annotations
@@ -24,6 +29,9 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 import envs_mjx
 from jaxrl_robots import checkpoint, config
@@ -38,6 +46,7 @@ POLICY_FILE = "policy.npz"
 METRICS_FILE = "metrics.jsonl"
 SUMMARY_FILE = "summary.json"
 CURVE_FILE = "learning_curve.png"
+ENV_AXIS = "envs"
 
 
 class Interrupted(Exception):
@@ -102,6 +111,29 @@ def policy_template(trainer: Trainer):
     return getattr(jax.eval_shape(trainer.agent.init, jax.random.key(0)), trainer.agent.policy_field)
 
 
+def env_shardings(template: Any, devices: list | None = None) -> Any:
+    """Shardings of a TrainState (or its template) with the env states split over `devices`
+    (default: all) on their leading (N,) axis and every other leaf replicated."""
+    mesh = Mesh(np.asarray(jax.devices() if devices is None else devices), (ENV_AXIS,))
+    replicated, split = NamedSharding(mesh, P()), NamedSharding(mesh, P(ENV_AXIS))
+    shardings = jax.tree.map(lambda _: replicated, template)
+    return dataclasses.replace(shardings, env_state=jax.tree.map(lambda _: split, template.env_state))
+
+
+def compile_steps(trainer: Trainer, template: Any, shard_envs: bool):
+    """The jitted `init` and `run_chunk` of a run, and the state's shardings (None unsharded)."""
+    if not shard_envs:
+        return jax.jit(trainer.init), jax.jit(trainer.run_chunk), None
+    devices = jax.device_count()
+    if trainer.cfg.train.num_envs % devices:
+        raise ConfigError(f"train.shard_envs: train.num_envs = {trainer.cfg.train.num_envs} is not a multiple of "
+                          f"the {devices} devices; use a multiple, or shard_envs = false")
+    shardings = env_shardings(template)
+    init = jax.jit(trainer.init, out_shardings=shardings)
+    run_chunk = jax.jit(trainer.run_chunk, in_shardings=(shardings, None), out_shardings=(shardings, None))
+    return init, run_chunk, shardings
+
+
 class _SignalFlag:
     """Remembers the first SIGINT/SIGTERM instead of raising, until `restore`."""
 
@@ -150,6 +182,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         cfg = load_run_config(run_dir)
     trainer, hparams = build(cfg)
     template = state_template(trainer, hparams)
+    init, run_chunk, shardings = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
     if resume:
         state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
         wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
@@ -162,10 +195,10 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         wall_before = 0.0
 
     t = cfg.train
-    init = jax.jit(trainer.init)
-    run_chunk = jax.jit(trainer.run_chunk)
     if state is None:
         state = init(jax.random.key(t.seed), hparams)
+    elif shardings is not None:
+        state = jax.device_put(state, shardings)
     first_chunk = int(state.iteration) // t.chunk_iterations
     rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
     (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
@@ -228,6 +261,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         "double": cfg.agent.double,
         "seed": t.seed,
         "device": jax.devices()[0].device_kind,
+        "env_devices": jax.device_count() if t.shard_envs else 1,  # devices the N envs were laid over
         "env_steps": last.get("env_steps", 0.0),
         "episodes": sum(r["episodes"] for r in rows),
         "final_eval_success_rate": last.get("eval_success_rate"),

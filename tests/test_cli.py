@@ -243,6 +243,38 @@ def test_keep_best_saves_the_best_chunks_policy_and_trains_the_same(tmp_path, ti
                                                         jax.tree.leaves(load_params(full_run.dir)), strict=True))
 
 
+def forced_devices_env(num_devices: int) -> dict:
+    return dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
+
+
+def test_envs_sharded_over_four_devices_train_as_on_one(tmp_path, tiny_toml, full_run):
+    """train.shard_envs on 4 forced host devices: 2 envs per device, the rows and the params of the
+    one-device run (up to the summation order of the per-chunk statistics)."""
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jaxrl_robots.cli", "train", str(tiny_toml), "--out", str(run_dir),
+           "--no-progress", "--set", "train.shard_envs=true"]
+    result = subprocess.run(cmd, env=forced_devices_env(4), capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["env_devices"] == 4
+    got, want = read_rows(run_dir), read_rows(full_run.dir)
+    assert [r["chunk"] for r in got] == [r["chunk"] for r in want]
+    for g, w in zip(got, want, strict=True):
+        for key in CHUNK_FIELDS - TIMING_FIELDS:
+            assert g[key] == pytest.approx(w[key], rel=1e-5, abs=1e-5), key
+    for a, b in zip(jax.tree.leaves(load_params(run_dir)), jax.tree.leaves(load_params(full_run.dir)), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_sharded_envs_that_do_not_divide_over_the_devices_are_refused(tmp_path, tiny_toml):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jaxrl_robots.cli", "train", str(tiny_toml), "--out", str(run_dir),
+           "--no-progress", "--set", "train.shard_envs=true", "--set", "train.num_envs=10"]
+    result = subprocess.run(cmd, env=forced_devices_env(4), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    assert "train.shard_envs" in result.stderr and "4 devices" in result.stderr
+    assert not run_dir.exists()
+
+
 # ---- eval ----------------------------------------------------------------------------------
 
 
