@@ -94,6 +94,11 @@ measured it; mot_{t+1} as commanded), `reward` selects:
         R = alpha (2 min(tof_{t+1}) - 1) + (1 - alpha) { mot^(1) mot^(2)    if mot^(1) > 0 or mot^(2) > 0
                                                        { -mot^(1) mot^(2)   otherwise
 
+Optionally, `collision_penalty` p > 0 subtracts p for every collision that starts during the step
+(a departure from the paper, whose rewards see obstacles only through the ToF term; default 0, the
+paper's reward). It shapes training only: the evaluation protocol scores every policy on the
+paper's reward (`experiments/explorer_protocol.py`).
+
 The equations are unnumbered; the extracted text prints the sum form's "mot" as "cot". The
 product form is read as printed, with "or" (a logical or): driving forward pays, spinning in place
 (one wheel each way, product < 0) and backing up (both < 0, product negated) cost. With "and" the
@@ -176,6 +181,7 @@ class ExplorerConfig:
     control_hz: float = 10.0  # actions per second (paper: 2 and 10; hand-coded 50)
     physics_dt_s: float = 0.02  # kinematics sub-step, s; 1 / (control_hz physics_dt_s) must be whole
     episode_s: float = 60.0  # time limit, s (truncated)
+    collision_penalty: float = 0.0  # subtracted per collision started in a step; 0 = the paper's reward
 
     def __post_init__(self):
         def check(ok: bool, field: str, allowed: str):
@@ -185,6 +191,7 @@ class ExplorerConfig:
         check(self.action_space in (0, 1, 2, 3), "action_space", "0, 1, 2 or 3")
         check(self.reward in REWARDS, "reward", "'sum' or 'product'")
         check(0.0 <= self.alpha <= 1.0, "alpha", "in [0, 1]")
+        check(self.collision_penalty >= 0.0, "collision_penalty", "at least 0")
         check(self.history >= 1, "history", "at least 1")
         check(len(self.sensor_angles_deg) == NUM_SENSORS, "sensor_angles_deg", f"{NUM_SENSORS} bearings")
         check(self.num_obstacles >= 0, "num_obstacles", "at least 0")
@@ -469,7 +476,7 @@ class Explorer:
         return dataclasses.replace(
             state,
             obs=obs,
-            reward=self._reward(tof, motors),
+            reward=self._reward(tof, motors) - c.collision_penalty * (collisions - info.collisions).astype(jnp.float32),
             terminated=jnp.zeros((), bool),
             truncated=truncated,
             final_obs=obs,

@@ -11,7 +11,8 @@ room; a single obstacle draw can flatter or sink a policy, so each start locatio
 pose) and every policy meets the same rooms: 5 x rooms one-minute trials per policy. Start poses:
 `envs_mjx.explorer.START_POSES`.
 
-Policies: "learned" (greedy in Q), "hand_coded" (the tuned controller mapped to the nearest action
+Every policy is scored on the paper's reward: a run trained with `collision_penalty` is evaluated
+with it set to 0. Policies: "learned" (greedy in Q), "hand_coded" (the tuned controller mapped to the nearest action
 of the run's action space, at the run's control rate), "random" (uniform over the run's actions, a
 fresh key every step), and "hand_coded_50hz" (the controller setting motor speeds directly at
 50 Hz, the paper's Fig. 6 baseline; same rooms and poses). Per policy: reward per step (mean over
@@ -150,7 +151,7 @@ def learned(run_dir: str | Path) -> tuple[Explorer, Policy, Any]:
     cfg, trainer, agent_state = run.load_policy(run_dir)
     if cfg.env.name != "explorer":
         raise ConfigError(f"{str(run_dir)!r}: env.name = {cfg.env.name!r}, the protocol is ExplorerBot's ('explorer')")
-    env = envs_mjx.make(cfg.env.name, **cfg.env_params)
+    env = envs_mjx.make(cfg.env.name, **{**cfg.env_params, "collision_penalty": 0.0})  # scored on the paper's reward
     return env, (lambda state, key, obs: trainer.agent.greedy(state, obs)), agent_state
 
 

@@ -277,6 +277,25 @@ def test_collisions_are_counted_in_metrics_and_do_not_end_the_episode():
     assert not bool(state.terminated) and not bool(state.truncated)
 
 
+def test_collision_penalty_is_taken_once_per_collision_started():
+    """With collision_penalty p, the step that starts a collision pays p less than the paper's reward;
+    pressing on (the same collision) pays nothing extra."""
+    penalised = Explorer(dataclasses.replace(DRIVE.config, collision_penalty=5.0))
+    start = jnp.array([H - R - 0.01, 0.0, 0.0])
+    plain_state = drive_reset_at(jax.random.key(0), start, jnp.asarray(NO_BOXES))
+    penal_state = penalised.reset_at(jax.random.key(0), start, jnp.asarray(NO_BOXES))
+    for k in range(3):
+        plain_state, penal_state = DRIVE.step(plain_state, jnp.ones(2)), penalised.step(penal_state, jnp.ones(2))
+        assert int(penal_state.info.collisions) == 1
+        want = float(plain_state.reward) - (5.0 if k == 0 else 0.0)
+        assert float(penal_state.reward) == pytest.approx(want, abs=1e-6)
+
+
+def test_collision_penalty_must_not_be_negative():
+    with pytest.raises(ValueError, match="collision_penalty"):
+        ExplorerConfig(collision_penalty=-1.0)
+
+
 # ---- actions ---------------------------------------------------------------------------------
 
 
