@@ -38,6 +38,9 @@ Modelling choices the paper leaves open (docs/envs.md):
     docs/results.md). `timeout_terminates = False` makes it a truncation instead.
   * A step that leaves the workspace is a failure even if the flange is then within tolerance.
   * Actions outside [0, 12) are clipped into it.
+  * `observation = "sincos"` (not the paper's; default "joints") observes (15,): sin q1..q6, cos
+    q1..q6, then the target. The kinematics are polynomials in these, which a small network may fit
+    more easily than in raw angles (docs/results.md, the Panda imitation probe).
 """
 
 from __future__ import annotations
@@ -66,6 +69,7 @@ TARGET_CANDIDATES = 8
 # Joint angles accumulate float32 rounding over hundreds of 1-degree steps (about 2e-6 rad after
 # 240); the workspace test allows this much before a pose counts as outside.
 WORKSPACE_SLACK_RAD = 1e-4
+OBSERVATIONS = {"joints": 9, "sincos": 15}  # observation layout -> size
 
 
 def _cos_sin(angle: float) -> tuple[float, float]:
@@ -134,6 +138,12 @@ class PandaReachConfig:
     workspace_deg: float = 120.0  # |q_i| limit on joints 1-6, degrees
     target_span_deg: float = 60.0  # largest target joint offset from the current pose, degrees
     min_target_distance_m: float = 0.05  # targets start at least this far from the flange, metres
+    observation: str = "joints"  # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15)
+
+    def __post_init__(self):
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"panda_reach.observation = {self.observation!r}: "
+                             f"must be one of {', '.join(OBSERVATIONS)}")
 
 
 @pytree_dataclass
@@ -150,7 +160,8 @@ class PandaReach:
 
     @property
     def spec(self) -> EnvSpec:
-        return EnvSpec(obs_shape=(9,), action=Discrete(2 * NUM_CONTROLLED), max_steps=self.config.timeout_steps)
+        return EnvSpec(obs_shape=(OBSERVATIONS[self.config.observation],), action=Discrete(2 * NUM_CONTROLLED),
+                       max_steps=self.config.timeout_steps)
 
     @property
     def _limit_rad(self) -> float:
@@ -190,7 +201,8 @@ class PandaReach:
         steps = jnp.asarray(steps, jnp.float32)  # (12, 6): row a is action a's increment
 
         def policy(obs: Array) -> Array:
-            q6, target = obs[:, None, :NUM_CONTROLLED] + steps, obs[:, None, NUM_CONTROLLED:]  # (N, 12, 6), (N, 1, 3)
+            joints, target = self.decode(obs)
+            q6, target = joints[:, None, :] + steps, target[:, None, :]  # (N, 12, 6), (N, 1, 3)
             q = jnp.concatenate([q6, jnp.zeros(q6.shape[:-1] + (1,), q6.dtype)], axis=-1)
             distance = jnp.linalg.norm(forward_kinematics(q) - target, axis=-1)  # (N, 12)
             inside = jnp.all(jnp.abs(q6) <= self._limit_rad, axis=-1)
@@ -199,7 +211,15 @@ class PandaReach:
         return policy
 
     def _observe(self, q: Array, target: Array) -> Array:
-        return jnp.concatenate([q[:NUM_CONTROLLED], target]).astype(jnp.float32)
+        q6 = q[:NUM_CONTROLLED]
+        parts = [q6] if self.config.observation == "joints" else [jnp.sin(q6), jnp.cos(q6)]
+        return jnp.concatenate([*parts, target]).astype(jnp.float32)
+
+    def decode(self, obs: Array) -> tuple[Array, Array]:
+        """Joint angles (..., 6) rad and target (..., 3) m of observations (..., obs size)."""
+        if self.config.observation == "joints":
+            return obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:]
+        return jnp.arctan2(obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:2 * NUM_CONTROLLED]), obs[..., -3:]
 
     def _start(self, key: Key, q: Array) -> State:
         key_target, key_next = jax.random.split(key)

@@ -581,3 +581,24 @@ def test_teacher_reaches_nearly_every_target():
     done, success = first_episodes(jax.random.key(0))
     assert bool(jnp.all(done))
     assert float(success.mean()) >= 0.97
+
+
+def test_sincos_observation_decodes_to_the_joints_and_target_and_steps_alike():
+    plain, sincos = PandaReach(), PandaReach(panda.PandaReachConfig(observation="sincos"))
+    assert sincos.spec.obs_shape == (15,)
+    keys = jax.random.split(jax.random.key(4), 8)
+    a, b = jax.vmap(plain.reset)(keys), jax.vmap(sincos.reset)(keys)
+    q, target = sincos.decode(b.obs)
+    np.testing.assert_allclose(np.asarray(q), np.asarray(a.obs[:, :6]), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(target), np.asarray(a.obs[:, 6:]))
+    np.testing.assert_array_equal(np.asarray(sincos.demonstration_policy()(b.obs)),
+                                  np.asarray(plain.demonstration_policy()(a.obs)))
+    actions = jnp.arange(8) % 12
+    a, b = jax.vmap(plain.step)(a, actions), jax.vmap(sincos.step)(b, actions)
+    np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
+    np.testing.assert_allclose(np.asarray(b.obs[:, :6]), np.sin(np.asarray(a.obs[:, :6])), atol=1e-6)
+
+
+def test_unknown_observation_is_refused():
+    with pytest.raises(ValueError, match="observation"):
+        panda.PandaReachConfig(observation="pixels")
