@@ -80,6 +80,9 @@ def as_dict(value) -> dict:
     return value if isinstance(value, dict) else {}
 
 
+UNIFIED_SECTIONS = ("env_throughput", "sweep_efficiency", "brax_peers")  # the sections `python -m bench` writes
+
+
 def section_of(data: dict, key: str) -> dict:
     """data[key] where it is a dict (a unified file's section), else {}."""
     value = data.get(key) if isinstance(data, dict) else None
@@ -89,7 +92,7 @@ def section_of(data: dict, key: str) -> dict:
 def layout_of(data) -> str:
     if not isinstance(data, dict):
         return "unknown"
-    if "env_throughput" in data or "sweep_efficiency" in data:
+    if any(key in data for key in UNIFIED_SECTIONS):
         return "unified"
     if isinstance(data.get("floor"), dict):
         return "floor"
@@ -267,10 +270,9 @@ def section_preface(sources: Sequence[Source]) -> str:
     rows = []
     for s in sources:
         devices = sorted({str(v) for v in [s.data.get("device"), *(
-            field(e, "header", "device") for key in ("env_throughput", "sweep_efficiency")
-            for e in section_of(s.data, key).values())] if v})
-        known = {"env_throughput", "sweep_efficiency"}
-        skipped = sorted(k for k in s.data if k not in known) if s.layout == "unified" else []
+            field(e, "header", "device") for key in UNIFIED_SECTIONS
+            for e in section_of(s.data, key).values() if isinstance(e, dict))] if v})
+        skipped = sorted(k for k in s.data if k not in UNIFIED_SECTIONS) if s.layout == "unified" else []
         what = s.layout + (f" (keys not read: {', '.join(skipped)})" if skipped else "")
         rows.append([f"`{s.name}`", ", ".join(devices) or "unknown device", what])
     return "\n\n".join([
@@ -476,6 +478,35 @@ def section_sweep(sources: Sequence[Source], figures: Path) -> str:
     return "\n\n".join(parts + [sweep_table(*e) for e in entries])
 
 
+def section_brax(sources: Sequence[Source]) -> str:
+    """brax's own trainers on our envs (`python -m bench brax`): one row per `brax_peers` entry."""
+    rows = []
+    for src in sources:
+        for name, e in section_of(src.data, "brax_peers").items():
+            if not isinstance(e, dict):
+                continue
+            first = as_dict(e.get("first_eval_at_95"))
+            first_text = (f"{rate(number(first.get('env_steps')))} steps, {secs(number(first.get('wall_s')))} s"
+                          if first else "never")
+            flag = number(e.get("flag_rate"))
+            rows.append([str(e.get("algo", name)), str(e.get("env", "?")),
+                         str(field(e, "header", "device", default="?")), str(e.get("brax", "?")),
+                         rate(number(e.get("env_steps"))), secs(number(e.get("wall_s"))),
+                         rate(number(e.get("env_steps_per_s"))), first_text, "-" if flag is None else f"{flag:.2f}",
+                         "yes" if e.get("headline_met") else "no", f"`{src.name}`"])
+    parts = ["## brax's trainers on our envs",
+             "brax's own `sac.train` / `ppo.train` on `to_brax(env)` with brax's published settings "
+             "(`python -m bench brax`, `bench/brax_peers.py`), judged by our greedy evaluation of the returned "
+             "policy (100 episodes): the balancer's headline is the flag in at least 95 of them. Wall time includes "
+             "compilation and brax's own evaluations; the first brax evaluation at >= 95 % flags is brax's, on its "
+             "128 episodes."]
+    if not rows:
+        return "\n\n".join(parts + [f"{NOT_MEASURED}: no `brax_peers` records in the results folder."])
+    header = ["algo", "env", "device", "brax", "env steps", "wall s", "env steps/s", "first brax eval >= 95 %",
+              "our flag rate", "headline", "from"]
+    return "\n\n".join(parts + [table(header, rows)])
+
+
 # ---- targets ------------------------------------------------------------------------------------
 
 
@@ -618,7 +649,7 @@ def write_report(results: Path, out: Path) -> str:
     items = throughputs(sources)
     figures = out.parent / "figures"
     text = "\n\n".join([section_preface(sources), section_throughput(items, figures), section_training(sources),
-                        section_sweep(sources, figures), section_floor(sources, items),
+                        section_sweep(sources, figures), section_brax(sources), section_floor(sources, items),
                         section_targets(items, sources)]) + "\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")

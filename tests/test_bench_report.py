@@ -50,6 +50,15 @@ UNIFIED = {
                                      {"num_members": 8, "compile_s": 9.0, "best_s": 0.4, "s_per_member": 0.05,
                                       "env_steps_per_s": 40960.0, "efficiency": 2.0}]},
     },
+    "brax_peers": {
+        "sac_balancer": {"header": {"device": "cpu"}, "algo": "sac", "env": "balancer", "brax": "0.14.2",
+                         "env_steps": 200576, "wall_s": 449.2, "env_steps_per_s": 446.5,
+                         "first_eval_at_95": {"env_steps": 93696, "wall_s": 241.1}, "flag_rate": 0.0,
+                         "headline_met": False},
+        "ppo_balancer": {"header": {"device": "cpu"}, "algo": "ppo", "env": "balancer", "brax": "0.14.2",
+                         "env_steps": 2.0e6, "wall_s": 600.0, "env_steps_per_s": 3333.3,
+                         "first_eval_at_95": None, "flag_rate": 0.97, "headline_met": True},
+    },
     "future_study": {"anything": 1},
 }
 
@@ -94,6 +103,13 @@ def test_unknown_keys_and_broken_files_are_listed_not_fatal(generated):
     _, text = generated
     assert "| `broken.json` | unknown device | unknown |" in text
     assert "keys not read: future_study" in text
+
+
+def test_brax_peers_get_one_row_each(generated):
+    _, text = generated
+    assert ("| sac | balancer | cpu | 0.14.2 | 201 k | 449.2 | 446 | 93.7 k steps, 241.1 s | 0.00 | no |"
+            in text)
+    assert "| ppo | balancer | cpu | 0.14.2 | 2 M | 600.0 | 3.33 k | never | 0.97 | yes |" in text
 
 
 def test_sweep_table_and_settings(generated):
