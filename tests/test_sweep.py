@@ -390,11 +390,11 @@ def test_two_processes_give_the_results_of_one(background, cli_sweep):
 
 
 def test_a_process_whose_peer_never_joins_fails_within_the_timeout(tiny_toml, tmp_path):
-    """Process 0 of 2 alone: after --timeout seconds the JAX distributed service aborts it with a
+    """Process 0 of 2 alone: soon after --timeout seconds the JAX distributed service aborts it with a
     message, instead of waiting forever."""
     cmd = [sys.executable, "-m", "jaxrl_robots.cli", "sweep", str(tiny_toml), "--seeds", "1", "--out",
            str(tmp_path / "out"), "--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2",
-           "--process-id", "0", "--timeout", "5"]
+           "--process-id", "0", "--timeout", "2"]
     result = subprocess.run(cmd, env=cpu_env(1), capture_output=True, text=True, timeout=120)
     assert result.returncode != 0
     assert "distributed service detected fatal errors" in result.stderr
