@@ -196,17 +196,15 @@ class PandaReach:
         flange closest to the target (staying in the workspace). Batched: obs (N, 9) -> (N,) int32.
         It reaches about 99 % of this task's targets at 2 cm (docs/envs.md); the paper's learner
         has no such model, so this is a probe and an option, not the paper's method."""
-        omega = float(np.deg2rad(self.config.omega_deg))
-        steps = omega * np.repeat(np.eye(NUM_CONTROLLED), 2, axis=0) * np.tile([1.0, -1.0], NUM_CONTROLLED)[:, None]
-        steps = jnp.asarray(steps, jnp.float32)  # (12, 6): row a is action a's increment
+        actions = jnp.arange(2 * NUM_CONTROLLED)
+        steps = jax.vmap(lambda a: self._increment(a, jnp.float32))(actions)  # (12, 7): action a's increment
 
         def policy(obs: Array) -> Array:
             joints, target = self.decode(obs)
-            q6, target = joints[:, None, :] + steps, target[:, None, :]  # (N, 12, 6), (N, 1, 3)
-            q = jnp.concatenate([q6, jnp.zeros(q6.shape[:-1] + (1,), q6.dtype)], axis=-1)
+            q = jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], axis=-1)
+            q, target = q[:, None, :] + steps, target[:, None, :]  # (N, 12, 7), (N, 1, 3)
             distance = jnp.linalg.norm(forward_kinematics(q) - target, axis=-1)  # (N, 12)
-            inside = jnp.all(jnp.abs(q6) <= self._limit_rad, axis=-1)
-            return jnp.argmin(jnp.where(inside, distance, jnp.inf), axis=-1).astype(jnp.int32)
+            return jnp.argmin(jnp.where(self._outside(q), jnp.inf, distance), axis=-1).astype(jnp.int32)
 
         return policy
 
@@ -244,20 +242,28 @@ class PandaReach:
         """Next episode from the pose the last one ended in, or from a random pose if that one
         left the workspace (see the module docstring)."""
         key_pose, key_start = jax.random.split(key)
-        left = jnp.any(jnp.abs(state.physics[:NUM_CONTROLLED]) > self._limit_rad + WORKSPACE_SLACK_RAD)
+        left = self._outside(state.physics)
         q = jnp.where(left, self._random_pose(key_pose), state.physics)
         return self._start(key_start, q)
 
+    def _increment(self, action: Array, dtype) -> Array:
+        """The joint increment (7,) of an action: +-omega on joint action // 2. Out-of-range actions
+        are clipped into [0, 12), so they never move joint 7."""
+        omega = float(np.deg2rad(self.config.omega_deg))
+        action = jnp.clip(action, 0, 2 * NUM_CONTROLLED - 1)
+        sign = 1.0 - 2.0 * (action % 2)
+        return omega * sign * jax.nn.one_hot(action // 2, 7, dtype=dtype)
+
+    def _outside(self, q: Array) -> Array:
+        """Whether poses q (..., 7) have left the workspace (joints 1-6, float32 slack allowed): (...,) bool."""
+        return jnp.any(jnp.abs(q[..., :NUM_CONTROLLED]) > self._limit_rad + WORKSPACE_SLACK_RAD, axis=-1)
+
     def step(self, state: State, action: Array) -> State:
         """Apply one joint increment. action: () int32 in [0, 12). Per-example."""
-        omega = float(np.deg2rad(self.config.omega_deg))
-        action = jnp.clip(action, 0, 2 * NUM_CONTROLLED - 1)  # out-of-range actions never move joint 7
-        joint = action // 2
-        sign = 1.0 - 2.0 * (action % 2)
-        q = state.physics + omega * sign * jax.nn.one_hot(joint, 7, dtype=state.physics.dtype)
+        q = state.physics + self._increment(action, state.physics.dtype)
         steps = state.info.steps + 1
         distance = jnp.linalg.norm(forward_kinematics(q) - state.info.target)
-        left = jnp.any(jnp.abs(q[:NUM_CONTROLLED]) > self._limit_rad + WORKSPACE_SLACK_RAD)
+        left = self._outside(q)
         reached = (distance <= self.config.tolerance_m) & ~left  # a pose outside the workspace never counts
         timeout = (steps >= self.config.timeout_steps) & ~(reached | left)
         if self.config.timeout_terminates:
