@@ -240,6 +240,34 @@ class Trainer:
 
         return jax.lax.scan(body, state, None, length=self.cfg.train.num_chunks)
 
+    def train_kept(self, key: jax.Array, hparams: Any) -> tuple[TrainState, Any, jax.Array, dict]:
+        """`train`, also keeping the policy that a run directory's policy.npz would hold: the last
+        chunk's, or with `train.keep_best` the best chunk's by its greedy check (success rate, ties
+        broken by mean return, the earlier chunk on a full tie; as `run.check_score`).
+
+        Returns the final state, the kept policy params, its () int32 chunk index and the metrics
+        (leaves (num_chunks,)). Costs one more copy of the policy's params in the carry.
+        """
+        state = self.init(key, hparams)
+        field = self.agent.policy_field
+        minus_inf = jnp.asarray(-jnp.inf, jnp.float32)
+        kept = (getattr(state.agent, field), jnp.asarray(-1, jnp.int32), minus_inf, minus_inf)
+
+        def body(carry, chunk):
+            state, (params, kept_chunk, kept_success, kept_return) = carry
+            state, metrics = self.run_chunk(state, hparams)
+            success, mean_return = metrics["eval_success_rate"], metrics["eval_mean_return"]
+            better = (success > kept_success) | ((success == kept_success) & (mean_return > kept_return))
+            take = better if self.cfg.train.keep_best else jnp.asarray(True)
+            new = (getattr(state.agent, field), chunk, success, mean_return)
+            kept = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, (params, kept_chunk, kept_success,
+                                                                          kept_return))
+            return (state, kept), metrics
+
+        chunks = jnp.arange(self.cfg.train.num_chunks, dtype=jnp.int32)
+        (state, (params, kept_chunk, _, _)), metrics = jax.lax.scan(body, (state, kept), chunks)
+        return state, params, kept_chunk, metrics
+
 
 def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`.

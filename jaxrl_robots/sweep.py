@@ -15,6 +15,10 @@ dropped. A sweep directory holds:
     summary.json    what ran where: devices, processes, padding, compile and wall times
     sweep.png       greedy success vs env steps per grid point, mean and min-max spread over seeds
     sensitivity.png (a grid only) final greedy success and return against each swept field's value
+    members/I/      member I as a run directory that `jaxrl-robots eval` reads: config.toml (the
+                    base config with the member's seed and values), policy.npz (the last chunk's
+                    policy, or with `train.keep_best` its best chunk's, chosen inside the program as
+                    a single run chooses it) and metrics.jsonl
 """
 
 from __future__ import annotations
@@ -34,10 +38,11 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from jaxrl_robots import config
+from jaxrl_robots import checkpoint, config
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
-from jaxrl_robots.run import CONFIG_FILE, build, dump_toml
+from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, dump_toml
+from jaxrl_robots.run import METRICS_FILE as RUN_METRICS_FILE
 
 MEMBERS_FILE = "members.json"
 AGGREGATE_FILE = "aggregate.json"
@@ -45,6 +50,7 @@ METRICS_FILE = "metrics.json"
 SUMMARY_FILE = "summary.json"
 FIGURE_FILE = "sweep.png"
 SENSITIVITY_FILE = "sensitivity.png"
+MEMBERS_DIR = "members"
 SENSITIVITY_METRICS = (("final_eval_success_rate", "final greedy success", 1.0),
                        ("final_eval_mean_return", "final greedy return", None))
 MESH_AXIS = "members"
@@ -96,6 +102,13 @@ def parse_grid(text: str) -> tuple[str, list[float]]:
     return name.strip(), values
 
 
+def _field_value(cfg: Config, name: str, value: float) -> float | int:
+    """A grid value as the config field `name` holds it (an int field takes whole numbers as ints)."""
+    section, field = name.split(".")
+    is_int = isinstance(getattr(getattr(cfg, section), field), int)
+    return int(value) if is_int and float(value).is_integer() else value
+
+
 def members(cfg: Config, seeds: Sequence[int], grid: dict[str, Sequence[float]]) -> list[Member]:
     """The cartesian product of seeds and grid values; refuses fields that are not traced."""
     traced = TRACED_FIELDS.get(cfg.agent.algo, {})
@@ -106,9 +119,8 @@ def members(cfg: Config, seeds: Sequence[int], grid: dict[str, Sequence[float]])
                 f"sweepable fields are {', '.join(traced)}; run a separate sweep for each value instead"
             )
         section, field = name.split(".")
-        is_int = isinstance(getattr(getattr(cfg, section), field), int)
         for v in values:  # each value must pass the config's own validation
-            config.replace(cfg, **{section: {field: int(v) if is_int and float(v).is_integer() else v}})
+            config.replace(cfg, **{section: {field: _field_value(cfg, name, v)}})
     names = list(grid)
     out = []
     for combo in itertools.product(*(grid[n] for n in names)):
@@ -137,7 +149,8 @@ def stack_inputs(cfg: Config, hparams: Any, sweep: Sequence[Member]) -> tuple[ja
 class SweepResult:
     """What a sweep brings back to the host, padding dropped; leaves have a leading (K,) axis."""
 
-    params: Any  # the members' final agent params, numpy leaves (K, ...)
+    params: Any  # the members' kept policy params (`Trainer.train_kept`), numpy leaves (K, ...)
+    policy_chunk: np.ndarray  # (K,) int32, the chunk each member's kept policy comes from
     metrics: dict[str, np.ndarray]  # per-chunk metrics, (K, num_chunks) float32
     num_padded: int  # copies of the last member added to fill the devices (their outputs dropped)
     num_devices: int  # devices the member axis was laid over (all processes together)
@@ -196,20 +209,21 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     host_inputs = jax.tree.map(np.asarray, pad_members((jax.random.key_data(keys), hparams), padded))
     sharded_inputs = jax.device_put(host_inputs, members_sharding)
 
-    def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, dict]:
+    def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, jax.Array, dict]:
         member_keys = jax.random.wrap_key_data(key_data, impl=impl)
-        state, metrics = jax.vmap(trainer.train)(member_keys, member_hparams)
-        return getattr(state.agent, trainer.agent.policy_field), metrics
+        _, params, policy_chunk, metrics = jax.vmap(trainer.train_kept)(member_keys, member_hparams)
+        return params, policy_chunk, metrics
 
     start = time.perf_counter()
     # The inputs' sharding propagates through the program: each device trains its own members, with
     # no collectives in the compiled program (checked on CPU with 4 devices).
     program = jax.jit(train_members).lower(*sharded_inputs).compile()
     compiled_at = time.perf_counter()
-    params, metrics = to_host(jax.block_until_ready(program(*sharded_inputs)))
+    params, policy_chunk, metrics = to_host(jax.block_until_ready(program(*sharded_inputs)))
     done_at = time.perf_counter()
-    params, metrics = jax.tree.map(lambda x: x[:num_members], (params, metrics))
-    return SweepResult(params=params, metrics=metrics, num_padded=padded, num_devices=mesh.size,
+    params, policy_chunk, metrics = jax.tree.map(lambda x: x[:num_members], (params, policy_chunk, metrics))
+    return SweepResult(params=params, policy_chunk=policy_chunk, metrics=metrics, num_padded=padded,
+                       num_devices=mesh.size,
                        compile_s=compiled_at - start, run_s=done_at - compiled_at)
 
 
@@ -377,6 +391,10 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     result = run_sweep(trainer, keys, stacked)
     wall_s = time.perf_counter() - start
     rows = member_rows(sweep, result.metrics, cfg.train.stop_success)
+    for row, chunk in zip(rows, result.policy_chunk, strict=True):
+        row["policy_chunk"] = int(chunk)
+        row["policy_eval_success_rate"] = float(result.metrics["eval_success_rate"][row["member"], chunk])
+        row["policy_dir"] = f"{MEMBERS_DIR}/{row['member']}"
     points = aggregate(rows)
     summary = {
         "env": cfg.env.name,
@@ -386,6 +404,7 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
         "seeds": sorted({m.seed for m in sweep}),
         "grid": {name: sorted({v for m in sweep for n, v in m.values if n == name}) for name, _ in sweep[0].values},
         "stop_success": cfg.train.stop_success,
+        "keep_best": cfg.train.keep_best,
         "env_steps_per_member": cfg.train.total_env_steps,
         "device": jax.devices()[0].device_kind,
         "num_devices": result.num_devices,
@@ -398,6 +417,31 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     if out_dir is not None:
         write_results(out_dir, cfg, sweep, result, rows, points, summary)
     return summary, points
+
+
+def member_config(cfg: Config, member: Member) -> Config:
+    """The config of one member as a single run: the base config with its seed and swept values."""
+    changes: dict[str, dict] = {"train": {"seed": member.seed}}
+    for name, value in member.values:
+        section, field = name.split(".")
+        changes.setdefault(section, {})[field] = _field_value(cfg, name, value)
+    return config.replace(cfg, **changes)
+
+
+def write_member_dirs(out_dir: Path, cfg: Config, sweep: Sequence[Member], result: SweepResult) -> None:
+    """members/I/ for every member: config.toml, policy.npz and metrics.jsonl, as a run directory."""
+    for i, m in enumerate(sweep):
+        member_dir = out_dir / MEMBERS_DIR / str(i)
+        member_dir.mkdir(parents=True)
+        (member_dir / CONFIG_FILE).write_text(dump_toml(member_config(cfg, m)), encoding="utf-8")
+        chunk = int(result.policy_chunk[i])
+        params = jax.tree.map(lambda x: x[i], result.params)  # noqa: B023 (used at once)
+        checkpoint.save(member_dir / POLICY_FILE, params,
+                        meta={"env": cfg.env.name, "algo": cfg.agent.algo, "chunk": chunk, "sweep_member": i})
+        # No per-chunk wall times: the members ran as one program.
+        rows = [{"chunk": c, **{k: float(v[i, c]) for k, v in result.metrics.items()}}
+                for c in range(result.metrics["env_steps"].shape[1])]
+        (member_dir / RUN_METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
 
 
 def write_results(out_dir: Path, cfg: Config, sweep: Sequence[Member], result: SweepResult, rows: list[dict],
@@ -413,6 +457,7 @@ def write_results(out_dir: Path, cfg: Config, sweep: Sequence[Member], result: S
     members_index = [{"seed": m.seed, "values": dict(m.values)} for m in sweep]
     dump(METRICS_FILE, {"members": members_index, "metrics": {k: v.tolist() for k, v in result.metrics.items()}})
     dump(SUMMARY_FILE, summary)
+    write_member_dirs(out_dir, cfg, sweep, result)
 
     from jaxrl_robots.plots import plot_sensitivity, plot_sweep  # matplotlib only where a figure is drawn
 

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
-from jaxrl_robots import cli, config, sweep
+from jaxrl_robots import checkpoint, cli, config, run, sweep
 from jaxrl_robots.run import build
 
 TINY_TOML = """
@@ -54,7 +54,7 @@ NUM_MEMBERS = NUM_SEEDS * len(LRS)
 ATOL = 1e-5
 SUBPROCESS_TIMEOUT_S = 300
 OUT_FILES = {"config.toml", "members.json", "aggregate.json", "metrics.json", "summary.json", "sweep.png",
-             "sensitivity.png"}
+             "sensitivity.png", "members"}
 
 # The sharded sweep in a fresh interpreter: the device count is fixed when JAX starts.
 SHARDED_SCRIPT = """
@@ -352,6 +352,46 @@ def test_cli_aggregate_is_over_the_seeds_of_each_grid_point(cli_sweep):
     table = cli_sweep.stdout.splitlines()
     assert any(line.startswith("agent.lr=0.001 ") for line in table)
     assert any(line.startswith("agent.lr=0.003 ") for line in table)
+
+
+def test_each_member_directory_is_a_run_directory(cli_sweep, tiny, unsharded):
+    i = 4  # seed 1 at the second learning rate
+    member_dir = cli_sweep.dir / "members" / str(i)
+    assert {p.name for p in member_dir.iterdir()} == {"config.toml", "policy.npz", "metrics.jsonl"}
+    cfg = run.load_run_config(member_dir)
+    assert cfg == config.replace(tiny.cfg, train={"seed": 1}, agent={"lr": LRS[1]})
+    trainer, _ = build(cfg)
+    params = checkpoint.load(member_dir / "policy.npz", run.policy_template(trainer))
+    for got, want in zip(jax.tree.leaves(params), jax.tree.leaves(unsharded.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), want[i])
+    last = tiny.cfg.train.num_chunks - 1
+    assert checkpoint.read_meta(member_dir / "policy.npz")["chunk"] == last  # keep_best off: the last chunk
+    assert cli_sweep.members[i]["policy_chunk"] == last and cli_sweep.members[i]["policy_dir"] == "members/4"
+    rows = [json.loads(line) for line in (member_dir / "metrics.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert [r["eval_mean_return"] for r in rows] == cli_sweep.metrics["metrics"]["eval_mean_return"][i]
+    result = call("eval", str(member_dir), "--episodes", "2")
+    assert result.rc == 0, result.stderr
+
+
+def test_keep_best_in_one_program_keeps_the_chunk_a_single_run_keeps(tmp_path):
+    """`Trainer.train_kept` with keep_best (what a sweep member keeps) against `run.train` with
+    keep_best (the chunked runner, which saves policy.npz from the host): the same chunk, the same
+    params. A tiny CartPole run of six chunks whose greedy return peaks at chunk 3 (seed 0), so the
+    kept policy is not the last one."""
+    cfg = config.load(None, ["env.name=cartpole", "agent.hidden=[16]", "agent.lr=3e-3", "replay.capacity=2000",
+                             "replay.batch_size=32", "train.num_envs=8", "train.total_env_steps=2400",
+                             "train.chunk_env_steps=400", "train.learning_starts=400", "train.eval_envs=2",
+                             "train.eval_episodes=1", "train.keep_best=true", "train.seed=0"])
+    trainer, hparams = build(cfg)
+    _, params, chunk, metrics = jax.jit(trainer.train_kept)(jax.random.key(cfg.train.seed), hparams)
+    rows = [{"chunk": c, **{k: float(v[c]) for k, v in jax.device_get(metrics).items()}}
+            for c in range(cfg.train.num_chunks)]
+    assert int(chunk) == run.best_chunk(rows)["chunk"] != cfg.train.num_chunks - 1
+    summary = run.train(cfg, tmp_path / "run", progress=False)
+    assert summary["policy_chunk"] == int(chunk)
+    saved = checkpoint.load(tmp_path / "run" / "policy.npz", run.policy_template(trainer))
+    for got, want in zip(jax.tree.leaves(params), jax.tree.leaves(saved), strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=ATOL, rtol=ATOL)
 
 
 # ---- sharded over devices and hosts ------------------------------------------------------------
