@@ -111,6 +111,7 @@ class TrainConfig:
     stop_return: float = -math.inf  # ... or whose greedy mean return is at least this; -inf never
     keep_best: bool = False  # policy.npz: the chunk with the best greedy check (success, then return), not the last
     shard_envs: bool = False  # lay the N envs over all devices (num_envs a multiple of the device count)
+    policy_history: bool = False  # also keep every chunk's policy: policies/chunk_K.npz (figures through training)
 
     def reached_stop(self, eval_success_rate: float, eval_mean_return: float) -> bool:
         """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set)."""

@@ -240,13 +240,14 @@ class Trainer:
 
         return jax.lax.scan(body, state, None, length=self.cfg.train.num_chunks)
 
-    def train_kept(self, key: jax.Array, hparams: Any) -> tuple[TrainState, Any, jax.Array, dict]:
+    def train_kept(self, key: jax.Array, hparams: Any) -> tuple[TrainState, Any, jax.Array, dict, Any]:
         """`train`, also keeping the policy that a run directory's policy.npz would hold: the last
         chunk's, or with `train.keep_best` the best chunk's by its greedy check (success rate, ties
         broken by mean return, the earlier chunk on a full tie; as `run.check_score`).
 
-        Returns the final state, the kept policy params, its () int32 chunk index and the metrics
-        (leaves (num_chunks,)). Costs one more copy of the policy's params in the carry.
+        Returns the final state, the kept policy params, its () int32 chunk index, the metrics
+        (leaves (num_chunks,)) and, with `train.policy_history`, every chunk's policy params (leaves
+        (num_chunks, ...)), else None. Costs one more copy of the policy's params in the carry.
         """
         state = self.init(key, hparams)
         field = self.agent.policy_field
@@ -262,11 +263,12 @@ class Trainer:
             new = (getattr(state.agent, field), chunk, success, mean_return)
             kept = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, (params, kept_chunk, kept_success,
                                                                           kept_return))
-            return (state, kept), metrics
+            history = new[0] if self.cfg.train.policy_history else None
+            return (state, kept), (metrics, history)
 
         chunks = jnp.arange(self.cfg.train.num_chunks, dtype=jnp.int32)
-        (state, (params, kept_chunk, _, _)), metrics = jax.lax.scan(body, (state, kept), chunks)
-        return state, params, kept_chunk, metrics
+        (state, (params, kept_chunk, _, _)), (metrics, history) = jax.lax.scan(body, (state, kept), chunks)
+        return state, params, kept_chunk, metrics, history
 
 
 def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:

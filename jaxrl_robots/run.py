@@ -7,6 +7,7 @@ A run directory holds:
     policy.npz          the greedy policy's params only (DQN: Q-net, DDPG: actor); what results/ commits, `eval` reads.
                         The last chunk's, or with `train.keep_best` the best chunk's by its greedy check
                         (success rate, ties broken by mean return; the earlier chunk on a full tie)
+    policies/           with `train.policy_history`: chunk_K.npz, the greedy policy after chunk K (each chunk)
     learning_curve.png  success rate vs training episodes
     summary.json        final numbers, wall times, time to the stop criterion
 The host touches the compiled program only between chunks. SIGINT and SIGTERM set a flag; the
@@ -43,6 +44,7 @@ from jaxrl_robots.loop import Trainer, make_train
 CONFIG_FILE = "config.toml"
 CHECKPOINT_FILE = "checkpoint.npz"
 POLICY_FILE = "policy.npz"
+HISTORY_DIR = "policies"
 METRICS_FILE = "metrics.jsonl"
 SUMMARY_FILE = "summary.json"
 CURVE_FILE = "learning_curve.png"
@@ -171,6 +173,36 @@ def best_chunk(rows: list[dict]) -> dict | None:
     return best
 
 
+def history_file(run_dir: str | Path, chunk: int) -> Path:
+    """Where `train.policy_history` keeps the policy after `chunk`."""
+    return Path(run_dir) / HISTORY_DIR / f"chunk_{chunk:04d}.npz"
+
+
+def save_chunk_policy(run_dir: str | Path, chunk: int, params: Any, meta: dict) -> None:
+    """policies/chunk_K.npz: the policy params after `chunk` (`train.policy_history`)."""
+    path = history_file(run_dir, chunk)
+    path.parent.mkdir(exist_ok=True)
+    checkpoint.save(path, params, meta={**meta, "chunk": chunk})
+
+
+def save_history(run_dir: str | Path, history: Any, meta: dict) -> None:
+    """Every chunk's policy of one run, leaves (num_chunks, ...), as policies/chunk_K.npz."""
+    for chunk in range(jax.tree.leaves(history)[0].shape[0]):
+        save_chunk_policy(run_dir, chunk, jax.tree.map(lambda x: x[chunk], history), meta)  # noqa: B023
+
+
+def load_history(run_dir: str | Path) -> list[tuple[int, Any]]:
+    """(chunk, agent state with that chunk's policy) for every policies/chunk_K.npz of a run, in order."""
+    cfg, trainer, agent_state = load_policy(run_dir)
+    del cfg
+    out = []
+    for path in sorted((Path(run_dir) / HISTORY_DIR).glob("chunk_*.npz")):
+        params = checkpoint.load(path, policy_template(trainer))
+        chunk = int(checkpoint.read_meta(path)["chunk"])
+        out.append((chunk, dataclasses.replace(agent_state, **{trainer.agent.policy_field: params})))
+    return out
+
+
 def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
     """Train (or resume) a run in `run_dir`; returns the summary dict also written to summary.json.
 
@@ -223,6 +255,9 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             wall = wall_before + time.perf_counter() - start
             row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "wall_s": wall}
             checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
+            if t.policy_history:
+                save_chunk_policy(run_dir, chunk, getattr(state.agent, trainer.agent.policy_field),
+                                  {"env": cfg.env.name, "algo": cfg.agent.algo})
             if not t.keep_best or best is None or check_score(row) > check_score(best):
                 best = row
                 policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo, "chunk": chunk}

@@ -18,7 +18,8 @@ dropped. A sweep directory holds:
     members/I/      member I as a run directory that `jaxrl-robots eval` reads: config.toml (the
                     base config with the member's seed and values), policy.npz (the last chunk's
                     policy, or with `train.keep_best` its best chunk's, chosen inside the program as
-                    a single run chooses it) and metrics.jsonl
+                    a single run chooses it) and metrics.jsonl; with `train.policy_history`
+                    also policies/chunk_K.npz, every chunk's policy
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from jax.sharding import PartitionSpec as P
 from jaxrl_robots import checkpoint, config
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
-from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, dump_toml
+from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, dump_toml, save_history
 from jaxrl_robots.run import METRICS_FILE as RUN_METRICS_FILE
 
 MEMBERS_FILE = "members.json"
@@ -151,6 +152,7 @@ class SweepResult:
 
     params: Any  # the members' kept policy params (`Trainer.train_kept`), numpy leaves (K, ...)
     policy_chunk: np.ndarray  # (K,) int32, the chunk each member's kept policy comes from
+    history: Any  # with train.policy_history: every chunk's policy params, leaves (K, num_chunks, ...); else None
     metrics: dict[str, np.ndarray]  # per-chunk metrics, (K, num_chunks) float32
     num_padded: int  # copies of the last member added to fill the devices (their outputs dropped)
     num_devices: int  # devices the member axis was laid over (all processes together)
@@ -209,20 +211,20 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     host_inputs = jax.tree.map(np.asarray, pad_members((jax.random.key_data(keys), hparams), padded))
     sharded_inputs = jax.device_put(host_inputs, members_sharding)
 
-    def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, jax.Array, dict]:
+    def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, jax.Array, dict, Any]:
         member_keys = jax.random.wrap_key_data(key_data, impl=impl)
-        _, params, policy_chunk, metrics = jax.vmap(trainer.train_kept)(member_keys, member_hparams)
-        return params, policy_chunk, metrics
+        _, params, policy_chunk, metrics, history = jax.vmap(trainer.train_kept)(member_keys, member_hparams)
+        return params, policy_chunk, metrics, history
 
     start = time.perf_counter()
     # The inputs' sharding propagates through the program: each device trains its own members, with
     # no collectives in the compiled program (checked on CPU with 4 devices).
     program = jax.jit(train_members).lower(*sharded_inputs).compile()
     compiled_at = time.perf_counter()
-    params, policy_chunk, metrics = to_host(jax.block_until_ready(program(*sharded_inputs)))
+    outputs = to_host(jax.block_until_ready(program(*sharded_inputs)))
     done_at = time.perf_counter()
-    params, policy_chunk, metrics = jax.tree.map(lambda x: x[:num_members], (params, policy_chunk, metrics))
-    return SweepResult(params=params, policy_chunk=policy_chunk, metrics=metrics, num_padded=padded,
+    params, policy_chunk, metrics, history = jax.tree.map(lambda x: x[:num_members], outputs)
+    return SweepResult(params=params, policy_chunk=policy_chunk, history=history, metrics=metrics, num_padded=padded,
                        num_devices=mesh.size,
                        compile_s=compiled_at - start, run_s=done_at - compiled_at)
 
@@ -441,6 +443,9 @@ def write_member_dirs(out_dir: Path, cfg: Config, sweep: Sequence[Member], resul
         # No per-chunk wall times: the members ran as one program.
         rows = [{"chunk": c, **{k: float(v[i, c]) for k, v in result.metrics.items()}}
                 for c in range(result.metrics["env_steps"].shape[1])]
+        if result.history is not None:
+            save_history(member_dir, jax.tree.map(lambda x: x[i], result.history),  # noqa: B023
+                         {"env": cfg.env.name, "algo": cfg.agent.algo, "sweep_member": i})
         (member_dir / RUN_METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
 
 

@@ -374,24 +374,43 @@ def test_each_member_directory_is_a_run_directory(cli_sweep, tiny, unsharded):
 
 
 def test_keep_best_in_one_program_keeps_the_chunk_a_single_run_keeps(tmp_path):
-    """`Trainer.train_kept` with keep_best (what a sweep member keeps) against `run.train` with
-    keep_best (the chunked runner, which saves policy.npz from the host): the same chunk, the same
-    params. A tiny CartPole run of six chunks whose greedy return peaks at chunk 3 (seed 0), so the
-    kept policy is not the last one."""
+    """`Trainer.train_kept` with keep_best and policy_history (what a sweep member keeps) against
+    `run.train` with both (the chunked runner, which saves from the host): the same chunk, the same
+    params, the same history. A tiny CartPole run of six chunks whose greedy return peaks at chunk 3
+    (seed 0), so the kept policy is not the last one."""
     cfg = config.load(None, ["env.name=cartpole", "agent.hidden=[16]", "agent.lr=3e-3", "replay.capacity=2000",
                              "replay.batch_size=32", "train.num_envs=8", "train.total_env_steps=2400",
                              "train.chunk_env_steps=400", "train.learning_starts=400", "train.eval_envs=2",
-                             "train.eval_episodes=1", "train.keep_best=true", "train.seed=0"])
+                             "train.eval_episodes=1", "train.keep_best=true", "train.policy_history=true",
+                             "train.seed=0"])
     trainer, hparams = build(cfg)
-    _, params, chunk, metrics = jax.jit(trainer.train_kept)(jax.random.key(cfg.train.seed), hparams)
+    _, params, chunk, metrics, history = jax.jit(trainer.train_kept)(jax.random.key(cfg.train.seed), hparams)
     rows = [{"chunk": c, **{k: float(v[c]) for k, v in jax.device_get(metrics).items()}}
             for c in range(cfg.train.num_chunks)]
     assert int(chunk) == run.best_chunk(rows)["chunk"] != cfg.train.num_chunks - 1
+
+    def assert_close(got, want):
+        for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=ATOL, rtol=ATOL)
+
     summary = run.train(cfg, tmp_path / "run", progress=False)
     assert summary["policy_chunk"] == int(chunk)
-    saved = checkpoint.load(tmp_path / "run" / "policy.npz", run.policy_template(trainer))
-    for got, want in zip(jax.tree.leaves(params), jax.tree.leaves(saved), strict=True):
-        np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=ATOL, rtol=ATOL)
+    assert_close(params, checkpoint.load(tmp_path / "run" / "policy.npz", run.policy_template(trainer)))
+    saved = run.load_history(tmp_path / "run")
+    assert [c for c, _ in saved] == list(range(cfg.train.num_chunks))
+    for c, agent_state in saved:
+        assert_close(jax.tree.map(lambda x: x[c], history), agent_state.params)  # noqa: B023
+    assert_close(saved[int(chunk)][1].params, params)
+
+    # The sweep writes the same history into a member's directory.
+    one = lambda tree: jax.tree.map(lambda x: np.asarray(x)[None], tree)  # noqa: E731
+    result = sweep.SweepResult(params=one(params), policy_chunk=np.asarray([chunk]), history=one(history),
+                               metrics=one(metrics), num_padded=0, num_devices=1, compile_s=0.0, run_s=0.0)
+    sweep.write_member_dirs(tmp_path / "sweep", cfg, [sweep.Member(seed=0, values=())], result)
+    from_sweep = run.load_history(tmp_path / "sweep" / "members" / "0")
+    assert [c for c, _ in from_sweep] == list(range(cfg.train.num_chunks))
+    for (_, a), (_, b) in zip(from_sweep, saved, strict=True):
+        assert_close(a.params, b.params)
 
 
 # ---- sharded over devices and hosts ------------------------------------------------------------
