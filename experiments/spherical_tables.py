@@ -10,7 +10,8 @@ for one lap or until it loses the curve (h_e >= 0.1 m) or t_max:
     many were), and the first 10 of them as Table 1 (Error, l_d, l, %path);
   * the classic curves of Table 2 (rectangle, circle, lemniscate).
 Every episode starts at the curve's point 0, heading along it, so all policies meet the same starts.
-Writes DIR/tables.json (every number) and DIR/paths.png (desired vs travelled paths, Figs. 8/10),
+Writes DIR/tables.json (every number), DIR/paths.png (desired vs travelled paths on the classic
+curves, Figs. 8/10) and DIR/controls.png (the fork and wheel commands over time on them, Fig. 9),
 and prints the tables. One `jit` per policy and curve set.
 """
 
@@ -33,34 +34,41 @@ CLASSIC = ("rectangle", "circle", "lemniscate")
 PAPER_TABLE2 = {"rectangle": 0.004893, "circle": 0.003729, "lemniscate": 0.004866}
 
 
-def follow(env: Spherical, policy, curves: jax.Array) -> dict:
-    """Greedy laps of policy(obs (N, D)) -> (N, 2) on curves (N, P, 2), from point 0 of each.
-
-    Returns numpy: per-curve metrics at the episode's end (error, path_pct, length_m,
-    desired_length_m, success, steps) and the travelled positions (N, T + 1, 2), NaN after the end.
-    """
+def laps(env: Spherical, act, params, curves: jax.Array):
+    """Greedy laps of act(params, obs (N, D)) -> (N, 2) on curves (N, P, 2), from point 0 of each;
+    pure (jit or vmap it over params). Returns the metrics at each episode's end, its steps (N,),
+    the travelled positions (N, T + 1, 2) and the commands applied (N, T, 2: fork, wheel), the last
+    two NaN after the end."""
     n = curves.shape[0]
-    def run(curves):
-        state = jax.vmap(lambda c, k: env.start_on(c, k, 0))(curves, jax.random.split(jax.random.key(0), n))
+    state = jax.vmap(lambda c, k: env.start_on(c, k, 0))(curves, jax.random.split(jax.random.key(0), n))
 
-        def body(state, _):
-            stepped = jax.vmap(env.step)(state, policy(state.obs))
-            ended = state.terminated | state.truncated
-            stepped = jax.tree.map(
-                lambda new, old: jnp.where(jnp.reshape(ended, ended.shape + (1,) * (new.ndim - 1)), old, new),
-                stepped, state)
-            position = jnp.where(ended[:, None], jnp.nan, stepped.info.position)
-            return stepped, position
+    def body(state, _):
+        action = act(params, state.obs)
+        stepped = jax.vmap(env.step)(state, action)
+        ended = state.terminated | state.truncated
+        stepped = jax.tree.map(
+            lambda new, old: jnp.where(jnp.reshape(ended, ended.shape + (1,) * (new.ndim - 1)), old, new),
+            stepped, state)
+        position = jnp.where(ended[:, None], jnp.nan, stepped.info.position)
+        return stepped, (position, jnp.where(ended[:, None], jnp.nan, action))
 
-        final, positions = jax.lax.scan(body, state, None, length=env.config.max_steps)
-        positions = jnp.concatenate([state.info.position[None], positions], 0)
-        return final.metrics, final.info.steps, jnp.swapaxes(positions, 0, 1)
+    final, (positions, actions) = jax.lax.scan(body, state, None, length=env.config.max_steps)
+    positions = jnp.concatenate([state.info.position[None], positions], 0)
+    return final.metrics, final.info.steps, jnp.swapaxes(positions, 0, 1), jnp.swapaxes(actions, 0, 1)
 
-    metrics, steps, positions = jax.device_get(jax.jit(run)(curves))
-    out = {k: np.asarray(v) for k, v in metrics.items()}
-    out["steps"] = np.asarray(steps)
-    out["positions"] = np.asarray(positions)
+
+def to_numpy(metrics, steps, positions, actions) -> dict:
+    """`laps`' outputs as one dict of numpy arrays (metrics by name, steps, positions, actions)."""
+    out = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
+    out.update(steps=np.asarray(steps), positions=np.asarray(positions), actions=np.asarray(actions))
     return out
+
+
+def follow(env: Spherical, policy, curves: jax.Array) -> dict:
+    """`laps` of policy(obs (N, D)) -> (N, 2) on curves (N, P, 2), as numpy (see `to_numpy`):
+    per-curve metrics at the episode's end (error, path_pct, length_m, desired_length_m, success),
+    steps, positions (N, T + 1, 2) and actions (N, T, 2)."""
+    return to_numpy(*jax.device_get(jax.jit(lambda c: laps(env, lambda _, obs: policy(obs), None, c))(curves)))
 
 
 def table3(result: dict) -> dict:
@@ -120,6 +128,33 @@ def plot(results: dict, curves: np.ndarray, names: list[str], path: Path) -> Non
     plt.close(fig)
 
 
+def plot_controls(results: dict, names: list[str], control_dt_s: float, path: Path) -> None:
+    """Fig. 9: the fork command (tanh head, [-1, 1]) and the wheel command (sigmoid head, [0, 1])
+    over time, one column per curve, one line per policy, until each episode's end."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(names), figsize=(3.6 * len(names), 4.4), squeeze=False, sharex="col")
+    for col, curve in enumerate(names):
+        for name, result in results.items():
+            actions = result["actions"][col]
+            t = np.arange(actions.shape[0]) * control_dt_s
+            for row in range(2):
+                axes[row][col].plot(t, actions[:, row], lw=0.8, label=Path(name).name)
+        axes[0][col].set_title(curve, fontsize=9)
+        axes[1][col].set_xlabel("time, s", fontsize=8)
+    axes[0][0].set_ylabel("fork command", fontsize=8)
+    axes[1][0].set_ylabel("wheel command", fontsize=8)
+    for ax in axes.flat:
+        ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dirs", nargs="*")
@@ -139,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict:
         held_out = follow(env, policy, random)
         classic_result = follow(env, policy, classic)
         report["policies"][name] = {
-            "table1": rows({k: v[:10] for k, v in held_out.items()}, range(1, 11)),
+            "table1": rows({k: v[:10] for k, v in held_out.items()}, range(1, min(10, args.curves) + 1)),
             "table2": rows(classic_result, CLASSIC),
             "table3": table3(held_out),
         }
@@ -159,6 +194,7 @@ def main(argv: list[str] | None = None) -> dict:
                if t3["fully_traversed"] else "none"))
     (out / "tables.json").write_text(json.dumps(report, indent=2))
     plot(shown, np.asarray(classic), list(CLASSIC), out / "paths.png")
+    plot_controls(shown, list(CLASSIC), config.timestep_s * config.substeps, out / "controls.png")
     return report
 
 

@@ -1,0 +1,128 @@
+"""The appendix experiment of seeds/002 (Table 3) as one command: one DDPG run per number n of
+nearest curve points in the observation, each scored on the same held-out random curves.
+
+    python -m experiments.spherical_table3 --out DIR [--points 1,2,...,13] [--curves 100]
+        [--seed 2002] [--config experiments/spherical_ddpg.toml] [--set section.field=value ...]
+
+For each n, DIR/n_<n>/ is a run directory of the config with env.params.num_points = n and the
+--set overrides: trained (`jaxrl-robots train`'s runner, so its in-run stop applies), resumed from
+its checkpoint if an earlier command was interrupted, skipped if it has finished (summary.json).
+Its greedy policy then follows `--curves` fresh random curves of key `--seed` (the same curves for
+every n, not the training bank), from point 0 for one lap, as `experiments.spherical_tables` does;
+DIR/n_<n>/table3.json holds its row (min, max, mean and std of Error over the fully traversed
+curves, and how many were) and DIR/table3.json all rows, printed beside the paper's. Rerunning
+the command after an interruption redoes only what is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import jax
+
+from envs_mjx import trajectories
+from experiments import spherical_tables
+from jaxrl_robots import config, run
+
+DEFAULT_CONFIG = Path(__file__).parent / "spherical_ddpg.toml"
+POINTS = tuple(range(1, 14))  # the paper trained n = 1 ... 13
+ROW_FILE = "table3.json"
+# Table 3 of the paper: n -> (min, max, mean, std of Error, fully traversed of 100), as printed. Its
+# text says n = 1, 2, 6 and 12 traversed no curve fully, yet it prints a row for 12 and none for 13.
+PAPER = {3: (0.000085, 0.031778, 0.003632, 0.006708, 88), 4: (0.000210, 0.773589, 0.043003, 0.163012, 75),
+         5: (0.000129, 0.784409, 0.021916, 0.114405, 87), 7: (0.000146, 0.031125, 0.002794, 0.005102, 100),
+         8: (0.000237, 0.964662, 0.022405, 0.121418, 83), 9: (0.000147, 0.057071, 0.004528, 0.008816, 89),
+         10: (0.000226, 0.773679, 0.012520, 0.080740, 100), 11: (0.000106, 0.877702, 0.014017, 0.092854, 100),
+         12: (0.000079, 0.303388, 0.006883, 0.032468, 85)}
+
+
+def run_dir_of(out: Path, n: int) -> Path:
+    return out / f"n_{n}"
+
+
+def train_one(cfg: config.Config, run_dir: Path, progress: bool) -> None:
+    """Train `cfg` in `run_dir`, resuming a run cut short; a finished run (summary.json) is kept."""
+    if (run_dir / run.SUMMARY_FILE).exists():
+        return
+    if (run_dir / run.CHECKPOINT_FILE).exists():
+        if run.load_run_config(run_dir) != cfg:
+            raise SystemExit(f"{run_dir}: holds a run of another config; pick another --out")
+        run.train(None, run_dir, resume=True, progress=progress)
+        return
+    shutil.rmtree(run_dir, ignore_errors=True)  # cut before its first checkpoint: start again
+    run.train(cfg, run_dir, progress=progress)
+
+
+def score_one(run_dir: Path, curves: jax.Array, seed: int) -> dict:
+    """Table 3's row of one trained run on `curves` (N, P, 2); cached in run_dir/table3.json."""
+    path = run_dir / ROW_FILE
+    if path.exists():
+        row = json.loads(path.read_text(encoding="utf-8"))
+        if row.get("seed") == seed and row.get("curves") == int(curves.shape[0]):
+            return row
+    named, _ = spherical_tables.policies([str(run_dir)], baseline=False)
+    env, policy = named[str(run_dir)]
+    row = {"n": env.config.num_points, "seed": seed, **spherical_tables.table3(spherical_tables.follow(env, policy,
+                                                                                                      curves))}
+    path.write_text(json.dumps(row, indent=1) + "\n", encoding="utf-8")
+    return row
+
+
+def format_rows(rows: list[dict]) -> str:
+    """The table, ours beside the paper's (Error mean and fully traversed curves)."""
+    lines = ["  n  fully traversed   Error min   Error max  Error mean   Error std   paper: mean  traversed"]
+    for r in rows:
+        stats = (f"{r['min']:10.6f}  {r['max']:10.6f}  {r['mean']:10.6f}  {r['std']:10.6f}" if r["fully_traversed"]
+                 else f"{'-':>10}  {'-':>10}  {'-':>10}  {'-':>10}")
+        paper = PAPER.get(r["n"])
+        ref = f"{paper[2]:11.6f}  {paper[4]:9d}" if paper else f"{'-':>11}  {0:9d}"
+        lines.append(f"{r['n']:3d}  {r['fully_traversed']:6d} / {r['curves']:<6d}  {stats}   {ref}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--points", default=",".join(map(str, POINTS)), help="the values of n, comma-separated")
+    parser.add_argument("--curves", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=spherical_tables.SEED)
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG))
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        points = [int(v) for v in args.points.split(",") if v.strip()]
+    except ValueError:
+        parser.error(f"--points {args.points!r}: expected integers such as 1,3,7")
+    if not points or args.curves < 1:
+        parser.error("--points needs at least one n and --curves at least 1")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = config.load(args.config, args.overrides)
+    if base.env.name != "spherical":
+        parser.error(f"{args.config}: env {base.env.name!r}, not spherical")
+    try:
+        configs = {n: config.load(args.config, [*args.overrides, f"env.params.num_points={n}"]) for n in points}
+        for cfg in configs.values():
+            run.build(cfg)  # every n is checked (1 <= n < curve points) before anything trains
+    except config.ConfigError as err:
+        parser.error(str(err))
+    env_config = dataclasses.replace(run.build(base)[0].env.env.config, curve="random", curve_bank=0)
+    keys = jax.random.split(jax.random.key(args.seed), args.curves)
+    curves = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, env_config.curve_points)))(keys)
+    rows = []
+    for n, cfg in configs.items():
+        train_one(cfg, run_dir_of(out, n), progress=not args.no_progress)
+        rows.append(score_one(run_dir_of(out, n), curves, args.seed))
+    (out / ROW_FILE).write_text(json.dumps({"seed": args.seed, "rows": rows}, indent=1) + "\n", encoding="utf-8")
+    print(f"Table 3: {args.curves} held-out random curves (key {args.seed}), one DDPG run per n")
+    print(format_rows(rows))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
