@@ -17,7 +17,6 @@ the command after an interruption redoes only what is missing.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import jax
 
 from envs_mjx import trajectories
+from envs_mjx.spherical import SphericalConfig
 from experiments import spherical_tables
 from jaxrl_robots import config, run
 
@@ -101,19 +101,19 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if not points or args.curves < 1:
         parser.error("--points needs at least one n and --curves at least 1")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     base = config.load(args.config, args.overrides)
     if base.env.name != "spherical":
         parser.error(f"{args.config}: env {base.env.name!r}, not spherical")
-    try:
+    try:  # every n is checked (1 <= n < curve points) before anything trains; no model is built here
         configs = {n: config.load(args.config, [*args.overrides, f"env.params.num_points={n}"]) for n in points}
         for cfg in configs.values():
-            run.build(cfg)  # every n is checked (1 <= n < curve points) before anything trains
-    except config.ConfigError as err:
+            SphericalConfig(**cfg.env_params)
+    except (config.ConfigError, TypeError, ValueError) as err:
         parser.error(str(err))
-    env_config = dataclasses.replace(run.build(base)[0].env.env.config, curve="random", curve_bank=0)
+    curve_points = SphericalConfig(**base.env_params).curve_points
+    out.mkdir(parents=True, exist_ok=True)
     keys = jax.random.split(jax.random.key(args.seed), args.curves)
-    curves = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, env_config.curve_points)))(keys)
+    curves = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, curve_points)))(keys)
     rows = []
     for n, cfg in configs.items():
         train_one(cfg, run_dir_of(out, n), progress=not args.no_progress)

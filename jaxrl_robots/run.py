@@ -193,8 +193,7 @@ def save_history(run_dir: str | Path, history: Any, meta: dict) -> None:
 
 def load_history(run_dir: str | Path) -> list[tuple[int, Any]]:
     """(chunk, agent state with that chunk's policy) for every policies/chunk_K.npz of a run, in order."""
-    cfg, trainer, agent_state = load_policy(run_dir)
-    del cfg
+    _, trainer, agent_state = load_policy(run_dir)
     out = []
     for path in sorted((Path(run_dir) / HISTORY_DIR).glob("chunk_*.npz")):
         params = checkpoint.load(path, policy_template(trainer))
