@@ -75,6 +75,12 @@ SHELL_RADIUS_M = 0.15
 INNER_RADIUS_M = 0.145
 WHEEL_RADIUS_M = 0.04
 CURVES = ("random", "rectangle", "circle", "lemniscate")
+BODY_FEATURES = 36  # observation features before the curve points (velocities, orientations)
+
+
+def obs_features(num_points: int) -> int:
+    """The observation width for n curve points, 36 + 2n (eq. 4.1)."""
+    return BODY_FEATURES + 2 * num_points
 # qpos / qvel layout: shell free joint (qpos 0:7, qvel 0:6), platform ball (qpos 7:11, qvel 6:9),
 # fork hinge (qpos 11, qvel 9), wheel hinge (qpos 12, qvel 10).
 FORK_QPOS, WHEEL_QPOS = 11, 12
@@ -211,7 +217,7 @@ class Spherical:
 
     @property
     def spec(self) -> EnvSpec:
-        obs_dim = 36 + 2 * self.config.num_points
+        obs_dim = obs_features(self.config.num_points)
         return EnvSpec(obs_shape=(obs_dim,), action=Box(low=(-1.0, 0.0), high=(1.0, 1.0)),
                        max_steps=self.config.max_steps)
 

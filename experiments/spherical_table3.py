@@ -2,16 +2,25 @@
 nearest curve points in the observation, each scored on the same held-out random curves.
 
     python -m experiments.spherical_table3 --out DIR [--points 1,2,...,13] [--curves 100]
-        [--seed 2002] [--config experiments/spherical_ddpg.toml] [--set section.field=value ...]
+        [--seed 2002] [--one-program] [--config experiments/spherical_ddpg.toml]
+        [--set section.field=value ...]
 
 For each n, DIR/n_<n>/ is a run directory of the config with env.params.num_points = n and the
 --set overrides: trained (`jaxrl-robots train`'s runner, so its in-run stop applies), resumed from
 its checkpoint if an earlier command was interrupted, skipped if it has finished (summary.json).
-Its greedy policy then follows `--curves` fresh random curves of key `--seed` (the same curves for
+
+With --one-program, every n is instead a member of one sweep (`jaxrl-robots sweep`, one compiled
+program, the way to use a GPU), in DIR/sweep/: the env observes max(n) points and member n's
+networks read its first 36 + 2n features (`agent.obs_features`; the weights on the rest are 0 and
+stay 0, the others are drawn as for a 36 + 2n input), which is the run of n points in another
+layout. No in-run stop (`train.keep_best` keeps each member's best chunk) and no resuming inside
+the program; a finished sweep is kept.
+
+Each policy then follows `--curves` fresh random curves of key `--seed` (the same curves for
 every n, not the training bank), from point 0 for one lap, as `experiments.spherical_tables` does;
-DIR/n_<n>/table3.json holds its row (min, max, mean and std of Error over the fully traversed
-curves, and how many were) and DIR/table3.json all rows, printed beside the paper's. Rerunning
-the command after an interruption redoes only what is missing.
+table3.json in its run directory holds its row (min, max, mean and std of Error over the fully
+traversed curves, and how many were) and DIR/table3.json all rows, printed beside the paper's.
+Rerunning the command after an interruption redoes only what is missing.
 """
 
 from __future__ import annotations
@@ -24,13 +33,14 @@ from pathlib import Path
 import jax
 
 from envs_mjx import trajectories
-from envs_mjx.spherical import SphericalConfig
+from envs_mjx.spherical import SphericalConfig, obs_features
 from experiments import spherical_tables
-from jaxrl_robots import config, run
+from jaxrl_robots import config, run, sweep
 
 DEFAULT_CONFIG = Path(__file__).parent / "spherical_ddpg.toml"
 POINTS = tuple(range(1, 14))  # the paper trained n = 1 ... 13
 ROW_FILE = "table3.json"
+SWEEP_DIR = "sweep"
 # Table 3 of the paper: n -> (min, max, mean, std of Error, fully traversed of 100), as printed. Its
 # text says n = 1, 2, 6 and 12 traversed no curve fully, yet it prints a row for 12 and none for 13.
 PAPER = {3: (0.000085, 0.031778, 0.003632, 0.006708, 88), 4: (0.000210, 0.773589, 0.043003, 0.163012, 75),
@@ -57,17 +67,37 @@ def train_one(cfg: config.Config, run_dir: Path, progress: bool) -> None:
     run.train(cfg, run_dir, progress=progress)
 
 
-def score_one(run_dir: Path, curves: jax.Array, seed: int) -> dict:
-    """Table 3's row of one trained run on `curves` (N, P, 2); cached in run_dir/table3.json."""
+def train_one_program(cfg: config.Config, points: list[int], out: Path) -> dict[int, Path]:
+    """Every n of `points` as a member of one sweep over agent.obs_features in out/sweep/, `cfg`
+    observing max(points) points; a finished sweep of the same config and grid is kept. Returns
+    n -> the member's run directory."""
+    grid = [obs_features(n) for n in points]
+    sweep_dir = out / SWEEP_DIR
+    members = sweep.members(cfg, [cfg.train.seed], {"agent.obs_features": grid})
+    dirs = {n: sweep_dir / sweep.MEMBERS_DIR / str(i) for i, n in enumerate(points)}
+    if (sweep_dir / sweep.SUMMARY_FILE).exists():
+        summary = json.loads((sweep_dir / sweep.SUMMARY_FILE).read_text(encoding="utf-8"))
+        if run.load_run_config(sweep_dir) != cfg or summary["grid"] != {"agent.obs_features": sorted(grid)}:
+            raise SystemExit(f"{sweep_dir}: holds a sweep of another config or other n; pick another --out")
+        return dirs
+    shutil.rmtree(sweep_dir, ignore_errors=True)  # cut before it finished: start again
+    sweep.prepare_dir(sweep_dir, cfg)
+    summary, _ = sweep.train_sweep(cfg, members, sweep_dir)
+    print(f"one program, {len(points)} members: compile {summary['compile_s']:.1f} s, run {summary['run_s']:.1f} s")
+    return dirs
+
+
+def score_one(run_dir: Path, n: int, curves: jax.Array, seed: int) -> dict:
+    """Table 3's row of the run of n points in `run_dir` on `curves` (N, P, 2); cached in
+    run_dir/table3.json."""
     path = run_dir / ROW_FILE
     if path.exists():
         row = json.loads(path.read_text(encoding="utf-8"))
-        if row.get("seed") == seed and row.get("curves") == int(curves.shape[0]):
+        if row.get("n") == n and row.get("seed") == seed and row.get("curves") == int(curves.shape[0]):
             return row
-    named, _ = spherical_tables.policies([str(run_dir)], baseline=False)
-    env, policy = named[str(run_dir)]
-    row = {"n": env.config.num_points, "seed": seed, **spherical_tables.table3(spherical_tables.follow(env, policy,
-                                                                                                      curves))}
+    _, trainer, agent_state = run.load_policy(run_dir)
+    result = spherical_tables.follow_greedy(spherical_tables.eval_env(trainer), trainer.agent, agent_state, curves)
+    row = {"n": n, "seed": seed, **spherical_tables.table3(result)}
     path.write_text(json.dumps(row, indent=1) + "\n", encoding="utf-8")
     return row
 
@@ -90,6 +120,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--points", default=",".join(map(str, POINTS)), help="the values of n, comma-separated")
     parser.add_argument("--curves", type=int, default=100)
     parser.add_argument("--seed", type=int, default=spherical_tables.SEED)
+    parser.add_argument("--one-program", action="store_true",
+                        help="train every n as one member of a sweep, in one compiled program")
     parser.add_argument("--config", default=str(DEFAULT_CONFIG))
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     parser.add_argument("--no-progress", action="store_true")
@@ -114,12 +146,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     keys = jax.random.split(jax.random.key(args.seed), args.curves)
     curves = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, curve_points)))(keys)
-    rows = []
-    for n, cfg in configs.items():
-        train_one(cfg, run_dir_of(out, n), progress=not args.no_progress)
-        rows.append(score_one(run_dir_of(out, n), curves, args.seed))
+    if args.one_program:
+        run_dirs = train_one_program(configs[max(points)], points, out)
+    else:
+        run_dirs = {n: run_dir_of(out, n) for n in points}
+        for n, cfg in configs.items():
+            train_one(cfg, run_dirs[n], progress=not args.no_progress)
+    rows = [score_one(run_dirs[n], n, curves, args.seed) for n in points]
     (out / ROW_FILE).write_text(json.dumps({"seed": args.seed, "rows": rows}, indent=1) + "\n", encoding="utf-8")
-    print(f"Table 3: {args.curves} held-out random curves (key {args.seed}), one DDPG run per n")
+    how = "members of one program" if args.one_program else "one run per n"
+    print(f"Table 3: {args.curves} held-out random curves (key {args.seed}), DDPG, {how}")
     print(format_rows(rows))
     return rows
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
@@ -71,6 +72,23 @@ def follow(env: Spherical, policy, curves: jax.Array) -> dict:
     return to_numpy(*jax.device_get(jax.jit(lambda c: laps(env, lambda _, obs: policy(obs), None, c))(curves)))
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _greedy_laps(env: Spherical, agent, agent_state, curves: jax.Array):
+    return laps(env, lambda state, obs: agent.greedy(state, obs), agent_state, curves)
+
+
+def follow_greedy(env: Spherical, agent, agent_state, curves: jax.Array) -> dict:
+    """`follow` for an agent's greedy policy, its state an argument of the compiled program: runs of
+    the same env and agent settings (the members of a sweep) share one compile."""
+    return to_numpy(*jax.device_get(_greedy_laps(env, agent, agent_state, curves)))
+
+
+def eval_env(trainer) -> Spherical:
+    """The env of a trained run, on random curves drawn by the caller (no training bank)."""
+    base = trainer.env.env if hasattr(trainer.env, "env") else trainer.env  # inside AutoReset
+    return Spherical(dataclasses.replace(base.config, curve="random", curve_bank=0))
+
+
 def table3(result: dict) -> dict:
     """Table 3's row: Error statistics over the fully traversed curves, and their number."""
     full = result["path_pct"] >= 100.0
@@ -95,11 +113,9 @@ def policies(run_dirs: list[str], baseline: bool) -> tuple[dict, spherical.Spher
         cfg, trainer, agent_state = load_policy(run_dir)
         if cfg.env.name != "spherical":
             raise SystemExit(f"{run_dir}: env {cfg.env.name!r}, not a spherical run")
-        base = trainer.env.env if hasattr(trainer.env, "env") else trainer.env  # inside AutoReset
-        env_config = dataclasses.replace(base.config, curve="random", curve_bank=0)
-        config = config or env_config
-        out[str(run_dir)] = (Spherical(env_config),
-                             lambda obs, t=trainer, s=agent_state: t.agent.greedy(s, obs))
+        env = eval_env(trainer)
+        config = config or env.config
+        out[str(run_dir)] = (env, lambda obs, t=trainer, s=agent_state: t.agent.greedy(s, obs))
     config = config or spherical.SphericalConfig()
     if baseline or not run_dirs:
         out["stanley"] = (Spherical(config), jax.vmap(spherical.stanley_policy))

@@ -54,6 +54,9 @@ class AgentConfig:
     #                              (seeds/002 Fig. 6: 3)
     actor_layer_norm: bool = False  # DDPG family: layer norm in the actor's hidden layers also when
     #                                 agent.layer_norm (both networks) is off (seeds/002: the actor only)
+    obs_features: int = 0  # the learner reads only the first k observation features (0 = all): the
+    #                        networks' weights on the rest start at 0 and stay there, so a sweep may
+    #                        vary k in one program (seeds/002 Table 3: n curve points = 36 + 2n)
 
     @property
     def actor_widths(self) -> tuple:
@@ -230,7 +233,10 @@ def _range_errors(cfg: Config) -> list[str]:
         ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
         ("train.stop_return", not math.isnan(t.stop_return) and t.stop_return < math.inf, "a number or -inf"),
         ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
+        ("agent.obs_features", a.obs_features >= 0, ">= 0 (0 = all of the observation)"),
         ("imitation.steps", im.steps >= 0, ">= 0 (0 = off)"),
+        ("imitation.steps", im.steps == 0 or a.obs_features == 0,
+         "0 when agent.obs_features is set (imitation would train the hidden features' weights)"),
         ("imitation.steps", im.steps == 0 or a.algo == "dqn", '0 unless agent.algo = "dqn" (imitation fits Q-values)'),
         ("imitation.rollout_steps", im.rollout_steps >= 1, ">= 1"),
         ("imitation.batch_size", 1 <= im.batch_size <= im.rollout_steps * t.num_envs,

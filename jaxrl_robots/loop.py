@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
-from jaxrl_robots import explore, imitation, replay
+from jaxrl_robots import agents, explore, imitation, replay
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.replay import Transition
@@ -47,10 +47,9 @@ class Trainer:
 
     # ---- initial state -------------------------------------------------------------------
     def init(self, key: jax.Array, hparams: Any) -> TrainState:
-        del hparams
         key_agent, key_env, key_run = jax.random.split(key, 3)
         env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, self.cfg.train.num_envs))
-        agent_state = self.agent.init(key_agent)
+        agent_state = self.agent.restrict_obs(self.agent.init(key_agent), self.visible(hparams))
         if self.cfg.imitation.steps > 0:  # static; when off, the keys and the program are as before
             key_run, key_imitation = jax.random.split(key_run)
             agent_state, _ = imitation.pretrain(self.env, imitation.teacher_of(self.env), self.agent, agent_state,
@@ -81,6 +80,10 @@ class Trainer:
             noise = explore.init_sinusoid(key_noise, self.cfg.train.num_envs, example.action.shape[0])
         return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
                           iteration=jnp.zeros((), jnp.int32), window=window, noise=noise)
+
+    def visible(self, hparams: Any) -> jax.Array:
+        """() float32: the leading observation features the learner reads (agent.obs_features)."""
+        return agents.visible_features(hparams.obs_features, self.agent.obs_dim)
 
     # ---- one iteration -------------------------------------------------------------------
     def env_steps(self, state: TrainState) -> jax.Array:
@@ -120,11 +123,13 @@ class Trainer:
         else:
             action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams, noise=noise)
         env_state = step_batch(self.env, state.env_state, action)
+        # The replay holds only the features the networks read: the weights on the others get no gradient.
+        visible = self.visible(hparams)
         batch = Transition(
-            obs_tm1=obs,
+            obs_tm1=agents.mask_obs(obs, visible),
             action=action,
             reward_t=env_state.reward,
-            obs_t=env_state.final_obs,
+            obs_t=agents.mask_obs(env_state.final_obs, visible),
             discount_t=1.0 - env_state.terminated.astype(jnp.float32),
         )
         done = env_state.terminated | env_state.truncated

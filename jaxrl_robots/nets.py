@@ -71,6 +71,23 @@ def init_branched(key: jax.Array, sizes: Sequence[int], branch_layer: int, layer
             "heads": tuple(heads[j * len(head_pairs):(j + 1) * len(head_pairs)] for j in range(num_outputs))}
 
 
+def restrict_inputs(layer: dict, visible: jax.Array, num_obs: int) -> dict:
+    """A first layer `{"w": (fan_in, out), "b": (out,)}` whose inputs start with `num_obs` observation
+    features, redrawn as if only the first `visible` of those existed.
+
+    The weights on observation features visible .. num_obs - 1 become 0 (a learner that feeds those
+    features as 0 keeps them there: their gradient is 0, and so is Adam's step). The other weights
+    and the bias are scaled by sqrt(fan_in / (fan_in - hidden)), so that they are distributed as
+    `init_layers` would draw them for the smaller fan-in. `visible`: () float32, traced (a sweep may
+    vary it); visible = num_obs gives the layer back unchanged.
+    """
+    fan_in = layer["w"].shape[0]
+    rows = jnp.arange(fan_in, dtype=jnp.float32)
+    keep = (rows < visible) | (rows >= num_obs)  # later rows (e.g. a critic's action) are kept
+    scale = jnp.sqrt(fan_in / (fan_in - (num_obs - visible)))
+    return {**layer, "w": jnp.where(keep[:, None], layer["w"] * scale, 0.0), "b": layer["b"] * scale}
+
+
 def layer_norm(x: jax.Array, scale: jax.Array, offset: jax.Array) -> jax.Array:
     """Normalise the last axis to zero mean, unit variance, then scale and shift."""
     mean = jnp.mean(x, axis=-1, keepdims=True)

@@ -40,6 +40,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxrl_robots import checkpoint, config
+from jaxrl_robots.agents import check_obs_features
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
 from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, dump_toml, save_history
@@ -68,6 +69,7 @@ TRACED_FIELDS = {
         "explore.eps_start": "eps_start",
         "explore.eps_end": "eps_end",
         "explore.eps_decay_steps": "eps_decay_steps",
+        "agent.obs_features": "obs_features",
     },
 }
 TRACED_FIELDS["ddpg"] = TRACED_FIELDS["td3"] = TRACED_FIELDS["d4pg"] = {
@@ -78,6 +80,7 @@ TRACED_FIELDS["ddpg"] = TRACED_FIELDS["td3"] = TRACED_FIELDS["d4pg"] = {
     "explore.noise_std": "noise_std",
     "agent.target_noise": "target_noise",
     "agent.target_noise_clip": "target_noise_clip",
+    "agent.obs_features": "obs_features",
 }
 
 
@@ -389,6 +392,8 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     """
     start = time.perf_counter()
     trainer, hparams = build(cfg)
+    for m in sweep:  # the base config passed `build`'s checks; each member's values must pass them too
+        check_obs_features(member_config(cfg, m), trainer.agent.obs_dim)
     keys, stacked = stack_inputs(cfg, hparams, sweep)
     result = run_sweep(trainer, keys, stacked)
     wall_s = time.perf_counter() - start

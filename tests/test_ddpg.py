@@ -30,7 +30,7 @@ from jaxrl_robots.replay import Transition
 
 def _hparams(**changes) -> DDPGHParams:
     values = dict(critic_lr=1e-3, actor_lr=1e-3, gamma=0.5, tau=0.25, noise_std=0.1, target_noise=0.2,
-                  target_noise_clip=0.5)
+                  target_noise_clip=0.5, obs_features=0)
     values.update(changes)
     return DDPGHParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 

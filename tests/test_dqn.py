@@ -37,7 +37,7 @@ from jaxrl_robots.replay import Transition
 def _hparams(lr: float = 1e-2, gamma: float = 0.5, tau: float = 0.25) -> DQNHParams:
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     return DQNHParams(lr=f32(lr), gamma=f32(gamma), tau=f32(tau), eps_start=f32(1.0), eps_end=f32(0.1),
-                      eps_decay_steps=f32(100.0))
+                      eps_decay_steps=f32(100.0), obs_features=f32(0))
 
 
 def _agent(**changes) -> DQN:

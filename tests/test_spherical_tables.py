@@ -68,12 +68,13 @@ def test_table3_rerun_redoes_nothing_and_resumes_a_cut_run(table3_run, monkeypat
     policy_bytes = (out / "n_3" / run.POLICY_FILE).read_bytes()
     calls = []
     monkeypatch.setattr(spherical_table3.run, "train", lambda *a, **k: calls.append((a, k)))
-    monkeypatch.setattr(spherical_tables, "follow", lambda *a, **k: pytest.fail("scored again"))
+    monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: pytest.fail("scored again"))
     assert spherical_table3.main(argv) == rows and not calls  # finished and scored: nothing redone
     assert (out / "n_3" / run.POLICY_FILE).read_bytes() == policy_bytes
     (out / "n_3" / run.SUMMARY_FILE).unlink()  # as if cut after a chunk: the checkpoint is there
     (out / "n_3" / spherical_table3.ROW_FILE).unlink()
-    monkeypatch.setattr(spherical_tables, "follow", lambda *a, **k: {"path_pct": np.zeros(2), "error": np.ones(2)})
+    no_laps = {"path_pct": np.zeros(2), "error": np.ones(2)}
+    monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: no_laps)
     spherical_table3.main(argv)
     assert len(calls) == 1 and calls[0][1]["resume"] is True and calls[0][0] == (None, out / "n_3")
 
@@ -83,6 +84,40 @@ def test_table3_refuses_a_bad_n_before_training(tmp_path, capsys):
         spherical_table3.main(["--out", str(tmp_path), "--points", "3,100", *[a for o in TINY for a in ("--set", o)]])
     assert "num_points = 100" in capsys.readouterr().err
     assert not list(tmp_path.glob("n_*"))
+
+
+@pytest.fixture(scope="module")
+def table3_one_program(tmp_path_factory):
+    out = tmp_path_factory.mktemp("table3_one")
+    argv = ["--out", str(out), "--points", "2,3", "--curves", "2", "--one-program", "--no-progress",
+            *[a for o in TINY for a in ("--set", o)]]
+    rows = spherical_table3.main(argv)
+    return out, argv, rows
+
+
+def test_table3_in_one_program_trains_each_n_as_a_sweep_member(table3_one_program):
+    out, _, rows = table3_one_program
+    assert [r["n"] for r in rows] == [2, 3] and all(r["curves"] == 2 for r in rows)
+    for i, n in enumerate((2, 3)):
+        member = out / spherical_table3.SWEEP_DIR / "members" / str(i)
+        cfg = run.load_run_config(member)
+        assert dict(cfg.env.params)["num_points"] == 3 and cfg.agent.obs_features == 36 + 2 * n
+        trainer, _ = run.build(cfg)
+        actor = checkpoint.load(member / run.POLICY_FILE, run.policy_template(trainer))
+        w = np.asarray(actor["trunk"][0]["w"])  # (36 + 2 * 3, 8): every member sees 3 points ...
+        assert w.shape == (42, 8)
+        assert np.all(w[36 + 2 * n:] == 0.0) and np.all(np.any(w[:36 + 2 * n] != 0.0, axis=1))  # ... reads n
+        assert json.loads((member / spherical_table3.ROW_FILE).read_text(encoding="utf-8")) == rows[i]
+
+
+def test_table3_in_one_program_keeps_a_finished_sweep_and_refuses_another(table3_one_program, monkeypatch):
+    out, argv, rows = table3_one_program
+    monkeypatch.setattr(spherical_table3.sweep, "train_sweep", lambda *a, **k: pytest.fail("trained again"))
+    monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: pytest.fail("scored again"))
+    assert spherical_table3.main(argv) == rows
+    other = [a if a != "2,3" else "1,3" for a in argv]
+    with pytest.raises(SystemExit, match="another config or other n"):
+        spherical_table3.main(other)
 
 
 def test_fig11_laps_every_checkpoint_as_the_tables_lap_one_policy(table3_run, tmp_path):

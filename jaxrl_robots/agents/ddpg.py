@@ -37,7 +37,7 @@ import jax.numpy as jnp
 
 from envs_mjx.core import Box, EnvSpec, pytree_dataclass
 from jaxrl_robots import nets, optim
-from jaxrl_robots.agents import flat_obs_dim
+from jaxrl_robots.agents import check_obs_features, flat_obs_dim
 from jaxrl_robots.agents.dqn import categorical_projection
 from jaxrl_robots.config import Config
 from jaxrl_robots.replay import Transition
@@ -54,6 +54,7 @@ class DDPGHParams:
     noise_std: jax.Array  # exploration noise, fraction of the action half-range
     target_noise: jax.Array  # TD3 target smoothing noise, same units
     target_noise_clip: jax.Array  # TD3 clip of that noise, same units
+    obs_features: jax.Array  # leading observation features the learner reads, 0 = all (agent.obs_features)
 
 
 @pytree_dataclass
@@ -132,6 +133,22 @@ class DDPG:
             critic_opt=optim.init_adam(critics),
             updates=jnp.zeros((), jnp.int32),
         )
+
+    def restrict_obs(self, state: DDPGState, visible: jax.Array) -> DDPGState:
+        """A fresh `init` state whose networks read only the first `visible` observation features
+        (`nets.restrict_inputs` on each network's first layer; the targets copies, as at init)."""
+        def first(layers: list) -> list:
+            return [nets.restrict_inputs(layers[0], visible, self.obs_dim), *layers[1:]]
+
+        if self.actor_branch_layer == 0:
+            actor = first(state.actor)
+        else:
+            actor = {**state.actor, "trunk": first(state.actor["trunk"])}
+        if self.critic_action_layer == 0:
+            critics = tuple(first(c) for c in state.critics)
+        else:
+            critics = tuple({**c, "obs": nets.restrict_inputs(c["obs"], visible, self.obs_dim)} for c in state.critics)
+        return dataclasses.replace(state, actor=actor, critics=critics, target_actor=actor, target_critics=critics)
 
     def init_actor(self, key: jax.Array) -> nets.Params:
         """An MLP obs -> action_dim (`actor_branch_layer` 0), or a branched one with a scalar head per action dim."""
@@ -278,6 +295,7 @@ class DDPG:
 def make_ddpg(cfg: Config, spec: EnvSpec) -> DDPG:
     """Bind the agent section of a config ("ddpg", "td3" or "d4pg") to an env's spec; refuses discrete actions."""
     obs_dim = flat_obs_dim(cfg, spec, Box, "discrete", "'dqn'")
+    check_obs_features(cfg, obs_dim)
     a = cfg.agent
     td3 = a.algo == "td3"
     return DDPG(
@@ -314,4 +332,5 @@ def ddpg_hparams(cfg: Config) -> DDPGHParams:
         noise_std=f32(cfg.explore.noise_std),
         target_noise=f32(a.target_noise),
         target_noise_clip=f32(a.target_noise_clip),
+        obs_features=f32(a.obs_features),
     )

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from envs_mjx.core import Discrete, EnvSpec, pytree_dataclass
 from jaxrl_robots import explore, nets, optim
-from jaxrl_robots.agents import flat_obs_dim
+from jaxrl_robots.agents import check_obs_features, flat_obs_dim
 from jaxrl_robots.config import Config
 from jaxrl_robots.replay import Transition
 
@@ -34,6 +34,7 @@ class DQNHParams:
     eps_start: jax.Array
     eps_end: jax.Array
     eps_decay_steps: jax.Array
+    obs_features: jax.Array  # leading observation features the learner reads, 0 = all (agent.obs_features)
 
 
 @pytree_dataclass
@@ -131,6 +132,12 @@ class DQN:
             updates=jnp.zeros((), jnp.int32),
         )
 
+    def restrict_obs(self, state: DQNState, visible: jax.Array) -> DQNState:
+        """A fresh `init` state whose network reads only the first `visible` observation features
+        (`nets.restrict_inputs` on its first layer; the target a copy, as at init)."""
+        params = [nets.restrict_inputs(state.params[0], visible, self.obs_dim), *state.params[1:]]
+        return dataclasses.replace(state, params=params, target_params=params)
+
     def logits(self, params: nets.Params, obs: jax.Array) -> jax.Array:
         """C51 logits: (..., obs_dim) -> (..., num_actions, num_atoms)."""
         out = nets.apply_mlp(params, obs)
@@ -211,6 +218,7 @@ class DQN:
 def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
     """Bind the agent section of a config to an env's spec; refuses continuous action spaces."""
     obs_dim = flat_obs_dim(cfg, spec, Discrete, "continuous", "'ddpg', 'td3' or 'd4pg'")
+    check_obs_features(cfg, obs_dim)
     a = cfg.agent
     return DQN(
         obs_dim=obs_dim,
@@ -240,4 +248,5 @@ def dqn_hparams(cfg: Config) -> DQNHParams:
         eps_start=f32(cfg.explore.eps_start),
         eps_end=f32(cfg.explore.eps_end),
         eps_decay_steps=f32(cfg.explore.eps_decay_steps),
+        obs_features=f32(cfg.agent.obs_features),
     )
