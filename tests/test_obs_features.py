@@ -78,14 +78,14 @@ def test_restrict_inputs_to_all_features_is_the_identity():
         np.testing.assert_array_equal(np.asarray(got[name]), np.asarray(layer[name]))
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=8, deadline=None)  # each example is a new shape, so a new compile
 @given(num_obs=st.integers(2, 40), hidden=st.integers(1, 39), extra=st.integers(0, 3))
 def test_restricted_weights_are_drawn_as_for_the_smaller_fan_in(num_obs, hidden, extra):
     """Uniform(-1/sqrt(fan_in'), 1/sqrt(fan_in')) for fan_in' = fan_in - hidden: every weight within
-    the bound, and the largest near it (4096 draws per column set)."""
+    the bound, and the largest near it (2048 draws per input row)."""
     hidden = min(hidden, num_obs - 1)
     fan_in = num_obs + extra
-    layer = nets.init_mlp(jax.random.key(num_obs * 100 + hidden), (fan_in, 4096))[0]
+    layer = nets.init_mlp(jax.random.key(num_obs * 100 + hidden), (fan_in, 2048))[0]
     got = np.asarray(nets.restrict_inputs(layer, jnp.float32(num_obs - hidden), num_obs)["w"])
     kept = np.delete(got, np.arange(num_obs - hidden, num_obs), axis=0)
     bound = 1.0 / np.sqrt(fan_in - hidden)
@@ -117,9 +117,11 @@ def test_greedy_policy_ignores_the_hidden_features(trained):
                                   np.asarray(trainer.agent.greedy(state.agent, changed)))
 
 
+@pytest.mark.parametrize("trained", ["td3_branched_actor_joint_critic"], indirect=True)
 def test_a_swept_obs_features_member_equals_a_single_run(trained):
     """The base config at all features, swept to k and 0 in one program: member 0 is the run with
-    k, and member 1 (all features) reads the ones member 0 does not."""
+    k, and member 1 (all features) reads the ones member 0 does not. (TD3's case only: the sweep's
+    side is the same for every agent, the agents' side is checked in each case above.)"""
     cfg, _, k, _, state = trained
     base = config.replace(cfg, agent={"obs_features": 0})
     trainer, hparams = build(base)

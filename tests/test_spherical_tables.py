@@ -1,11 +1,12 @@
 """The spherical robot's tables: Table 3's statistics, and `experiments.spherical_table3` (one run
-per n, resumable) on a run far too short to learn: what is checked is the plumbing, the numbers
-come from `spherical_tables.table3`, checked here on hand-made results."""
+per n, resumable; or every n in one program) on runs far too short to learn: what is checked is the
+plumbing, the numbers come from `spherical_tables.table3`, checked here on hand-made results."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -40,43 +41,59 @@ def test_format_rows_prints_ours_beside_the_paper():
     assert lines[2].split() == ["1", "0", "/", "100", "-", "-", "-", "-", "-", "0"]
 
 
-@pytest.fixture(scope="module")
-def table3_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("table3")
-    argv = ["--out", str(out), "--points", "3", "--curves", "2", "--no-progress",
+def fake_train(calls: list):
+    """A stand-in for `run.train` that leaves what it leaves for table3 (config.toml, a checkpoint,
+    the untrained policy.npz, summary.json) without training, and records its calls: the per-n
+    plumbing is checked here; training itself in tests/test_cli.py, and a real table3 program below."""
+
+    def train(cfg, run_dir, resume=False, progress=True):
+        calls.append((cfg, Path(run_dir), resume))
+        run_dir = Path(run_dir)
+        cfg = run.load_run_config(run_dir) if cfg is None else cfg
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / run.CONFIG_FILE).write_text(run.dump_toml(cfg), encoding="utf-8")
+        (run_dir / run.CHECKPOINT_FILE).write_bytes(b"")
+        trainer, _ = run.build(cfg)
+        state = trainer.agent.init(jax.random.key(cfg.train.seed))
+        checkpoint.save(run_dir / run.POLICY_FILE, getattr(state, trainer.agent.policy_field), meta={})
+        (run_dir / run.SUMMARY_FILE).write_text("{}", encoding="utf-8")
+
+    return train
+
+
+@pytest.fixture
+def table3_per_n(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(spherical_table3.run, "train", fake_train(calls))
+    argv = ["--out", str(tmp_path), "--points", "3,2", "--curves", "2", "--no-progress",
             *[a for o in TINY for a in ("--set", o)]]
     rows = spherical_table3.main(argv)
-    return out, argv, rows
+    return tmp_path, argv, rows, calls
 
 
-def test_table3_trains_one_run_per_n_with_its_observation(table3_run):
-    out, _, rows = table3_run
-    run_dir = out / "n_3"
-    cfg = run.load_run_config(run_dir)
-    assert dict(cfg.env.params)["num_points"] == 3
-    trainer, _ = run.build(cfg)
-    params = checkpoint.load(run_dir / run.POLICY_FILE, run.policy_template(trainer))
-    first_layer = jax.tree.leaves(params)
-    assert any(leaf.shape == (36 + 2 * 3, 8) for leaf in first_layer)  # eq. (4.1): 36 + 2n inputs
-    assert [r["n"] for r in rows] == [3] and rows[0]["curves"] == 2
+def test_table3_trains_one_run_per_n_with_its_observation(table3_per_n):
+    out, _, rows, calls = table3_per_n
+    assert [(dict(c.env.params)["num_points"], d, resume) for c, d, resume in calls] == [
+        (3, out / "n_3", False), (2, out / "n_2", False)]
+    for n in (3, 2):
+        trainer, _ = run.build(run.load_run_config(out / f"n_{n}"))
+        assert trainer.agent.obs_dim == 36 + 2 * n  # eq. (4.1)
+    assert [r["n"] for r in rows] == [3, 2] and all(r["curves"] == 2 for r in rows)
     saved = json.loads((out / "table3.json").read_text(encoding="utf-8"))
     assert saved["rows"] == rows and saved["seed"] == spherical_tables.SEED
 
 
-def test_table3_rerun_redoes_nothing_and_resumes_a_cut_run(table3_run, monkeypatch):
-    out, argv, rows = table3_run
-    policy_bytes = (out / "n_3" / run.POLICY_FILE).read_bytes()
-    calls = []
-    monkeypatch.setattr(spherical_table3.run, "train", lambda *a, **k: calls.append((a, k)))
+def test_table3_rerun_redoes_nothing_and_resumes_a_cut_run(table3_per_n, monkeypatch):
+    out, argv, rows, calls = table3_per_n
+    calls.clear()
     monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: pytest.fail("scored again"))
     assert spherical_table3.main(argv) == rows and not calls  # finished and scored: nothing redone
-    assert (out / "n_3" / run.POLICY_FILE).read_bytes() == policy_bytes
     (out / "n_3" / run.SUMMARY_FILE).unlink()  # as if cut after a chunk: the checkpoint is there
     (out / "n_3" / spherical_table3.ROW_FILE).unlink()
     no_laps = {"path_pct": np.zeros(2), "error": np.ones(2)}
     monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: no_laps)
     spherical_table3.main(argv)
-    assert len(calls) == 1 and calls[0][1]["resume"] is True and calls[0][0] == (None, out / "n_3")
+    assert [(c, d, resume) for c, d, resume in calls] == [(None, out / "n_3", True)]
 
 
 def test_table3_refuses_a_bad_n_before_training(tmp_path, capsys):
@@ -120,9 +137,9 @@ def test_table3_in_one_program_keeps_a_finished_sweep_and_refuses_another(table3
         spherical_table3.main(other)
 
 
-def test_fig11_laps_every_checkpoint_as_the_tables_lap_one_policy(table3_run, tmp_path):
-    out, _, _ = table3_run
-    run_dir = out / "n_3"
+def test_fig11_laps_every_checkpoint_as_the_tables_lap_one_policy(table3_one_program, tmp_path):
+    out, _, _ = table3_one_program
+    run_dir = out / spherical_table3.SWEEP_DIR / "members" / "1"  # n = 3
     table = spherical_fig11.main([str(run_dir), "--out", str(tmp_path)])
     assert [r["chunk"] for r in table] == [0, 1] and [r["env_steps"] for r in table] == [4.0, 8.0]
     assert (tmp_path / "fig11.png").read_bytes()[:4] == b"\x89PNG"
