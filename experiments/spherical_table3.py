@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         parser.error(f"--points {args.points!r}: expected integers such as 1,3,7")
     if not points or args.curves < 1:
         parser.error("--points needs at least one n and --curves at least 1")
+    if len(set(points)) != len(points):
+        parser.error(f"--points {args.points!r}: each n once")
     out = Path(args.out)
     base = config.load(args.config, args.overrides)
     if base.env.name != "spherical":

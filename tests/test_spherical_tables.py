@@ -96,10 +96,11 @@ def test_table3_rerun_redoes_nothing_and_resumes_a_cut_run(table3_per_n, monkeyp
     assert [(c, d, resume) for c, d, resume in calls] == [(None, out / "n_3", True)]
 
 
-def test_table3_refuses_a_bad_n_before_training(tmp_path, capsys):
+@pytest.mark.parametrize(("points", "message"), [("3,100", "num_points = 100"), ("3,3", "each n once")])
+def test_table3_refuses_a_bad_n_before_training(tmp_path, capsys, points, message):
     with pytest.raises(SystemExit):
-        spherical_table3.main(["--out", str(tmp_path), "--points", "3,100", *[a for o in TINY for a in ("--set", o)]])
-    assert "num_points = 100" in capsys.readouterr().err
+        spherical_table3.main(["--out", str(tmp_path), "--points", points, *[a for o in TINY for a in ("--set", o)]])
+    assert message in capsys.readouterr().err
     assert not list(tmp_path.glob("n_*"))
 
 
