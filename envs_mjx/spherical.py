@@ -76,16 +76,16 @@ INNER_RADIUS_M = 0.145
 WHEEL_RADIUS_M = 0.04
 CURVES = ("random", "rectangle", "circle", "lemniscate")
 BODY_FEATURES = 36  # observation features before the curve points (velocities, orientations)
-
-
-def obs_features(num_points: int) -> int:
-    """The observation width for n curve points, 36 + 2n (eq. 4.1)."""
-    return BODY_FEATURES + 2 * num_points
 # qpos / qvel layout: shell free joint (qpos 0:7, qvel 0:6), platform ball (qpos 7:11, qvel 6:9),
 # fork hinge (qpos 11, qvel 9), wheel hinge (qpos 12, qvel 10).
 FORK_QPOS, WHEEL_QPOS = 11, 12
 FORK_QVEL, WHEEL_QVEL = 9, 10
 SHELL, PLATFORM, FORK, WHEEL = 1, 2, 3, 4  # body ids
+
+
+def obs_features(num_points: int) -> int:
+    """The observation width for n curve points, 36 + 2n (eq. 4.1)."""
+    return BODY_FEATURES + 2 * num_points
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,8 +13,8 @@ With --one-program, every n is instead a member of one sweep (`jaxrl-robots swee
 program, the way to use a GPU), in DIR/sweep/: the env observes max(n) points and member n's
 networks read its first 36 + 2n features (`agent.obs_features`; the weights on the rest are 0 and
 stay 0, the others are drawn as for a 36 + 2n input), which is the run of n points in another
-layout. No in-run stop (`train.keep_best` keeps each member's best chunk) and no resuming inside
-the program; a finished sweep is kept.
+layout. A sweep has no in-run stop, so `train.keep_best` is set (each member keeps its best chunk
+by the in-run check); nothing resumes inside the program; a finished sweep is kept.
 
 Each policy then follows `--curves` fresh random curves of key `--seed` (the same curves for
 every n, not the training bank), from point 0 for one lap, as `experiments.spherical_tables` does;
@@ -67,23 +67,39 @@ def train_one(cfg: config.Config, run_dir: Path, progress: bool) -> None:
     run.train(cfg, run_dir, progress=progress)
 
 
+def member_dirs(sweep_dir: Path, points: list[int]) -> dict[int, Path]:
+    """n -> the run directory of the sweep member whose config reads 36 + 2n features, for each n of
+    `points` (read from the members' configs, whatever order the sweep holds them in)."""
+    found = {}
+    for member in sorted((sweep_dir / sweep.MEMBERS_DIR).iterdir()):
+        features = run.load_run_config(member).agent.obs_features
+        found.update({n: member for n in points if obs_features(n) == features})
+    return found
+
+
 def train_one_program(cfg: config.Config, points: list[int], out: Path) -> dict[int, Path]:
     """Every n of `points` as a member of one sweep over agent.obs_features in out/sweep/, `cfg`
-    observing max(points) points; a finished sweep of the same config and grid is kept. Returns
-    n -> the member's run directory."""
+    (with train.keep_best on: a sweep has no in-run stop) observing max(points) points; a finished
+    sweep of the same config and the same n is kept. Returns n -> the member's run directory."""
+    if cfg.agent.obs_features:
+        raise SystemExit("--one-program sets agent.obs_features for each n; do not --set it")
+    cfg = config.replace(cfg, train={"keep_best": True})
     grid = [obs_features(n) for n in points]
     sweep_dir = out / SWEEP_DIR
-    members = sweep.members(cfg, [cfg.train.seed], {"agent.obs_features": grid})
-    dirs = {n: sweep_dir / sweep.MEMBERS_DIR / str(i) for i, n in enumerate(points)}
     if (sweep_dir / sweep.SUMMARY_FILE).exists():
         summary = json.loads((sweep_dir / sweep.SUMMARY_FILE).read_text(encoding="utf-8"))
         if run.load_run_config(sweep_dir) != cfg or summary["grid"] != {"agent.obs_features": sorted(grid)}:
             raise SystemExit(f"{sweep_dir}: holds a sweep of another config or other n; pick another --out")
-        return dirs
-    shutil.rmtree(sweep_dir, ignore_errors=True)  # cut before it finished: start again
-    sweep.prepare_dir(sweep_dir, cfg)
-    summary, _ = sweep.train_sweep(cfg, members, sweep_dir)
-    print(f"one program, {len(points)} members: compile {summary['compile_s']:.1f} s, run {summary['run_s']:.1f} s")
+    else:
+        shutil.rmtree(sweep_dir, ignore_errors=True)  # cut before it finished: start again
+        sweep.prepare_dir(sweep_dir, cfg)
+        members = sweep.members(cfg, [cfg.train.seed], {"agent.obs_features": grid})
+        summary, _ = sweep.train_sweep(cfg, members, sweep_dir)
+        print(f"one program, {len(points)} members: compile {summary['compile_s']:.1f} s, "
+              f"run {summary['run_s']:.1f} s")
+    dirs = member_dirs(sweep_dir, points)
+    if sorted(dirs) != sorted(points):
+        raise SystemExit(f"{sweep_dir}: has no member for n = {sorted(set(points) - set(dirs))}")
     return dirs
 
 

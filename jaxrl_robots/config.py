@@ -56,7 +56,7 @@ class AgentConfig:
     #                                 agent.layer_norm (both networks) is off (seeds/002: the actor only)
     obs_features: int = 0  # the learner reads only the first k observation features (0 = all): the
     #                        networks' weights on the rest start at 0 and stay there, so a sweep may
-    #                        vary k in one program (seeds/002 Table 3: n curve points = 36 + 2n)
+    #                        vary k in one program (seeds/002 Table 3: 36 + 2n features for n points)
 
     @property
     def actor_widths(self) -> tuple:

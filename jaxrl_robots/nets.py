@@ -77,7 +77,7 @@ def restrict_inputs(layer: dict, visible: jax.Array, num_obs: int) -> dict:
 
     The weights on observation features visible .. num_obs - 1 become 0 (a learner that feeds those
     features as 0 keeps them there: their gradient is 0, and so is Adam's step). The other weights
-    and the bias are scaled by sqrt(fan_in / (fan_in - hidden)), so that they are distributed as
+    and the bias are scaled by sqrt(fan_in / (fan_in - (num_obs - visible))), so that they are drawn as
     `init_layers` would draw them for the smaller fan-in. `visible`: () float32, traced (a sweep may
     vary it); visible = num_obs gives the layer back unchanged.
     """

@@ -28,6 +28,9 @@ CASES = {
     "ddpg_split_critic": (["env.name=pendulum", "agent.algo=ddpg", "agent.hidden=[16, 16]",
                            "agent.critic_action_layer=1"], 1),
     "dqn": (["env.name=cartpole", "agent.algo=dqn", "agent.hidden=[16]"], 3),
+    # the other replay paths (an n-step window, priorities) and layer norm after the first layer
+    "d4pg_nstep_prioritized_layer_norm": (["env.name=pendulum", "agent.algo=d4pg", "agent.hidden=[16, 16]",
+                                           "agent.layer_norm=true", "replay.kind=prioritized", "replay.n_step=3"], 2),
 }
 ATOL = 1e-5
 
@@ -151,8 +154,9 @@ def test_a_sweep_member_with_too_many_features_is_refused():
         sweep.train_sweep(cfg, members, None)
 
 
-@pytest.mark.parametrize("overrides", [["agent.obs_features=-1"],
-                                       ["agent.obs_features=2", "imitation.steps=10"]])
-def test_bad_obs_features_settings_are_refused(overrides):
-    with pytest.raises(ConfigError, match="obs_features|imitation.steps"):
+@pytest.mark.parametrize(("overrides", "message"), [
+    (["agent.obs_features=-1"], "agent.obs_features.*>= 0"),
+    (["agent.obs_features=2", "imitation.steps=10"], "imitation.steps.*0 when agent.obs_features is set")])
+def test_bad_obs_features_settings_are_refused(overrides, message):
+    with pytest.raises(ConfigError, match=message):
         config.load(None, [*TINY, "env.name=cartpole", *overrides])

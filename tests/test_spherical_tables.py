@@ -133,9 +133,20 @@ def test_table3_in_one_program_keeps_a_finished_sweep_and_refuses_another(table3
     monkeypatch.setattr(spherical_table3.sweep, "train_sweep", lambda *a, **k: pytest.fail("trained again"))
     monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: pytest.fail("scored again"))
     assert spherical_table3.main(argv) == rows
+    swapped = [a if a != "2,3" else "3,2" for a in argv]  # each n finds its own member, in any order
+    assert spherical_table3.main(swapped) == rows[::-1]
     other = [a if a != "2,3" else "1,3" for a in argv]
     with pytest.raises(SystemExit, match="another config or other n"):
         spherical_table3.main(other)
+    with pytest.raises(SystemExit, match="do not --set it"):
+        spherical_table3.main([*argv, "--set", "agent.obs_features=40"])
+
+
+def test_table3_in_one_program_keeps_each_members_best_chunk(table3_one_program):
+    out, _, _ = table3_one_program
+    sweep_dir = out / spherical_table3.SWEEP_DIR
+    assert run.load_run_config(sweep_dir).train.keep_best  # set by --one-program, not by TINY
+    assert json.loads((sweep_dir / "summary.json").read_text(encoding="utf-8"))["keep_best"] is True
 
 
 def test_fig11_laps_every_checkpoint_as_the_tables_lap_one_policy(table3_one_program, tmp_path):
@@ -144,11 +155,12 @@ def test_fig11_laps_every_checkpoint_as_the_tables_lap_one_policy(table3_one_pro
     table = spherical_fig11.main([str(run_dir), "--out", str(tmp_path)])
     assert [r["chunk"] for r in table] == [0, 1] and [r["env_steps"] for r in table] == [4.0, 8.0]
     assert (tmp_path / "fig11.png").read_bytes()[:4] == b"\x89PNG"
-    # The last checkpoint is policy.npz (keep_best off): lapped alone, it gives the same lap.
+    # policy.npz is the member's kept checkpoint: lapped alone, it gives that checkpoint's lap.
+    kept = json.loads((out / spherical_table3.SWEEP_DIR / "members.json").read_text(encoding="utf-8"))[1]
     named, cfg = spherical_tables.policies([str(run_dir)], baseline=False)
     env = Spherical(dataclasses.replace(cfg, curve="circle"))
     circle = trajectories.classic_curves(cfg.curve_points)["circle"][None]
     alone = spherical_tables.follow(env, named[str(run_dir)][1], circle)
-    assert table[-1]["path_pct"] == pytest.approx(float(alone["path_pct"][0]), abs=1e-6)
+    assert table[kept["policy_chunk"]]["path_pct"] == pytest.approx(float(alone["path_pct"][0]), abs=1e-6)
     # In float32, with a batch axis more in the vmapped program, MJX sums in another order.
-    assert table[-1]["error"] == pytest.approx(float(alone["error"][0]), rel=1e-3)
+    assert table[kept["policy_chunk"]]["error"] == pytest.approx(float(alone["error"][0]), rel=1e-3)
