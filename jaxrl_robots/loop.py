@@ -49,7 +49,9 @@ class Trainer:
     def init(self, key: jax.Array, hparams: Any) -> TrainState:
         key_agent, key_env, key_run = jax.random.split(key, 3)
         env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, self.cfg.train.num_envs))
-        agent_state = self.agent.restrict_obs(self.agent.init(key_agent), self.visible(hparams))
+        agent_state = self.agent.init(key_agent)
+        if self.cfg.agent.obs_features > 0:  # static; when off, the program is as before
+            agent_state = self.agent.restrict_obs(agent_state, self.visible(hparams))
         if self.cfg.imitation.steps > 0:  # static; when off, the keys and the program are as before
             key_run, key_imitation = jax.random.split(key_run)
             agent_state, _ = imitation.pretrain(self.env, imitation.teacher_of(self.env), self.agent, agent_state,
@@ -84,6 +86,13 @@ class Trainer:
     def visible(self, hparams: Any) -> jax.Array:
         """() float32: the leading observation features the learner reads (agent.obs_features)."""
         return agents.visible_features(hparams.obs_features, self.agent.obs_dim)
+
+    def stored_obs(self, obs: jax.Array, hparams: Any) -> jax.Array:
+        """(N, obs_dim) observations as the replay keeps them: with agent.obs_features set, only the
+        features the networks read (the others 0, so their weights get no gradient)."""
+        if self.cfg.agent.obs_features > 0:  # static; a sweep over it builds from `sweep.program_config`
+            return agents.mask_obs(obs, self.visible(hparams))
+        return obs
 
     # ---- one iteration -------------------------------------------------------------------
     def env_steps(self, state: TrainState) -> jax.Array:
@@ -123,13 +132,11 @@ class Trainer:
         else:
             action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams, noise=noise)
         env_state = step_batch(self.env, state.env_state, action)
-        # The replay holds only the features the networks read: the weights on the others get no gradient.
-        visible = self.visible(hparams)
         batch = Transition(
-            obs_tm1=agents.mask_obs(obs, visible),
+            obs_tm1=self.stored_obs(obs, hparams),
             action=action,
             reward_t=env_state.reward,
-            obs_t=agents.mask_obs(env_state.final_obs, visible),
+            obs_t=self.stored_obs(env_state.final_obs, hparams),
             discount_t=1.0 - env_state.terminated.astype(jnp.float32),
         )
         done = env_state.terminated | env_state.truncated

@@ -40,7 +40,6 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxrl_robots import checkpoint, config
-from jaxrl_robots.agents import check_obs_features
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
 from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, dump_toml, save_history
@@ -133,9 +132,21 @@ def members(cfg: Config, seeds: Sequence[int], grid: dict[str, Sequence[float]])
     return out
 
 
+def program_config(cfg: Config, sweep: Sequence[Member]) -> Config:
+    """The config to build the members' program from: `cfg`, with agent.obs_features raised to the
+    largest swept value. The Trainer compiles the input masking in only when the config sets that
+    field, and `build` then checks the largest value against the observation width."""
+    largest = max([cfg.agent.obs_features, *(int(v) for m in sweep for name, v in m.values
+                                              if name == "agent.obs_features")])
+    return cfg if largest == cfg.agent.obs_features else config.replace(cfg, agent={"obs_features": largest})
+
+
 def stack_inputs(cfg: Config, hparams: Any, sweep: Sequence[Member]) -> tuple[jax.Array, Any]:
-    """Keys (K,) and hparams with leaves (K,) for the members."""
+    """Keys (K,) and hparams with leaves (K,) for the members of a program built from `cfg` (for a
+    sweep over agent.obs_features, `program_config`'s)."""
     traced = TRACED_FIELDS[cfg.agent.algo]
+    if program_config(cfg, sweep) != cfg:
+        raise ConfigError("the sweep varies agent.obs_features: build its program from sweep.program_config")
     keys = jnp.stack([jax.random.key(m.seed) for m in sweep])
 
     def member_hparams(m: Member):
@@ -391,10 +402,9 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     passes it on process 0 only, so every result is written once.
     """
     start = time.perf_counter()
-    trainer, hparams = build(cfg)
-    for m in sweep:  # the base config passed `build`'s checks; each member's values must pass them too
-        check_obs_features(member_config(cfg, m), trainer.agent.obs_dim)
-    keys, stacked = stack_inputs(cfg, hparams, sweep)
+    program = program_config(cfg, sweep)
+    trainer, hparams = build(program)
+    keys, stacked = stack_inputs(program, hparams, sweep)
     result = run_sweep(trainer, keys, stacked)
     wall_s = time.perf_counter() - start
     rows = member_rows(sweep, result.metrics, cfg.train.stop_success)

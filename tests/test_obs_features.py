@@ -127,9 +127,13 @@ def test_a_swept_obs_features_member_equals_a_single_run(trained):
     side is the same for every agent, the agents' side is checked in each case above.)"""
     cfg, _, k, _, state = trained
     base = config.replace(cfg, agent={"obs_features": 0})
-    trainer, hparams = build(base)
     members = sweep.members(base, [0], {"agent.obs_features": [k, 0]})
-    keys, stacked = sweep.stack_inputs(base, hparams, members)
+    with pytest.raises(ConfigError, match="program_config"):  # a program without the masking
+        sweep.stack_inputs(base, build(base)[1], members)
+    program = sweep.program_config(base, members)
+    assert program.agent.obs_features == k
+    trainer, hparams = build(program)
+    keys, stacked = sweep.stack_inputs(program, hparams, members)
     result = sweep.run_sweep(trainer, keys, stacked, mesh=sweep.member_mesh(jax.devices()[:1]))
     want = getattr(state.agent, trainer.agent.policy_field)
     for got, ref in zip(jax.tree.leaves(result.params), jax.tree.leaves(want), strict=True):
