@@ -41,6 +41,10 @@ Modelling choices the paper leaves open (docs/envs.md):
   * `observation = "sincos"` (not the paper's; default "joints") observes (15,): sin q1..q6, cos
     q1..q6, then the target. The kinematics are polynomials in these, which a small network may fit
     more easily than in raw angles (docs/results.md, the Panda imitation probe).
+  * `observation = "relative"` (not the paper's either) observes (18,): the "sincos" 15, then the
+    target minus the flange position (base frame, m). The network then no longer has to compute
+    the flange position from the joint angles to the task's 2 cm; it still has to learn which
+    joint moves the flange towards the target (docs/results.md).
 """
 
 from __future__ import annotations
@@ -69,7 +73,7 @@ TARGET_CANDIDATES = 8
 # Joint angles accumulate float32 rounding over hundreds of 1-degree steps (about 2e-6 rad after
 # 240); the workspace test allows this much before a pose counts as outside.
 WORKSPACE_SLACK_RAD = 1e-4
-OBSERVATIONS = {"joints": 9, "sincos": 15}  # observation layout -> size
+OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18}  # observation layout -> size
 
 
 def _cos_sin(angle: float) -> tuple[float, float]:
@@ -138,7 +142,9 @@ class PandaReachConfig:
     workspace_deg: float = 120.0  # |q_i| limit on joints 1-6, degrees
     target_span_deg: float = 60.0  # largest target joint offset from the current pose, degrees
     min_target_distance_m: float = 0.05  # targets start at least this far from the flange, metres
-    observation: str = "joints"  # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15)
+    # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15);
+    # "relative": sin q, cos q, target, target - flange (18)
+    observation: str = "joints"
 
     def __post_init__(self):
         if self.observation not in OBSERVATIONS:
@@ -208,22 +214,27 @@ class PandaReach:
 
         return policy
 
-    def _observe(self, q: Array, target: Array) -> Array:
+    def _observe(self, q: Array, target: Array, flange: Array) -> Array:
+        """(7,) pose, (3,) target and (3,) flange position -> (obs size,) float32."""
         q6 = q[:NUM_CONTROLLED]
         parts = [q6] if self.config.observation == "joints" else [jnp.sin(q6), jnp.cos(q6)]
-        return jnp.concatenate([*parts, target]).astype(jnp.float32)
+        parts.append(target)
+        if self.config.observation == "relative":
+            parts.append(target - flange)
+        return jnp.concatenate(parts).astype(jnp.float32)
 
     def decode(self, obs: Array) -> tuple[Array, Array]:
         """Joint angles (..., 6) rad and target (..., 3) m of observations (..., obs size)."""
         if self.config.observation == "joints":
             return obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:]
-        return jnp.arctan2(obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:2 * NUM_CONTROLLED]), obs[..., -3:]
+        angles = jnp.arctan2(obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:2 * NUM_CONTROLLED])
+        return angles, obs[..., 2 * NUM_CONTROLLED:2 * NUM_CONTROLLED + 3]
 
     def _start(self, key: Key, q: Array) -> State:
         key_target, key_next = jax.random.split(key)
         flange = forward_kinematics(q)
         target = self._draw_target(key_target, q, flange)
-        obs = self._observe(q, target)
+        obs = self._observe(q, target, flange)
         zero = jnp.zeros((), jnp.float32)
         info = ReachInfo(target=target, steps=jnp.zeros((), jnp.int32))
         metrics = {"success": zero, "distance_m": jnp.linalg.norm(flange - target)}
@@ -262,7 +273,8 @@ class PandaReach:
         """Apply one joint increment. action: () int32 in [0, 12). Per-example."""
         q = state.physics + self._increment(action, state.physics.dtype)
         steps = state.info.steps + 1
-        distance = jnp.linalg.norm(forward_kinematics(q) - state.info.target)
+        flange = forward_kinematics(q)
+        distance = jnp.linalg.norm(flange - state.info.target)
         left = self._outside(q)
         reached = (distance <= self.config.tolerance_m) & ~left  # a pose outside the workspace never counts
         timeout = (steps >= self.config.timeout_steps) & ~(reached | left)
@@ -271,7 +283,7 @@ class PandaReach:
         else:
             terminated, truncated = reached | left, timeout
         reward = jnp.where(reached, 1.0, jnp.where(left | timeout, -1.0, 0.0)).astype(jnp.float32)
-        obs = self._observe(q, state.info.target)
+        obs = self._observe(q, state.info.target, flange)
         return dataclasses.replace(
             state,
             obs=obs,

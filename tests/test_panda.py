@@ -599,6 +599,24 @@ def test_sincos_observation_decodes_to_the_joints_and_target_and_steps_alike():
     np.testing.assert_allclose(np.asarray(b.obs[:, :6]), np.sin(np.asarray(a.obs[:, :6])), atol=1e-6)
 
 
+def test_relative_observation_adds_the_target_minus_the_flange_and_steps_alike():
+    sincos, relative = (PandaReach(panda.PandaReachConfig(observation=o)) for o in ("sincos", "relative"))
+    assert relative.spec.obs_shape == (18,)
+    keys = jax.random.split(jax.random.key(5), 8)
+    a, b = jax.vmap(sincos.reset)(keys), jax.vmap(relative.reset)(keys)
+    actions = jnp.arange(8) % 12
+    for _ in range(2):  # the reset's observation, then a step's
+        np.testing.assert_array_equal(np.asarray(b.obs[:, :15]), np.asarray(a.obs))
+        q, target = relative.decode(b.obs)
+        np.testing.assert_array_equal(np.asarray(target), np.asarray(a.obs[:, 12:]))
+        offset = np.asarray(b.info.target) - np.asarray(forward_kinematics(b.physics))
+        np.testing.assert_allclose(np.asarray(b.obs[:, 15:]), offset, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(relative.demonstration_policy()(b.obs)),
+                                      np.asarray(sincos.demonstration_policy()(a.obs)))
+        a, b = jax.vmap(sincos.step)(a, actions), jax.vmap(relative.step)(b, actions)
+        np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
+
+
 def test_unknown_observation_is_refused():
     with pytest.raises(ValueError, match="observation"):
         panda.PandaReachConfig(observation="pixels")
