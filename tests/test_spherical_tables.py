@@ -61,30 +61,43 @@ def fake_train(calls: list):
     return train
 
 
+def fake_laps(scored: list):
+    """A stand-in for `follow_greedy` that records what it was asked to lap (the real one laps in
+    the one-program fixture below): every curve fully traversed, Error 0.001."""
+
+    def follow_greedy(env, agent, agent_state, curves):
+        scored.append((env.spec.obs_shape[0], agent.obs_dim, curves.shape[0]))
+        return {"path_pct": np.full(curves.shape[0], 100.0), "error": np.full(curves.shape[0], 0.001)}
+
+    return follow_greedy
+
+
 @pytest.fixture
 def table3_per_n(tmp_path, monkeypatch):
-    calls = []
+    calls, scored = [], []
     monkeypatch.setattr(spherical_table3.run, "train", fake_train(calls))
+    monkeypatch.setattr(spherical_tables, "follow_greedy", fake_laps(scored))
     argv = ["--out", str(tmp_path), "--points", "3,2", "--curves", "2", "--no-progress",
             *[a for o in TINY for a in ("--set", o)]]
     rows = spherical_table3.main(argv)
-    return tmp_path, argv, rows, calls
+    return tmp_path, argv, rows, calls, scored
 
 
 def test_table3_trains_one_run_per_n_with_its_observation(table3_per_n):
-    out, _, rows, calls = table3_per_n
+    out, _, rows, calls, scored = table3_per_n
     assert [(dict(c.env.params)["num_points"], d, resume) for c, d, resume in calls] == [
         (3, out / "n_3", False), (2, out / "n_2", False)]
     for n in (3, 2):
         trainer, _ = run.build(run.load_run_config(out / f"n_{n}"))
         assert trainer.agent.obs_dim == 36 + 2 * n  # eq. (4.1)
-    assert [r["n"] for r in rows] == [3, 2] and all(r["curves"] == 2 for r in rows)
+    assert scored == [(42, 42, 2), (40, 40, 2)]  # each n's policy laps in an env of its own observation
+    assert [r["n"] for r in rows] == [3, 2] and all(r["curves"] == 2 and r["fully_traversed"] == 2 for r in rows)
     saved = json.loads((out / "table3.json").read_text(encoding="utf-8"))
     assert saved["rows"] == rows and saved["seed"] == spherical_tables.SEED
 
 
 def test_table3_rerun_redoes_nothing_and_resumes_a_cut_run(table3_per_n, monkeypatch):
-    out, argv, rows, calls = table3_per_n
+    out, argv, rows, calls, _ = table3_per_n
     calls.clear()
     monkeypatch.setattr(spherical_tables, "follow_greedy", lambda *a, **k: pytest.fail("scored again"))
     assert spherical_table3.main(argv) == rows and not calls  # finished and scored: nothing redone
