@@ -45,6 +45,10 @@ Modelling choices the paper leaves open (docs/envs.md):
     target minus the flange position (base frame, m). The network then no longer has to compute
     the flange position from the joint angles to the task's 2 cm; it still has to learn which
     joint moves the flange towards the target (docs/results.md).
+  * `observation = "direction"` (not the paper's) observes (19,): the "sincos" 15, then the unit
+    vector from the flange to the target and the distance in tolerances (1 = on the success
+    sphere). Near the target the "relative" offset is a few hundredths of a metre, so the actions'
+    values there differ by little in the inputs; the unit vector is as large at 3 cm as at 30 cm.
 """
 
 from __future__ import annotations
@@ -73,7 +77,7 @@ TARGET_CANDIDATES = 8
 # Joint angles accumulate float32 rounding over hundreds of 1-degree steps (about 2e-6 rad after
 # 240); the workspace test allows this much before a pose counts as outside.
 WORKSPACE_SLACK_RAD = 1e-4
-OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18}  # observation layout -> size
+OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18, "direction": 19}  # observation layout -> size
 
 
 def _cos_sin(angle: float) -> tuple[float, float]:
@@ -143,7 +147,8 @@ class PandaReachConfig:
     target_span_deg: float = 60.0  # largest target joint offset from the current pose, degrees
     min_target_distance_m: float = 0.05  # targets start at least this far from the flange, metres
     # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15);
-    # "relative": sin q, cos q, target, target - flange (18)
+    # "relative": sin q, cos q, target, target - flange (18); "direction": sin q, cos q, target, the
+    # unit vector from the flange to the target and its distance / tolerance_m (19)
     observation: str = "joints"
 
     def __post_init__(self):
@@ -219,9 +224,19 @@ class PandaReach:
         q6 = q[:NUM_CONTROLLED]
         parts = [q6] if self.config.observation == "joints" else [jnp.sin(q6), jnp.cos(q6)]
         parts.append(target)
-        if self.config.observation == "relative":
-            parts.append(target - flange)
+        parts.extend(self._offset_features(target - flange))
         return jnp.concatenate(parts).astype(jnp.float32)
+
+    def _offset_features(self, offset: Array) -> list[Array]:
+        """The observation's features of the target minus the flange position (..., 3) m: none
+        ("joints", "sincos"), the offset itself ("relative"), or its direction (..., 3) and its length
+        in tolerances (..., 1) ("direction")."""
+        if self.config.observation == "relative":
+            return [offset]
+        if self.config.observation == "direction":
+            length = jnp.linalg.norm(offset, axis=-1, keepdims=True)
+            return [offset / jnp.maximum(length, 1e-6), length / self.config.tolerance_m]
+        return []
 
     def decode(self, obs: Array) -> tuple[Array, Array]:
         """Joint angles (..., 6) rad and target (..., 3) m of observations (..., obs size)."""
@@ -229,6 +244,35 @@ class PandaReach:
             return obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:]
         angles = jnp.arctan2(obs[..., :NUM_CONTROLLED], obs[..., NUM_CONTROLLED:2 * NUM_CONTROLLED])
         return angles, obs[..., 2 * NUM_CONTROLLED:2 * NUM_CONTROLLED + 3]
+
+    def achieved_goal(self, obs: Array) -> Array:
+        """The flange position (..., 3) m that observations (..., obs size) have reached: the goal
+        they would have succeeded at (hindsight relabelling, `jaxrl_robots.hindsight`)."""
+        joints, _ = self.decode(obs)
+        return forward_kinematics(jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], -1))
+
+    def with_goal(self, obs: Array, target: Array) -> Array:
+        """Observations (..., obs size) with their target replaced by `target` (..., 3) m."""
+        start = 0 if self.config.observation == "joints" else NUM_CONTROLLED
+        parts = [obs[..., :start + NUM_CONTROLLED], target, *self._offset_features(target - self.achieved_goal(obs))]
+        return jnp.concatenate(parts, axis=-1).astype(obs.dtype)
+
+    def relabel(self, batch, target: Array):
+        """Transitions (a `jaxrl_robots.replay.Transition`, leaves (N, ...)) as if their target had
+        been `target` (N, 3) m: eq. 2 again for that target. A step whose flange ends within the
+        tolerance of it succeeds (+1, terminated) unless it left the workspace; a step that
+        succeeded at the original target but not at this one earns 0 and goes on; failures that do
+        not depend on the target (a workspace violation, a timeout) keep their reward and ending."""
+        joints, _ = self.decode(batch.obs_t)
+        distance = jnp.linalg.norm(self.achieved_goal(batch.obs_t) - target, axis=-1)
+        reached = (distance <= self.config.tolerance_m) & ~self._outside(joints)
+        was_success = batch.reward_t > 0.0
+        reward = jnp.where(reached, 1.0, jnp.where(was_success, 0.0, batch.reward_t))
+        discount = jnp.where(reached, 0.0, jnp.where(was_success, 1.0, batch.discount_t))
+        return dataclasses.replace(batch, obs_tm1=self.with_goal(batch.obs_tm1, target),
+                                   obs_t=self.with_goal(batch.obs_t, target),
+                                   reward_t=reward.astype(batch.reward_t.dtype),
+                                   discount_t=discount.astype(batch.discount_t.dtype))
 
     def _start(self, key: Key, q: Array) -> State:
         key_target, key_next = jax.random.split(key)

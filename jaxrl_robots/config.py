@@ -32,6 +32,8 @@ class AgentConfig:
     layer_norm: bool = False  # layer norm after each hidden affine
     loss: str = "huber"  # "huber" or "mse" on the TD error
     huber_delta: float = 1.0  # Huber transition point, in reward units
+    advantage_alpha: float = 0.0  # DQN: advantage learning (Bellemare et al. 2016): the target
+    #                               minus alpha (max_b Q(s, b) - Q(s, a)) of the target net; 0 = off
     lr: float = 1e-3  # Adam learning rate (DDPG/TD3: the critic's)
     gamma: float = 0.99  # discount per env step
     max_grad_norm: float = 10.0  # global-norm gradient clip; 0 turns clipping off
@@ -97,6 +99,9 @@ class ReplayConfig:
     beta_start: float = 0.4  # prioritized: importance-weight exponent at step 0, annealed linearly to 1
     beta_steps: int = 0  # prioritized: env steps over which beta reaches 1; 0 = the whole run
     priority_eps: float = 1e-6  # prioritized: added to |TD error| so no priority is zero
+    # Hindsight relabelling (jaxrl_robots/hindsight.py, goal-reaching envs only): 0 = off; H > 0 also
+    # stores each transition with its goal replaced by a place its env reached within the next H steps
+    hindsight_horizon: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,6 +190,9 @@ def _range_errors(cfg: Config) -> list[str]:
     checks = [
         ("agent.hidden", len(a.hidden) >= 1 and all(h >= 1 for h in a.hidden), "a list of positive widths"),
         ("agent.huber_delta", a.huber_delta > 0, "> 0"),
+        ("agent.advantage_alpha", 0 <= a.advantage_alpha < 1, "in [0, 1) (0 = off)"),
+        ("agent.advantage_alpha", a.advantage_alpha == 0 or not a.distributional,
+         "0 with agent.distributional (the gap is a scalar-Q correction)"),
         ("agent.lr", a.lr > 0, "> 0"),
         ("agent.gamma", 0 <= a.gamma <= 1, "in [0, 1]"),
         ("agent.max_grad_norm", a.max_grad_norm >= 0, ">= 0 (0 = no clipping)"),
@@ -220,6 +228,11 @@ def _range_errors(cfg: Config) -> list[str]:
         ("replay.beta_start", 0 <= r.beta_start <= 1, "in [0, 1]"),
         ("replay.beta_steps", r.beta_steps >= 0, ">= 0 (0 = the whole run)"),
         ("replay.priority_eps", r.priority_eps > 0, "> 0"),
+        ("replay.hindsight_horizon", r.hindsight_horizon >= 0, ">= 0 (0 = off)"),
+        ("replay.hindsight_horizon", r.hindsight_horizon == 0 or r.n_step == 1,
+         "0 when replay.n_step > 1 (relabelling works on one-step transitions)"),
+        ("replay.hindsight_horizon", r.hindsight_horizon == 0 or a.obs_features == 0,
+         "0 when agent.obs_features is set (the goal may sit in the hidden features)"),
         ("train.num_envs", t.num_envs >= 1, ">= 1"),
         ("train.chunk_env_steps", t.chunk_env_steps >= t.num_envs and t.chunk_env_steps % t.num_envs == 0,
          f"a positive multiple of train.num_envs ({t.num_envs})"),

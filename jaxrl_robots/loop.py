@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
-from jaxrl_robots import agents, explore, imitation, replay
+from jaxrl_robots import agents, explore, hindsight, imitation, replay
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.replay import Transition
@@ -31,6 +31,7 @@ class TrainState:
     window: Any = None  # replay.NStepWindow when replay.n_step > 1, else None
     noise: Any = None  # explore.noise = "ou": the (N, action_dim) Ornstein-Uhlenbeck state; "sinusoid":
     #                    an explore.SinusoidNoise (per-env episode draws); "gaussian": None
+    goals: Any = None  # hindsight.GoalWindow when replay.hindsight_horizon > 0, else None
 
 
 # Per-iteration sums, accumulated over a chunk.
@@ -70,10 +71,12 @@ class Trainer:
             buffer = replay.init_prioritized(example, r.capacity)
         else:
             buffer = replay.init_buffer(example, r.capacity)
-        window = None
+        window = goals = None
+        example_batch = jax.tree.map(lambda x: jnp.zeros((self.cfg.train.num_envs,) + x.shape, x.dtype), example)
         if r.n_step > 1:
-            example_batch = jax.tree.map(lambda x: jnp.zeros((self.cfg.train.num_envs,) + x.shape, x.dtype), example)
             window = replay.init_nstep(example_batch, r.n_step)
+        if r.hindsight_horizon > 0:
+            goals = hindsight.init_window(example_batch, r.hindsight_horizon)
         noise = None
         if self.cfg.explore.noise == "ou":
             noise = jnp.zeros((self.cfg.train.num_envs, *example.action.shape), jnp.float32)
@@ -81,7 +84,7 @@ class Trainer:
             key_run, key_noise = jax.random.split(key_run)
             noise = explore.init_sinusoid(key_noise, self.cfg.train.num_envs, example.action.shape[0])
         return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
-                          iteration=jnp.zeros((), jnp.int32), window=window, noise=noise)
+                          iteration=jnp.zeros((), jnp.int32), window=window, noise=noise, goals=goals)
 
     def visible(self, hparams: Any) -> jax.Array:
         """() float32: the leading observation features the learner reads (agent.obs_features)."""
@@ -144,18 +147,24 @@ class Trainer:
         return dataclasses.replace(state, env_state=env_state, key=key, noise=noise_state), batch, done
 
     def insert(self, state: TrainState, batch: Transition, done: jax.Array, hparams: Any) -> TrainState:
-        """Store the N transitions (as n-step transitions once the window is full, if n_step > 1)."""
+        """Store the N transitions (as n-step transitions once the window is full, if n_step > 1;
+        with hindsight relabelling, also N relabelled ones from `replay.hindsight_horizon` steps ago)."""
         mask = None
-        window = state.window
+        window, goals, key = state.window, state.goals, state.key
         if window is not None:
             window, batch, mask = replay.push_nstep(window, batch, done, hparams.gamma)
+        if goals is not None:  # static; when off, the keys and the program are as before
+            key, key_goal = jax.random.split(key)
+            goals, relabelled, valid = hindsight.push(goals, batch, key_goal, hindsight.hindsight_of(self.env))
+            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, relabelled)
+            mask = jnp.concatenate([jnp.ones_like(valid), valid])
         if isinstance(state.replay, replay.TwoBucket):
             buffer = replay.add_two_bucket(state.replay, batch, mask)
         elif isinstance(state.replay, replay.Prioritized):
             buffer = replay.add_prioritized(state.replay, batch, self.cfg.replay.alpha, mask)
         else:
             buffer = replay.add_batch(state.replay, batch, mask)
-        return dataclasses.replace(state, replay=buffer, window=window)
+        return dataclasses.replace(state, replay=buffer, window=window, goals=goals, key=key)
 
     def sample(self, buffer: Any, key: jax.Array, env_steps: jax.Array) -> tuple[Transition, jax.Array, jax.Array]:
         """A batch, its (B,) slots (prioritised replay only, else zeros) and (B,) importance weights."""
@@ -292,4 +301,7 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     if cfg.imitation.steps > 0 and imitation.teacher_of(wrapped) is None:
         raise ConfigError(f"imitation.steps = {cfg.imitation.steps}: env {cfg.env.name!r} has no teacher "
                           f"(demonstration_policy); set imitation.steps = 0")
+    if cfg.replay.hindsight_horizon > 0 and hindsight.hindsight_of(wrapped) is None:
+        raise ConfigError(f"replay.hindsight_horizon = {cfg.replay.hindsight_horizon}: env {cfg.env.name!r} has no "
+                          f"goal to relabel (achieved_goal and relabel); set replay.hindsight_horizon = 0")
     return Trainer(env=wrapped, agent=agent, cfg=cfg)

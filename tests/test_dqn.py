@@ -24,6 +24,7 @@ from jaxrl_robots.agents import make_agent
 from jaxrl_robots.agents.dqn import (
     DQN,
     DQNHParams,
+    action_gap,
     categorical_projection,
     double_q_learning_target,
     make_dqn,
@@ -131,6 +132,22 @@ def test_loss_fn_on_hand_set_linear_q(double, loss, mean_abs_td):
     value, abs_td = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5), ONES)
     np.testing.assert_allclose(float(value), loss, rtol=1e-6)
     np.testing.assert_allclose(float(jnp.mean(abs_td)), mean_abs_td, rtol=1e-6)
+
+
+def test_action_gap_is_the_distance_below_the_best_action():
+    np.testing.assert_allclose(np.asarray(action_gap(Q_T_TARGET, jnp.asarray([1, 0, 2]))), [0.0, 2.5, 5.0])
+
+
+@pytest.mark.parametrize("alpha, loss", [(0.0, 0.8125), (0.25, 2.5625)], ids=["off", "advantage"])
+def test_advantage_learning_lowers_the_target_by_alpha_times_the_target_nets_gap(alpha, loss):
+    # Actions (0, 1): Q(s_tm1, a) = (3, 2). The DQN targets stay 1.5 and 1 (above). The target net
+    # at s_tm1 gives (2, 6) and (4, 0), so both taken actions sit 4 below its best: with alpha 0.25
+    # the targets are 1.5 - 1 = 0.5 and 1 - 1 = 0. td (-2.5, -2): 0.5 * (6.25 + 4) / 2 = 2.5625;
+    # without, td (-1.5, -1): 0.8125.
+    batch = dataclasses.replace(BATCH, action=jnp.asarray([0, 1], jnp.int32))
+    agent = _agent(advantage_alpha=alpha)
+    value, _ = jax.jit(agent.loss_fn)(ONLINE, TARGET, batch, _hparams(gamma=0.5), ONES)
+    np.testing.assert_allclose(float(value), loss, rtol=1e-6)
 
 
 def test_loss_fn_weights_each_transition():
@@ -255,11 +272,12 @@ def test_make_dqn_refuses_a_box_action_space_naming_agent_algo():
 
 
 def test_make_dqn_binds_the_spec_and_the_agent_config():
-    overrides = ["agent.hidden=[8, 4]", "agent.double=false", "agent.loss=mse", "agent.target_period=7"]
+    overrides = ["agent.hidden=[8, 4]", "agent.double=false", "agent.loss=mse", "agent.target_period=7",
+                 "agent.advantage_alpha=0.5"]
     cfg = config.load(None, overrides)
     agent = make_dqn(cfg, EnvSpec(obs_shape=(5,), action=Discrete(3), max_steps=10))
     assert (agent.obs_dim, agent.num_actions, agent.hidden) == (5, 3, (8, 4))
-    assert (agent.double, agent.loss, agent.target_period) == (False, "mse", 7)
+    assert (agent.double, agent.loss, agent.target_period, agent.advantage_alpha) == (False, "mse", 7, 0.5)
     q = jax.eval_shape(lambda key: agent.q_values(agent.init(key).params, jnp.zeros((6, 5))), jax.random.key(0))
     assert q.shape == (6, 3)
 

@@ -617,6 +617,22 @@ def test_relative_observation_adds_the_target_minus_the_flange_and_steps_alike()
         np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
 
 
+def test_direction_observation_is_the_unit_offset_and_its_length_in_tolerances():
+    relative, direction = (PandaReach(panda.PandaReachConfig(observation=o)) for o in ("relative", "direction"))
+    assert direction.spec.obs_shape == (19,)
+    keys = jax.random.split(jax.random.key(6), 8)
+    a, b = jax.vmap(relative.reset)(keys), jax.vmap(direction.reset)(keys)
+    actions = jnp.arange(8) % 12
+    for _ in range(2):  # the reset's observation, then a step's
+        np.testing.assert_array_equal(np.asarray(b.obs[:, :15]), np.asarray(a.obs[:, :15]))
+        offset = np.asarray(a.obs[:, 15:])
+        length = np.linalg.norm(offset, axis=-1, keepdims=True)
+        np.testing.assert_allclose(np.asarray(b.obs[:, 15:18]), offset / length, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(b.obs[:, 18:]), length / 0.02, rtol=1e-5)
+        a, b = jax.vmap(relative.step)(a, actions), jax.vmap(direction.step)(b, actions)
+        np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
+
+
 def test_unknown_observation_is_refused():
     with pytest.raises(ValueError, match="observation"):
         panda.PandaReachConfig(observation="pixels")

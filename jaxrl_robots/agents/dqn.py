@@ -59,6 +59,14 @@ def double_q_learning_target(
     return r_t + gamma * discount_t * value_t
 
 
+def action_gap(q: jax.Array, action: jax.Array) -> jax.Array:
+    """max_b Q(s, b) - Q(s, a) >= 0: q (B, A), action (B,) int32 -> (B,). Advantage learning
+    (Bellemare et al. 2016, "Increasing the Action Gap") subtracts alpha times this from the
+    target, so non-greedy actions' values sink below the greedy one's by a margin the fitting noise
+    cannot close, where the plain target leaves neighbouring actions nearly tied."""
+    return jnp.max(q, axis=-1) - jnp.take_along_axis(q, action[:, None], axis=-1)[:, 0]
+
+
 def td_loss(td: jax.Array, kind: str, huber_delta: float) -> jax.Array:
     """Per-transition 0.5 td^2 ("mse") or the Huber loss with `huber_delta` ("huber"): (B,) -> (B,)."""
     if kind == "mse":
@@ -113,6 +121,7 @@ class DQN:
     num_atoms: int = 51
     v_min: float = -10.0
     v_max: float = 10.0
+    advantage_alpha: float = 0.0
 
     @property
     def output_dim(self) -> int:
@@ -173,6 +182,9 @@ class DQN:
             target = double_q_learning_target(q_t_target, q_t_online, batch.reward_t, batch.discount_t, hp.gamma)
         else:
             target = q_learning_target(q_t_target, batch.reward_t, batch.discount_t, hp.gamma)
+        if self.advantage_alpha > 0:  # static; when off, the program is as before
+            target = target - self.advantage_alpha * action_gap(self.q_values(target_params, batch.obs_tm1),
+                                                                batch.action)
         td = jax.lax.stop_gradient(target) - q_tm1_a
         return td_loss(td, self.loss, self.huber_delta), jnp.abs(td)
 
@@ -235,6 +247,7 @@ def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
         num_atoms=a.num_atoms,
         v_min=a.v_min,
         v_max=a.v_max,
+        advantage_alpha=a.advantage_alpha,
     )
 
 
