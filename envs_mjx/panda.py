@@ -251,10 +251,12 @@ class PandaReach:
         joints, _ = self.decode(obs)
         return forward_kinematics(jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], -1))
 
-    def with_goal(self, obs: Array, target: Array) -> Array:
-        """Observations (..., obs size) with their target replaced by `target` (..., 3) m."""
+    def with_goal(self, obs: Array, target: Array, flange: Array | None = None) -> Array:
+        """Observations (..., obs size) with their target replaced by `target` (..., 3) m; `flange`
+        (..., 3) m is their `achieved_goal`, computed here when not given."""
         start = 0 if self.config.observation == "joints" else NUM_CONTROLLED
-        parts = [obs[..., :start + NUM_CONTROLLED], target, *self._offset_features(target - self.achieved_goal(obs))]
+        flange = self.achieved_goal(obs) if flange is None else flange
+        parts = [obs[..., :start + NUM_CONTROLLED], target, *self._offset_features(target - flange)]
         return jnp.concatenate(parts, axis=-1).astype(obs.dtype)
 
     def relabel(self, batch, target: Array):
@@ -264,13 +266,14 @@ class PandaReach:
         succeeded at the original target but not at this one earns 0 and goes on; failures that do
         not depend on the target (a workspace violation, a timeout) keep their reward and ending."""
         joints, _ = self.decode(batch.obs_t)
-        distance = jnp.linalg.norm(self.achieved_goal(batch.obs_t) - target, axis=-1)
+        flange = self.achieved_goal(batch.obs_t)
+        distance = jnp.linalg.norm(flange - target, axis=-1)
         reached = (distance <= self.config.tolerance_m) & ~self._outside(joints)
         was_success = batch.reward_t > 0.0
         reward = jnp.where(reached, 1.0, jnp.where(was_success, 0.0, batch.reward_t))
         discount = jnp.where(reached, 0.0, jnp.where(was_success, 1.0, batch.discount_t))
         return dataclasses.replace(batch, obs_tm1=self.with_goal(batch.obs_tm1, target),
-                                   obs_t=self.with_goal(batch.obs_t, target),
+                                   obs_t=self.with_goal(batch.obs_t, target, flange),
                                    reward_t=reward.astype(batch.reward_t.dtype),
                                    discount_t=discount.astype(batch.discount_t.dtype))
 

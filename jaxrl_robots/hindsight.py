@@ -53,8 +53,10 @@ def hindsight_of(env: Any) -> Hindsight | None:
 
 @pytree_dataclass
 class GoalWindow:
-    """The last `horizon` one-step transitions of each of N envs, oldest first: leaves (horizon, N, ...);
-    `pushed` () int32 counts steps pushed, so the first horizon - 1 iterations relabel nothing."""
+    """The last `horizon` one-step transitions of each of N envs, a ring: leaves (horizon, N, ...), the
+    step pushed k-th in slot k % horizon; `pushed` () int32 counts steps pushed, so the first
+    horizon - 1 iterations relabel nothing. (A ring, not a shifted array: a shift would copy the
+    whole window every step.)"""
 
     steps: Transition
     pushed: jax.Array
@@ -72,11 +74,13 @@ def push(window: GoalWindow, batch: Transition, key: jax.Array,
     with a goal reached at one of the `horizon` steps from theirs (uniform per env), and a (N,) bool
     mask of which are valid (all once `horizon` steps have been pushed)."""
     horizon = window.steps.reward_t.shape[0]
-    steps = jax.tree.map(lambda w, x: jnp.concatenate([w[1:], x[None]]), window.steps, batch)
+    slot = window.pushed % horizon
+    steps = jax.tree.map(lambda w, x: w.at[slot].set(x), window.steps, batch)
+    oldest = (slot + 1) % horizon  # once full; the slot after the newest
     num_envs = batch.reward_t.shape[0]
-    later = jax.random.randint(key, (num_envs,), 0, horizon)  # which step's next state is the goal
-    goal = hooks.achieved_goal(steps.obs_t[later, jnp.arange(num_envs)])  # (N, goal_dim)
-    relabelled = hooks.relabel(jax.tree.map(lambda x: x[0], steps), goal)
+    later = jax.random.randint(key, (num_envs,), 0, horizon)  # steps after the oldest whose next state is the goal
+    goal = hooks.achieved_goal(steps.obs_t[(oldest + later) % horizon, jnp.arange(num_envs)])  # (N, goal_dim)
+    relabelled = hooks.relabel(jax.tree.map(lambda x: x[oldest], steps), goal)
     pushed = window.pushed + 1
     valid = jnp.broadcast_to(pushed >= horizon, (num_envs,))
     return GoalWindow(steps=steps, pushed=pushed), relabelled, valid
