@@ -125,6 +125,17 @@ def reset_from(env: Env, state: State, key: Key) -> State:
     return keep(state, key) if keep is not None else env.reset(key)
 
 
+def find_hook(env: Any, name: str) -> Any:
+    """An optional env method or attribute `name` (a goal relabeller, a teacher, a potential, ...) of
+    the env or of an env it wraps, looking through wrappers' `.env`; None if none has it."""
+    while env is not None:
+        hook = getattr(env, name, None)
+        if hook is not None:
+            return hook
+        env = getattr(env, "env", None)
+    return None
+
+
 # Keys every wrapped env carries in `metrics`. `episode_*` are running values of the episode in
 # progress; `done_*` are those of the episode that ended at this step (valid where `done` is 1).
 EPISODE_METRICS = (

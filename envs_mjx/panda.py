@@ -251,6 +251,12 @@ class PandaReach:
         joints, _ = self.decode(obs)
         return forward_kinematics(jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], -1))
 
+    def potential(self, obs: Array) -> Array:
+        """Minus the distance (m) from the flange to the target of observations (..., obs size) -> (...,):
+        the potential of reward shaping (`agent.shaping`)."""
+        _, target = self.decode(obs)
+        return -jnp.linalg.norm(self.achieved_goal(obs) - target, axis=-1)
+
     def with_goal(self, obs: Array, target: Array, flange: Array | None = None) -> Array:
         """Observations (..., obs size) with their target replaced by `target` (..., 3) m; `flange`
         (..., 3) m is their `achieved_goal`, computed here when not given."""

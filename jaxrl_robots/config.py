@@ -34,6 +34,9 @@ class AgentConfig:
     huber_delta: float = 1.0  # Huber transition point, in reward units
     advantage_alpha: float = 0.0  # DQN: advantage learning (Bellemare et al. 2016): the target
     #                               minus alpha (max_b Q(s, b) - Q(s, a)) of the target net; 0 = off
+    shaping: float = 0.0  # potential-based reward shaping (Ng et al. 1999) of sampled batches: the
+    #                       reward plus gamma d Phi(s') - Phi(s), Phi = shaping * env.potential(obs);
+    #                       it leaves the optimal policy as it is; 0 = off
     lr: float = 1e-3  # Adam learning rate (DDPG/TD3: the critic's)
     gamma: float = 0.99  # discount per env step
     max_grad_norm: float = 10.0  # global-norm gradient clip; 0 turns clipping off
@@ -193,6 +196,10 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.advantage_alpha", 0 <= a.advantage_alpha < 1, "in [0, 1) (0 = off)"),
         ("agent.advantage_alpha", a.advantage_alpha == 0 or not a.distributional,
          "0 with agent.distributional (the gap is a scalar-Q correction)"),
+        ("agent.shaping", a.shaping >= 0, ">= 0 (0 = off)"),
+        ("agent.shaping", a.shaping == 0 or r.n_step == 1, "0 when replay.n_step > 1 (shaping one-step transitions)"),
+        ("agent.shaping", a.shaping == 0 or a.obs_features == 0,
+         "0 when agent.obs_features is set (the potential may read the hidden features)"),
         ("agent.lr", a.lr > 0, "> 0"),
         ("agent.gamma", 0 <= a.gamma <= 1, "in [0, 1]"),
         ("agent.max_grad_norm", a.max_grad_norm >= 0, ">= 0 (0 = no clipping)"),

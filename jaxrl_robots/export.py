@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs_mjx.core import find_hook
 from jaxrl_robots import config, nets, policy_runtime, run
 from jaxrl_robots.agents.ddpg import DDPG
 from jaxrl_robots.agents.dqn import DQN
@@ -129,15 +130,13 @@ def network_layers(agent: Any, params: nets.Params) -> tuple[list[policy_runtime
 
 def _obs_names(env: Any, obs_dim: int) -> list[str] | None:
     """`obs_names` of the env or of an env it wraps (AutoReset keeps the inner one as `.env`)."""
-    while env is not None:
-        names = getattr(env, "obs_names", None)
-        if names is not None:
-            names = [str(n) for n in names]
-            if len(names) != obs_dim:
-                raise ExportError(f"env {type(env).__name__} has {len(names)} obs_names for {obs_dim} observations")
-            return names
-        env = getattr(env, "env", None)
-    return None
+    names = find_hook(env, "obs_names")
+    if names is None:
+        return None
+    names = [str(n) for n in names]
+    if len(names) != obs_dim:
+        raise ExportError(f"env {type(env).__name__}'s obs_names has {len(names)} names for {obs_dim} observations")
+    return names
 
 
 def policy_meta(cfg: Config, env: Any, agent: DQN | DDPG) -> dict:

@@ -30,7 +30,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import pytree_dataclass
+from envs_mjx.core import find_hook, pytree_dataclass
 from jaxrl_robots.replay import Transition
 
 
@@ -44,11 +44,10 @@ class Hindsight:
 
 def hindsight_of(env: Any) -> Hindsight | None:
     """The env's hooks (`achieved_goal` and `relabel`), looking through wrappers' `.env`; None if none."""
-    while env is not None:
-        if hasattr(env, "achieved_goal") and hasattr(env, "relabel"):
-            return Hindsight(achieved_goal=env.achieved_goal, relabel=env.relabel)
-        env = getattr(env, "env", None)
-    return None
+    achieved_goal, relabel = find_hook(env, "achieved_goal"), find_hook(env, "relabel")
+    if achieved_goal is None or relabel is None:
+        return None
+    return Hindsight(achieved_goal=achieved_goal, relabel=relabel)
 
 
 @pytree_dataclass

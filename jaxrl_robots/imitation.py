@@ -27,7 +27,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import pytree_dataclass, step_batch
+from envs_mjx.core import find_hook, pytree_dataclass, step_batch
 from jaxrl_robots import optim
 from jaxrl_robots.config import ImitationConfig
 
@@ -44,12 +44,8 @@ class Demonstrations:
 
 def teacher_of(env: Any) -> Teacher | None:
     """The env's teacher (its `demonstration_policy()`), looking through wrappers' `.env`; None if none."""
-    while env is not None:
-        hook = getattr(env, "demonstration_policy", None)
-        if hook is not None:
-            return hook()
-        env = getattr(env, "env", None)
-    return None
+    hook = find_hook(env, "demonstration_policy")
+    return None if hook is None else hook()
 
 
 def collect(env: Any, teacher: Teacher, key: jax.Array, num_envs: int, rollout_steps: int) -> Demonstrations:

@@ -14,7 +14,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
+from envs_mjx.core import AutoReset, Env, find_hook, pytree_dataclass, step_batch
 from jaxrl_robots import agents, explore, hindsight, imitation, replay
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
@@ -188,6 +188,8 @@ class Trainer:
             agent_state, buffer, key, loss_sum = carry
             key, key_sample, key_update = jax.random.split(key, 3)
             batch, indices, weights = self.sample(buffer, key_sample, env_steps)
+            if self.cfg.agent.shaping > 0:  # static; when off, the program is as before
+                batch = self.shaped(batch, hparams)
             agent_state, info = self.agent.update(agent_state, key_update, batch, hparams, weights)
             if isinstance(buffer, replay.Prioritized):
                 buffer = replay.update_priorities(buffer, indices, info["errors"], r.alpha, r.priority_eps)
@@ -196,6 +198,16 @@ class Trainer:
         carry = (state.agent, state.replay, state.key, jnp.zeros((), jnp.float32))
         agent_state, buffer, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
         return dataclasses.replace(state, agent=agent_state, replay=buffer, key=key), loss_sum
+
+    def shaped(self, batch: Transition, hparams: Any) -> Transition:
+        """The batch (leaves (B, ...)) with potential-based shaping added to its rewards:
+        r + gamma d_t Phi(s_t) - Phi(s_tm1), Phi = agent.shaping * env.potential. An ended
+        episode's last state counts as Phi = 0 (d_t = 0), so every episode's shaped return is its
+        return minus Phi of its first state and the optimal policy is unchanged (Ng et al. 1999)."""
+        potential = find_hook(self.env, "potential")
+        scale = self.cfg.agent.shaping
+        bonus = hparams.gamma * batch.discount_t * scale * potential(batch.obs_t) - scale * potential(batch.obs_tm1)
+        return dataclasses.replace(batch, reward_t=batch.reward_t + bonus.astype(batch.reward_t.dtype))
 
     def maybe_learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array, jax.Array]:
         t = self.cfg.train
@@ -304,4 +316,7 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     if cfg.replay.hindsight_horizon > 0 and hindsight.hindsight_of(wrapped) is None:
         raise ConfigError(f"replay.hindsight_horizon = {cfg.replay.hindsight_horizon}: env {cfg.env.name!r} has no "
                           f"goal to relabel (achieved_goal and relabel); set replay.hindsight_horizon = 0")
+    if cfg.agent.shaping > 0 and find_hook(wrapped, "potential") is None:
+        raise ConfigError(f"agent.shaping = {cfg.agent.shaping}: env {cfg.env.name!r} has no potential(obs) to "
+                          f"shape with; set agent.shaping = 0")
     return Trainer(env=wrapped, agent=agent, cfg=cfg)
