@@ -236,7 +236,8 @@ class Spherical:
         return jnp.asarray(classic_curve(c.curve, c.curve_points))
 
     def place(self, curve: Array, index: Array) -> tuple[mjx.Data, Array]:
-        """The robot at rest on point `index` of `curve`, heading to the next one. -> (data, segment)."""
+        """The robot at rest on point `index` of `curve`, heading to the next one. -> (data, segment);
+        data has the poses and velocities of the placed state, not its contacts or forces."""
         index = jnp.asarray(index, jnp.int32)
         position = curve[index]
         ahead = curve[jnp.mod(index + 1, curve.shape[0])] - position
@@ -247,7 +248,13 @@ class Spherical:
         shell = jnp.concatenate([position, jnp.asarray([SHELL_RADIUS_M - 0.0005])])
         quat = jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
         qpos = data.qpos.at[0:3].set(shell.astype(dtype)).at[3:7].set(quat.astype(dtype))
-        data = mjx.forward(self.model, data.replace(qpos=qpos))
+        # Only what `observe` reads (poses, subtree COMs, body velocities): the next mjx.step runs
+        # its own full forward pass and its solver warm-starts from qacc_warmstart, which a forward
+        # pass leaves at make_data's zeros, so it steps exactly as after mjx.forward, and a reset
+        # traces and compiles no collision or constraint solve (about 5 s each on a 2-core CPU).
+        data = data.replace(qpos=qpos)
+        for stage in (mjx.kinematics, mjx.com_pos, mjx.com_vel):
+            data = stage(self.model, data)
         return data, index.astype(jnp.int32)
 
     def reset(self, key: Key) -> State:

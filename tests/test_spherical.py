@@ -242,6 +242,23 @@ def test_registry_spec_and_observation_layout(env, rollout):
     assert np.all(np.abs(np.asarray(start.obs)[:, :18]) < 1e-6)  # at rest
 
 
+def test_a_start_state_has_mujoco_c_poses_and_a_cold_solver(c_model, rollout):
+    """A reset computes what `observe` reads (poses, subtree COMs, body velocities), not
+    mjx.forward's contacts and solve: those are MuJoCo C's mj_forward at the same qpos, and the
+    solver's warm start is zero, as mjx.forward leaves it, so the first step is the same."""
+    start, _, _ = rollout
+    physics = jax.tree.map(np.asarray, start.physics)
+    for i in range(len(CURVE_NAMES)):
+        data = mujoco.MjData(c_model)
+        data.qpos[:] = physics.qpos[i]
+        mujoco.mj_forward(c_model, data)
+        np.testing.assert_allclose(physics.xpos[i], data.xpos, atol=1e-5)
+        np.testing.assert_allclose(physics.xmat[i].reshape(-1, 9), data.xmat, atol=1e-5)
+        np.testing.assert_allclose(physics.subtree_com[i], data.subtree_com, atol=1e-5)
+        np.testing.assert_allclose(physics.cvel[i], data.cvel, atol=1e-6)
+        assert not physics.qvel[i].any() and not physics.qacc_warmstart[i].any()
+
+
 def test_the_hand_written_follower_laps_the_curves(rollout):
     """Stanley at wheel 0.3 completes a lap of the circle, the lemniscate and two random curves
     inside 1 cm-ish: success, %path 100, Error below the paper's Table 2 (0.003729 circle,
