@@ -244,8 +244,9 @@ def test_registry_spec_and_observation_layout(env, rollout):
 
 def test_a_start_state_has_mujoco_c_poses_and_a_cold_solver(c_model, rollout):
     """A reset computes what `observe` reads (poses, subtree COMs, body velocities), not
-    mjx.forward's contacts and solve: those are MuJoCo C's mj_forward at the same qpos, and the
-    solver's warm start is zero, as mjx.forward leaves it, so the first step is the same."""
+    mjx.forward's contacts and solve: each matches MuJoCo C's mj_forward at the same qpos, and the
+    solver's warm start is zero, as mjx.forward leaves it (the committed spherical policy's
+    reproduction in tests/test_results.py covers the steps after it)."""
     start, _, _ = rollout
     physics = jax.tree.map(np.asarray, start.physics)
     for i in range(len(CURVE_NAMES)):
