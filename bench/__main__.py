@@ -13,6 +13,7 @@ import sys
 COMMANDS = {
     "env": ("bench.env_throughput", "env-only steps/s of every registered env at several N, with references"),
     "sweep": ("bench.sweep_efficiency", "the cost of a vmapped sweep of K members against one run"),
+    "scaling": ("bench.scaling", "one program on all devices against one device: a sharded sweep, sharded envs"),
     "floor": ("bench.floor", "FLOPs and bytes per env step and the H100 rates they allow"),
     "brax": ("bench.brax_peers", "brax's own SAC and PPO on an env of ours, judged by our greedy evaluation"),
     "report": ("bench.report", "bench/REPORT.md from the results files"),

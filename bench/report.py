@@ -4,7 +4,7 @@
 
 Each file is recognised by its content, not its name: the older per-study layouts (env-only
 throughput, time to result, CartPole against peers, Fig. 14, the Panda tune study) and the unified
-`<device>-<date>.json` (keys `env_throughput` and `sweep_efficiency`). Keys and fields the report
+`<device>-<date>.json` (keys `env_throughput`, `sweep_efficiency`, `brax_peers`, `scaling`). Keys and fields the report
 does not know are skipped, never fatal; a file it cannot read is listed as such. Figures go to
 `figures/` beside the report (matplotlib, Agg backend). Every table names the file it came from.
 """
@@ -80,7 +80,8 @@ def as_dict(value) -> dict:
     return value if isinstance(value, dict) else {}
 
 
-UNIFIED_SECTIONS = ("env_throughput", "sweep_efficiency", "brax_peers")  # the sections `python -m bench` writes
+# the sections `python -m bench` writes
+UNIFIED_SECTIONS = ("env_throughput", "sweep_efficiency", "brax_peers", "scaling")
 
 
 def section_of(data: dict, key: str) -> dict:
@@ -507,6 +508,51 @@ def section_brax(sources: Sequence[Source]) -> str:
     return "\n\n".join(parts + [table(header, rows)])
 
 
+def scaling_row(src: str, name: str, e: dict) -> list[str] | None:
+    """One row of the scaling table: a `scaling` entry's two records (one device, all devices)."""
+    records = sorted((r for r in as_list(e.get("records")) if isinstance(r, dict) and number(r.get("num_devices"))),
+                     key=lambda r: r["num_devices"])
+    if len(records) != 2:
+        return None
+    one, many = records
+    if name.startswith("sweep_"):
+        what = f"sweep of {e.get('num_members', '?')} members"
+        times = f"{secs(number(one.get('run_s')))} / {secs(number(many.get('run_s')))} s run"
+        diff = (f"params {sig(number(e.get('max_abs_param_difference')))}, "
+                f"metrics {sig(number(e.get('max_abs_metric_difference')))}")
+    else:
+        what = "one run, envs sharded"
+        def reach(r: dict) -> str:
+            t = number(r.get("time_to_stop_success_s"))
+            return "not reached" if t is None else f"{secs(t)} s"
+
+        rates = [rate(number(r.get("env_steps_per_s"))) for r in (one, many)]
+        times = f"{rates[0]} / {rates[1]} env steps/s; to the criterion {reach(one)} / {reach(many)}"
+        diff = (f"greedy checks {sig(number(e.get('max_abs_check_difference')))} "
+                f"over {e.get('chunks_compared', '?')} chunks")
+    speedup = number(e.get("speedup"))
+    return [what, str(e.get("config", "?")), " ".join(as_list(e.get("overrides"))) or "-",
+            str(field(e, "header", "device", default="?")), f"1 / {int(many['num_devices'])}", times,
+            "-" if speedup is None else f"{speedup:.2f}x", diff, f"`{src}`"]
+
+
+def section_scaling(sources: Sequence[Source]) -> str:
+    """One program on all devices against one device (`python -m bench scaling`)."""
+    rows = [row for src in sources for name, e in section_of(src.data, "scaling").items()
+            if isinstance(e, dict) and (row := scaling_row(src.name, str(name), e))]
+    parts = ["## Scaling over devices",
+             "`python -m bench scaling sweep|envs` runs one program on the first device and then on all of them, in "
+             "one process: a sweep's member axis laid over the devices, or one run's N envs "
+             "(`train.shard_envs`). The difference column is the largest absolute difference between the two "
+             "(0 is bit-identical). On a CPU the devices are forced host devices sharing its cores: a rehearsal "
+             "of the multi-GPU command (`bench/device_scaling.sh`), not a speed-up to expect."]
+    if not rows:
+        return "\n\n".join(parts + [f"{NOT_MEASURED}: no `scaling` records in the results folder."])
+    header = ["what", "config", "overrides", "device", "devices", "one / all", "speed-up", "largest difference",
+              "from"]
+    return "\n\n".join(parts + [table(header, rows)])
+
+
 # ---- targets ------------------------------------------------------------------------------------
 
 
@@ -649,7 +695,8 @@ def write_report(results: Path, out: Path) -> str:
     items = throughputs(sources)
     figures = out.parent / "figures"
     text = "\n\n".join([section_preface(sources), section_throughput(items, figures), section_training(sources),
-                        section_sweep(sources, figures), section_brax(sources), section_floor(sources, items),
+                        section_sweep(sources, figures), section_scaling(sources), section_brax(sources),
+                        section_floor(sources, items),
                         section_targets(items, sources)]) + "\n"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")

@@ -15,8 +15,10 @@ runner writes a checkpoint at the next chunk boundary and exits with 130 or 143.
 
 With `train.shard_envs`, one run's N envs are laid over all devices (`env_shardings`): the env
 states are split on their leading axis, everything else (params, optimiser, replay, key) is
-replicated, and `jit` keeps that layout from chunk to chunk; the numbers are those of the
-unsharded run up to the summation order of the per-chunk statistics.
+replicated, and `jit` keeps that layout from chunk to chunk. With a closed-form env the numbers
+are those of the unsharded run up to the summation order of the per-chunk statistics; with an MJX
+env the physics rounds differently at another per-device batch size (float32, about 1e-6 from the
+first step), and the run diverges from the unsharded one as another seed would.
 """
 
 from __future__ import annotations

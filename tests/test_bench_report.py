@@ -59,6 +59,20 @@ UNIFIED = {
                          "env_steps": 2.0e6, "wall_s": 600.0, "env_steps_per_s": 3333.3,
                          "first_eval_at_95": None, "flag_rate": 0.97, "headline_met": True},
     },
+    "scaling": {
+        "sweep_panda_ddqn_2": {"header": {"device": H100}, "config": "experiments/panda_ddqn.toml", "overrides": [],
+                               "num_members": 64, "speedup": 1.9, "max_abs_param_difference": 0.0,
+                               "max_abs_metric_difference": 0.0,
+                               "records": [{"num_devices": 2, "run_s": 40.0}, {"num_devices": 1, "run_s": 76.0}]},
+        "envs_balancer_ddpg_2": {"header": {"device": H100}, "config": "experiments/balancer_ddpg.toml",
+                                 "overrides": ["train.num_envs=1024"], "speedup": 1.5, "max_abs_check_difference": 12.5,
+                                 "chunks_compared": 4,
+                                 "records": [{"num_devices": 1, "env_steps_per_s": 2.0e5,
+                                              "time_to_stop_success_s": None},
+                                             {"num_devices": 2, "env_steps_per_s": 3.0e5,
+                                              "time_to_stop_success_s": 41.0}]},
+        "envs_cut_short_2": {"header": {"device": H100}, "records": [{"num_devices": 1}]},
+    },
     "future_study": {"anything": 1},
 }
 
@@ -110,6 +124,17 @@ def test_brax_peers_get_one_row_each(generated):
     assert ("| sac | balancer | cpu | 0.14.2 | 201 k | 449.2 | 446 | 93.7 k steps, 241.1 s | 0.00 | no |"
             in text)
     assert "| ppo | balancer | cpu | 0.14.2 | 2 M | 600.0 | 3.33 k | never | 0.97 | yes |" in text
+
+
+def test_scaling_rows_put_one_device_before_all_and_skip_an_unfinished_entry(generated):
+    _, text = generated
+    sweep_row = target_row(text, "sweep of 64 members")
+    assert "| 1 / 2 |" in sweep_row and "76.0 / 40.0 s run" in sweep_row and "1.90x" in sweep_row
+    assert "params 0, metrics 0" in sweep_row
+    envs_row = target_row(text, "one run, envs sharded")
+    assert "200 k / 300 k env steps/s; to the criterion not reached / 41.0 s" in envs_row and "1.50x" in envs_row
+    assert "greedy checks 12.5 over 4 chunks" in envs_row and "train.num_envs=1024" in envs_row
+    assert "cut_short" not in text
 
 
 def test_sweep_table_and_settings(generated):
