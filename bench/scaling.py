@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import statistics
 import tempfile
 from collections.abc import Sequence
@@ -85,10 +84,6 @@ def steady_rate(rows: Sequence[dict], chunk_env_steps: int) -> float | None:
     return statistics.median(later) if later else None
 
 
-def read_rows(run_dir: Path) -> list[dict]:
-    return [json.loads(line) for line in (run_dir / run.METRICS_FILE).read_text(encoding="utf-8").splitlines()]
-
-
 def envs_record(summary: dict, rows: Sequence[dict], chunk_env_steps: int) -> dict:
     return {"num_devices": summary["env_devices"], "wall_s": summary["wall_s"],
             "time_to_stop_success_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
@@ -103,7 +98,7 @@ def scale_envs(cfg: Config, work: Path) -> dict:
         run_cfg = config.replace(cfg, train={"shard_envs": shard})
         run_dir = work / ("sharded" if shard else "one_device")
         summary = run.train(run_cfg, run_dir, progress=False)
-        rows = read_rows(run_dir)
+        rows = run.read_metrics(run_dir)
         out.append((envs_record(summary, rows, cfg.train.chunk_env_steps), rows))
         rec = out[-1][0]
         print(f"{rec['num_devices']} device(s): {rec['wall_s']:.1f} s, to the criterion "

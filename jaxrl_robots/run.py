@@ -154,11 +154,16 @@ class _SignalFlag:
             signal.signal(s, handler)
 
 
-def _read_metrics(path: Path, upto_chunk: int) -> list[dict]:
+def _read_metrics(path: Path, upto_chunk: float) -> list[dict]:
     if not path.is_file():
         return []
     rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
     return [r for r in rows if r["chunk"] < upto_chunk]
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    """Every row of a run directory's metrics.jsonl, one per finished chunk ([] before the first)."""
+    return _read_metrics(Path(run_dir) / METRICS_FILE, math.inf)
 
 
 def check_score(row: dict) -> tuple[float, float]:
