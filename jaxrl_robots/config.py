@@ -43,6 +43,8 @@ class AgentConfig:
     target_update: str = "hard"  # "hard" (copy every target_period updates) or "soft" (Polyak)
     target_period: int = 500  # gradient updates between hard target copies
     tau: float = 0.005  # Polyak factor per update for soft target updates
+    dueling: bool = False  # DQN: value and advantage streams, Q = V + A - mean(A) (Wang et al. 2016);
+    #                        each stream has its own last hidden layer of width hidden[-1]
     distributional: bool = False  # C51: a categorical return distribution per action (Bellemare et al. 2017)
     num_atoms: int = 51  # C51 / D4PG support size
     v_min: float = -10.0  # C51 / D4PG support, lowest return
@@ -187,6 +189,11 @@ CHOICES = {
 }
 
 
+def _toml_text(value: Any) -> str:
+    """A value as the user wrote it in TOML or --set: true / false for booleans, else its repr."""
+    return str(value).lower() if isinstance(value, bool) else repr(value)
+
+
 def _range_errors(cfg: Config) -> list[str]:
     """Messages for values of the right type but out of range."""
     a, e, r, t, im = cfg.agent, cfg.explore, cfg.replay, cfg.train, cfg.imitation
@@ -196,6 +203,8 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.advantage_alpha", 0 <= a.advantage_alpha < 1, "in [0, 1) (0 = off)"),
         ("agent.advantage_alpha", a.advantage_alpha == 0 or not a.distributional,
          "0 with agent.distributional (the gap is a scalar-Q correction)"),
+        ("agent.dueling", not (a.dueling and a.distributional), "false with agent.distributional (scalar Q only)"),
+        ("agent.dueling", not (a.dueling and a.obs_features), "false when agent.obs_features is set"),
         ("agent.shaping", a.shaping >= 0, ">= 0 (0 = off)"),
         ("agent.shaping", a.shaping == 0 or r.n_step == 1, "0 when replay.n_step > 1 (shaping one-step transitions)"),
         ("agent.shaping", a.shaping == 0 or a.obs_features == 0,
@@ -265,7 +274,8 @@ def _range_errors(cfg: Config) -> list[str]:
         ("eval.envs", cfg.eval.envs >= 1 and cfg.eval.episodes % cfg.eval.envs == 0,
          f"a divisor of eval.episodes ({cfg.eval.episodes})"),
     ]
-    errors = [f"{name} = {_value_of(cfg, name)!r}: must be {allowed}" for name, ok, allowed in checks if not ok]
+    errors = [f"{name} = {_toml_text(_value_of(cfg, name))}: must be {allowed}"
+              for name, ok, allowed in checks if not ok]
     for name, allowed in CHOICES.items():
         value = _value_of(cfg, name)
         if value not in allowed:

@@ -74,6 +74,8 @@ def network_sizes(agent: DQN | DDPG) -> list[int]:
     """[obs_dim, hidden..., outputs] of the agent's policy network (a DDPG-family agent's actor)."""
     if isinstance(agent, DDPG):
         return [agent.obs_dim, *agent.actor_widths, agent.action_dim]
+    if getattr(agent, "dueling", False):  # exported folded (nets.fold_dueling): the streams side by side
+        return [agent.obs_dim, *agent.hidden[:-1], 2 * agent.hidden[-1], agent.num_actions]
     return [agent.obs_dim, *agent.hidden, agent.num_actions * head_meta(agent).get("num_atoms", 1)]
 
 
@@ -102,7 +104,8 @@ def _mlp_layers(params: Any, sizes: list[int], layer_norm: bool, first: int = 0,
 
 def network_layers(agent: Any, params: nets.Params) -> tuple[list[policy_runtime.Layer], list[list]]:
     """The params of a DQN's Q network or of a DDPG-family actor as runtime layers: (layers, branches);
-    branches is [] unless the actor forks (then layers is the shared trunk). Refuses agents and
+    branches is [] unless the actor forks (then layers is the shared trunk). A dueling Q network is
+    folded into the plain MLP of the same function (`nets.fold_dueling`). Refuses agents and
     params it does not know."""
     if not isinstance(agent, (DQN, DDPG)):
         raise ExportError(f"cannot export a {type(agent).__name__} agent: the numpy runtime runs DQN Q networks "
@@ -110,6 +113,13 @@ def network_layers(agent: Any, params: nets.Params) -> tuple[list[policy_runtime
     sizes = network_sizes(agent)
     norm = agent.actor_norm if isinstance(agent, DDPG) else agent.layer_norm
     branch_layer = agent.actor_branch_layer if isinstance(agent, DDPG) else 0
+    if getattr(agent, "dueling", False):
+        if norm:
+            raise ExportError("cannot export a dueling network with layer norm: the numpy runtime runs plain "
+                              "MLPs, and only a dueling network without layer norm folds into one")
+        if not isinstance(params, dict) or set(params) != {"trunk", "value", "advantage"}:
+            raise ExportError("cannot export these params: expected a dueling network {'advantage', 'trunk', 'value'}")
+        params = nets.fold_dueling(params)
     if branch_layer == 0:
         return _mlp_layers(params, sizes, norm), []
     if not isinstance(params, dict) or set(params) != {"trunk", "heads"}:

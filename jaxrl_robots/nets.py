@@ -3,7 +3,9 @@
 Params of an MLP are a list of layers, each `{"w": (in, out), "b": (out,)}`, plus
 `{"scale": (out,), "offset": (out,)}` on hidden layers when layer norm is on. A branched MLP
 (one scalar head per output, e.g. per action dimension) is `{"trunk": [hidden layers shared by
-all outputs], "heads": (one MLP per output, ending in a (., 1) layer, ...)}`.
+all outputs], "heads": (one MLP per output, ending in a (., 1) layer, ...)}`. A dueling MLP
+(Wang et al. 2016) is `{"trunk": [hidden layers but the last], "value": MLP ending in (., 1),
+"advantage": MLP ending in (., num_actions)}`, each stream with its own last hidden layer.
 """
 
 from __future__ import annotations
@@ -71,6 +73,25 @@ def init_branched(key: jax.Array, sizes: Sequence[int], branch_layer: int, layer
             "heads": tuple(heads[j * len(head_pairs):(j + 1) * len(head_pairs)] for j in range(num_outputs))}
 
 
+def init_dueling(key: jax.Array, sizes: Sequence[int], layer_norm: bool = False) -> Params:
+    """Params for a dueling Q network: sizes = (in, h_1, ..., h_L, num_actions), L >= 1.
+
+    The trunk is hidden layers 1..L-1 (empty when L = 1); the value and the advantage stream each
+    have their own hidden layer L and a linear output, (h_L, 1) and (h_L, num_actions). Layer norm
+    (when on) on every hidden layer. One uniform draw for all layers, as `init_layers`.
+    """
+    *widths, num_actions = sizes
+    if len(widths) < 2:
+        raise ValueError(f"a dueling network needs at least one hidden layer, got sizes {tuple(sizes)}")
+    trunk_pairs = list(zip(widths[:-2], widths[1:-1], strict=True))
+    stream_in, width = widths[-2], widths[-1]
+    stream_pairs = [(stream_in, width), (width, 1), (stream_in, width), (width, num_actions)]
+    layers = init_layers(key, trunk_pairs + stream_pairs,
+                         [layer_norm] * len(trunk_pairs) + [layer_norm, False, layer_norm, False])
+    k = len(trunk_pairs)
+    return {"trunk": layers[:k], "value": layers[k:k + 2], "advantage": layers[k + 2:]}
+
+
 def restrict_inputs(layer: dict, visible: jax.Array, num_obs: int) -> dict:
     """A first layer `{"w": (fan_in, out), "b": (out,)}` whose inputs start with `num_obs` observation
     features, redrawn as if only the first `visible` of those existed.
@@ -116,3 +137,29 @@ def apply_branched(params: Params, x: jax.Array) -> jax.Array:
     for layer in params["trunk"]:
         x = apply_hidden(layer, x)
     return jnp.concatenate([apply_mlp(head, x) for head in params["heads"]], axis=-1)
+
+
+def apply_dueling(params: Params, x: jax.Array) -> jax.Array:
+    """Dueling Q-values (`init_dueling`): Q(s, a) = V(s) + A(s, a) - mean_b A(s, b), the mean making
+    V and A identifiable. x: (..., in) -> (..., num_actions); batched over leading axes."""
+    for layer in params["trunk"]:
+        x = apply_hidden(layer, x)
+    advantage = apply_mlp(params["advantage"], x)
+    return apply_mlp(params["value"], x) + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+
+
+def fold_dueling(params: Params) -> list:
+    """The plain MLP (a list of layers for `apply_mlp`) that computes the same function as a dueling
+    network without layer norm: its last hidden layer is the two streams' hidden layers side by side
+    (width 2 h_L), and its output layer maps them to V + A - mean(A), which is linear in them.
+    Raises ValueError for a network with layer norm (the streams' norms do not concatenate)."""
+    value, advantage = params["value"], params["advantage"]
+    if any("scale" in layer for layer in (*params["trunk"], value[0], advantage[0])):
+        raise ValueError("a dueling network with layer norm has no plain-MLP form")
+    hidden = {"w": jnp.concatenate([value[0]["w"], advantage[0]["w"]], axis=1),
+              "b": jnp.concatenate([value[0]["b"], advantage[0]["b"]])}
+    centred_w = advantage[1]["w"] - jnp.mean(advantage[1]["w"], axis=1, keepdims=True)
+    num_actions = centred_w.shape[1]
+    out = {"w": jnp.concatenate([jnp.tile(value[1]["w"], (1, num_actions)), centred_w], axis=0),
+           "b": value[1]["b"] + advantage[1]["b"] - jnp.mean(advantage[1]["b"])}
+    return [*params["trunk"], hidden, out]

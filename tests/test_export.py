@@ -47,6 +47,7 @@ VARIANTS = {
     "q_layer_norm": {"layer_norm": True},
     "c51": {"distributional": True, "num_atoms": 51, "v_min": -5.0, "v_max": 5.0},
     "c51_layer_norm": {"distributional": True, "num_atoms": 51, "v_min": -5.0, "v_max": 5.0, "layer_norm": True},
+    "dueling": {"dueling": True},  # exported folded into a plain MLP (nets.fold_dueling)
 }
 
 
@@ -121,7 +122,8 @@ def exported(request, tmp_path_factory, observations) -> SimpleNamespace:
     env = envs_mjx.make(cfg.env.name)
     agent, _ = make_agent(cfg, env.spec)
     state = agent.init(jax.random.key(1))
-    state = dataclasses.replace(state, params=randomise_layer_norm(state.params, jax.random.key(2)))
+    if isinstance(state.params, list):  # a dueling network (a dict of streams) has no layer norm here
+        state = dataclasses.replace(state, params=randomise_layer_norm(state.params, jax.random.key(2)))
     path = tmp_path_factory.mktemp(request.param) / "policy.npz"
     meta = export.export_policy(path, cfg, env, agent, state.params)
     return SimpleNamespace(
@@ -257,7 +259,8 @@ def test_an_actor_has_no_q_values(exported_actor, observations):
 
 
 def test_file_holds_float32_weights_and_json_meta_without_pickle(exported):
-    sizes = [6, 512, 256, exported.meta["network"]["sizes"][-1]]
+    sizes = exported.meta["network"]["sizes"]
+    assert sizes[:2] == [6, 512] and len(sizes) == 4
     with np.load(exported.path, allow_pickle=False) as data:
         arrays = {name: data[name] for name in data.files}
     names = {f"layer{i}/{p}" for i in range(3) for p in ("w", "b")}
@@ -295,7 +298,8 @@ def test_meta_names_the_head(exported):
             np.testing.assert_array_equal(data["head/support"], np.asarray(exported.agent.support))
     else:
         assert network["head"] == {"type": "q"}
-        assert network["sizes"] == [6, 512, 256, 3]
+        # dueling: the two 256-wide streams side by side as one hidden layer
+        assert network["sizes"] == [6, 512, 512 if exported.name == "dueling" else 256, 3]
 
 
 def test_obs_names_of_a_wrapped_env_are_recorded(cartpole_run):
@@ -328,7 +332,7 @@ def test_params_with_a_leaf_the_runtime_does_not_run_are_refused(cartpole_run, t
 
 
 def test_a_network_the_runtime_does_not_reproduce_is_refused(cartpole_run, tmp_path):
-    """A head added to the agent but not to the runtime (here a dueling-style mean subtraction)."""
+    """A head added to the agent but not to the runtime (here a mean subtraction)."""
     agent_type = type(cartpole_run.agent)
 
     class Dueling(agent_type):
@@ -339,6 +343,15 @@ def test_a_network_the_runtime_does_not_reproduce_is_refused(cartpole_run, tmp_p
     agent = Dueling(**{f.name: getattr(cartpole_run.agent, f.name) for f in dataclasses.fields(agent_type)})
     with pytest.raises(export.ExportError, match="does not reproduce"):
         export.export_policy(tmp_path / "p.npz", cartpole_run.cfg, None, agent, cartpole_run.params)
+    assert not (tmp_path / "p.npz").exists()
+
+
+def test_a_dueling_network_with_layer_norm_is_refused(tmp_path):
+    cfg = config.replace(config.load(), env={"name": "cartpole"}, agent={"dueling": True, "layer_norm": True})
+    agent, _ = make_agent(cfg, envs_mjx.make("cartpole").spec)
+    params = agent.init(jax.random.key(0)).params
+    with pytest.raises(export.ExportError, match="dueling network with layer norm"):
+        export.export_policy(tmp_path / "p.npz", cfg, None, agent, params)
     assert not (tmp_path / "p.npz").exists()
 
 

@@ -327,8 +327,8 @@ def test_vmap_train_over_two_keys_matches_two_single_runs(corridor_run):
 
 
 # ---- the rest of the DQN family on the same probes -------------------------------------------
-# C51, prioritised replay and their combination with Double DQN and n-step returns must learn
-# the same closed-form values. The C51 support [-1, 2] holds every return of these probes.
+# C51, prioritised replay, their combination with Double DQN and n-step returns, and the dueling
+# network must learn the same closed-form values. The C51 support [-1, 2] holds every return of these probes.
 
 C51 = ("agent.distributional=true", "agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
 PER = ("replay.kind=prioritized", "replay.alpha=0.6", "replay.beta_start=0.4")
@@ -336,6 +336,7 @@ FAMILY = {
     "c51": C51,
     "per": PER,
     "double_per_nstep3_c51": (*C51, *PER, "agent.double=true", "replay.n_step=3"),
+    "dueling": ("agent.dueling=true",),
 }
 
 

@@ -1,12 +1,14 @@
 """MLP init and apply: shapes, the PyTorch-style uniform init per layer, layer norm; the branched
 MLP (a shared trunk, one scalar head per output): shapes, independent heads, and the plain MLP it
-equals when it forks at the last hidden layer."""
+equals when it forks at the last hidden layer; the dueling network: its streams, the identity
+Q = V + A - mean(A) against a numpy computation, and the plain MLP it folds into."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxrl_robots import nets
 
@@ -82,3 +84,51 @@ def test_branched_mlp_forking_at_the_last_hidden_layer_is_the_plain_mlp():
     x = jax.random.normal(jax.random.key(4), (10, 4))
     np.testing.assert_allclose(np.asarray(apply_branched(params, x)),
                                np.asarray(jax.jit(nets.apply_mlp)([*params["trunk"], output], x)), rtol=1e-6, atol=1e-6)
+
+
+init_dueling = jax.jit(nets.init_dueling, static_argnums=(1, 2))
+apply_dueling = jax.jit(nets.apply_dueling)
+
+
+def test_dueling_network_has_a_trunk_and_two_streams_each_with_its_own_last_hidden_layer():
+    params = init_dueling(jax.random.key(0), (5, 16, 8, 4), True)
+    assert [layer["w"].shape for layer in params["trunk"]] == [(5, 16)]
+    assert [layer["w"].shape for layer in params["value"]] == [(16, 8), (8, 1)]
+    assert [layer["w"].shape for layer in params["advantage"]] == [(16, 8), (8, 4)]
+    assert [set(layer) for layer in params["value"]] == [{"w", "b", "scale", "offset"}, {"w", "b"}]
+    assert not np.allclose(np.asarray(params["value"][0]["w"]), np.asarray(params["advantage"][0]["w"]))
+    one_hidden = init_dueling(jax.random.key(0), (5, 16, 4), False)
+    assert one_hidden["trunk"] == [] and one_hidden["value"][0]["w"].shape == (5, 16)
+
+
+def test_dueling_q_is_value_plus_centred_advantage_as_computed_in_numpy():
+    params = init_dueling(jax.random.key(1), (3, 8, 6, 5), False)
+    x = np.asarray(jax.random.normal(jax.random.key(2), (7, 3)))
+    relu = lambda z: np.maximum(z, 0.0)  # noqa: E731
+    np_params = jax.tree.map(np.asarray, params)
+    h = relu(x @ np_params["trunk"][0]["w"] + np_params["trunk"][0]["b"])
+    v_hidden = relu(h @ np_params["value"][0]["w"] + np_params["value"][0]["b"])
+    a_hidden = relu(h @ np_params["advantage"][0]["w"] + np_params["advantage"][0]["b"])
+    value = v_hidden @ np_params["value"][1]["w"] + np_params["value"][1]["b"]  # (7, 1)
+    advantage = a_hidden @ np_params["advantage"][1]["w"] + np_params["advantage"][1]["b"]  # (7, 5)
+    expected = value + advantage - advantage.mean(axis=1, keepdims=True)
+    q = np.asarray(apply_dueling(params, jnp.asarray(x)))
+    np.testing.assert_allclose(q, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(q.mean(axis=1), value[:, 0], rtol=1e-5, atol=1e-5)  # mean_a Q = V
+
+
+def test_dueling_network_folds_into_a_plain_mlp_of_the_same_function():
+    for sizes in ((4, 8, 6, 3), (4, 12, 5)):
+        params = init_dueling(jax.random.key(3), sizes, False)
+        folded = nets.fold_dueling(params)
+        widths = (sizes[0], *sizes[1:-2], 2 * sizes[-2], sizes[-1])
+        assert [layer["w"].shape for layer in folded] == list(zip(widths[:-1], widths[1:], strict=True))
+        x = 3.0 * jax.random.normal(jax.random.key(4), (50, sizes[0]))
+        np.testing.assert_allclose(np.asarray(jax.jit(nets.apply_mlp)(folded, x)), np.asarray(apply_dueling(params, x)),
+                                   rtol=1e-5, atol=1e-5)
+
+
+def test_a_dueling_network_with_layer_norm_does_not_fold():
+    params = init_dueling(jax.random.key(5), (4, 8, 3), True)
+    with pytest.raises(ValueError, match="layer norm"):
+        nets.fold_dueling(params)

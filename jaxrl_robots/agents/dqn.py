@@ -1,13 +1,15 @@
 """The DQN family on one agent: DQN, Double DQN and C51, each with uniform, two-bucket or
 prioritised replay and n-step returns (flags of the config, not copies).
 
-Q(s, .) is an MLP obs -> (num_actions,). With `distributional` (C51, Bellemare et al. 2017) the
-MLP gives (num_actions, num_atoms) logits of a categorical return distribution on the fixed
-support z = linspace(v_min, v_max, num_atoms), and Q(s, a) = sum_k p_k(s, a) z_k. One gradient
-update minimises the importance-weighted Huber or squared TD error (C51: the cross-entropy to
-the projected target distribution) of a batch against a target network, then updates the target
-(hard copy every `target_period` updates, or Polyak averaging with `tau`). It returns the
-per-transition errors that prioritised replay uses as new priorities.
+Q(s, .) is an MLP obs -> (num_actions,), or with `dueling` a network whose value and advantage
+streams meet as V + A - mean(A) (Wang et al. 2016; `nets.init_dueling`). With `distributional`
+(C51, Bellemare et al. 2017) the MLP gives (num_actions, num_atoms) logits of a categorical
+return distribution on the fixed support z = linspace(v_min, v_max, num_atoms), and
+Q(s, a) = sum_k p_k(s, a) z_k. One gradient update minimises the importance-weighted Huber or
+squared TD error (C51: the cross-entropy to the projected target distribution) of a batch
+against a target network, then updates the target (hard copy every `target_period` updates, or
+Polyak averaging with `tau`). It returns the per-transition errors that prioritised replay uses
+as new priorities.
 """
 
 from __future__ import annotations
@@ -122,6 +124,7 @@ class DQN:
     v_min: float = -10.0
     v_max: float = 10.0
     advantage_alpha: float = 0.0
+    dueling: bool = False
 
     @property
     def output_dim(self) -> int:
@@ -133,7 +136,8 @@ class DQN:
         return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
 
     def init(self, key: jax.Array) -> DQNState:
-        params = nets.init_mlp(key, (self.obs_dim, *self.hidden, self.output_dim), self.layer_norm)
+        sizes = (self.obs_dim, *self.hidden, self.output_dim)
+        params = (nets.init_dueling if self.dueling else nets.init_mlp)(key, sizes, self.layer_norm)
         return DQNState(
             params=params,
             target_params=params,
@@ -156,7 +160,7 @@ class DQN:
         """(..., obs_dim) -> (..., num_actions); C51: the means of the return distributions."""
         if self.distributional:
             return jnp.sum(jax.nn.softmax(self.logits(params, obs), axis=-1) * self.support, axis=-1)
-        return nets.apply_mlp(params, obs)
+        return (nets.apply_dueling if self.dueling else nets.apply_mlp)(params, obs)
 
     def greedy(self, state: DQNState, obs: jax.Array) -> jax.Array:
         """Greedy actions: (N, obs_dim) -> (N,) int32."""
@@ -248,6 +252,7 @@ def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
         v_min=a.v_min,
         v_max=a.v_max,
         advantage_alpha=a.advantage_alpha,
+        dueling=a.dueling,
     )
 
 
