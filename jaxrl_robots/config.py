@@ -203,6 +203,7 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.advantage_alpha", 0 <= a.advantage_alpha < 1, "in [0, 1) (0 = off)"),
         ("agent.advantage_alpha", a.advantage_alpha == 0 or not a.distributional,
          "0 with agent.distributional (the gap is a scalar-Q correction)"),
+        ("agent.dueling", not a.dueling or a.algo == "dqn", 'false unless agent.algo = "dqn" (a Q-network head)'),
         ("agent.dueling", not (a.dueling and a.distributional), "false with agent.distributional (scalar Q only)"),
         ("agent.dueling", not (a.dueling and a.obs_features), "false when agent.obs_features is set"),
         ("agent.shaping", a.shaping >= 0, ">= 0 (0 = off)"),

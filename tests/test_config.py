@@ -203,7 +203,7 @@ def test_actor_and_critic_widths_default_to_hidden_and_the_branch_fits_the_actor
         config.load(None, ["agent.algo=ddpg", "agent.actor_hidden=[8, 8]", "agent.actor_branch_layer=3"])
 
 
-@pytest.mark.parametrize("other", ["agent.distributional=true", "agent.obs_features=4"])
+@pytest.mark.parametrize("other", ["agent.distributional=true", "agent.obs_features=4", "agent.algo=ddpg"])
 def test_dueling_refuses_c51_and_hidden_features(other):
     with pytest.raises(ConfigError, match=r"^agent.dueling = true: must be false"):
         config.load(None, ["agent.dueling=true", other])
