@@ -9,8 +9,6 @@ run's executables instead of compiling them again.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import os
 import shutil
@@ -24,10 +22,12 @@ from types import SimpleNamespace
 import jax
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
-from jaxrl_robots import checkpoint, cli, config, run
+from jaxrl_robots import checkpoint, config, run
 
+from helpers import assert_one_line_error, call, forced_devices_env
+
+pytestmark = pytest.mark.usefixtures("jax_cache_dir")
 REPO = Path(__file__).resolve().parent.parent
 
 TINY_TOML = """
@@ -62,14 +62,6 @@ CHUNK_FIELDS = {
 TIMING_FIELDS = {"chunk_s", "wall_s"}
 
 
-def call(*argv: str) -> SimpleNamespace:
-    """`cli.main(argv)` in-process; returns the exit code and what it printed."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(list(argv))
-    return SimpleNamespace(rc=rc, stdout=out.getvalue(), stderr=err.getvalue())
-
-
 def read_rows(run_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (run_dir / run.METRICS_FILE).read_text().splitlines()]
 
@@ -90,27 +82,6 @@ def assert_bitwise_equal(a, b):
         if jax.numpy.issubdtype(x.dtype, jax.dtypes.prng_key):
             x, y = jax.random.key_data(x), jax.random.key_data(y)
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-
-
-def assert_one_line_error(result: SimpleNamespace, *words: str):
-    assert result.rc == 2, result
-    assert result.stdout == ""
-    lines = result.stderr.splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("jaxrl-robots: error: "), lines[0]
-    for word in words:
-        assert word in lines[0], lines[0]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def jax_cache_dir(tmp_path_factory):
-    """A persistent compilation cache for this module only; the previous setting is put back after."""
-    path = tmp_path_factory.mktemp("jax_cache")
-    previous = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    yield path
-    jax.config.update("jax_compilation_cache_dir", previous)
-    compilation_cache.reset_cache()
 
 
 @pytest.fixture(scope="module")
@@ -241,10 +212,6 @@ def test_keep_best_saves_the_best_chunks_policy_and_trains_the_same(tmp_path, ti
     assert_bitwise_equal(load_params(best_dir), load_params(cut_dir))
     assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(load_params(best_dir)),
                                                         jax.tree.leaves(load_params(full_run.dir)), strict=True))
-
-
-def forced_devices_env(num_devices: int) -> dict:
-    return dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
 
 
 def test_envs_sharded_over_four_devices_train_as_on_one(tmp_path, tiny_toml, full_run):

@@ -33,6 +33,8 @@ from jaxrl_robots.agents import make_agent
 from jaxrl_robots.agents.ddpg import make_ddpg
 from jaxrl_robots.policy_runtime import Policy, PolicyFileError
 
+from helpers import assert_one_line_error, call
+
 REPO = Path(__file__).resolve().parent.parent
 RESULTS_DIR = REPO / "experiments" / "results" / "panda_ddqn"
 NUM_OBS = 10_000
@@ -57,22 +59,6 @@ ACTOR_VARIANTS = {
 }
 ACTOR_SPEC = EnvSpec(obs_shape=(6,), action=Box(low=(-1.0, 0.0), high=(1.0, 2.0)), max_steps=10)
 ACTION_ATOL = 1e-5
-
-
-def call(*argv: str) -> SimpleNamespace:
-    """`cli.main(argv)` in-process; returns the exit code and what it printed."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(list(argv))
-    return SimpleNamespace(rc=rc, stdout=out.getvalue(), stderr=err.getvalue())
-
-
-def assert_one_line_error(result: SimpleNamespace, *words: str):
-    assert result.rc == 2, result
-    lines = result.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("jaxrl-robots: error: "), result.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
 
 
 def randomise_layer_norm(params: nets.Params, key: jax.Array) -> nets.Params:

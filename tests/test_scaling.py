@@ -6,7 +6,6 @@ run equals the one-device run is tests/test_cli.py's): what its records make of 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +16,8 @@ import pytest
 from bench import scaling
 from jaxrl_robots import config
 from jaxrl_robots.config import ConfigError
+
+from helpers import forced_devices_env
 
 REPO = Path(__file__).resolve().parent.parent
 PANDA = REPO / "experiments" / "panda_ddqn.toml"
@@ -53,8 +54,7 @@ def results(tmp_path_factory) -> dict:
     toml, out = root / "tiny.toml", root / "cpu-2026-12-20.json"
     toml.write_text(TINY_TOML, encoding="utf-8")
     out.write_text(json.dumps({"sweep_efficiency": {"x": 1}}))
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    done = subprocess.run([sys.executable, "-c", SCRIPT, str(toml), str(out)], cwd=REPO, env=env,
+    done = subprocess.run([sys.executable, "-c", SCRIPT, str(toml), str(out)], cwd=REPO, env=forced_devices_env(2),
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     data = json.loads(out.read_text())

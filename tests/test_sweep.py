@@ -10,10 +10,7 @@ collectives (padded as well). Everything else reuses these runs or fails before 
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -23,10 +20,13 @@ from types import SimpleNamespace
 import jax
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
-from jaxrl_robots import checkpoint, cli, config, run, sweep
+from jaxrl_robots import checkpoint, config, run, sweep
 from jaxrl_robots.run import build
+
+from helpers import call, forced_devices_env
+
+pytestmark = pytest.mark.usefixtures("jax_cache_dir")
 
 TINY_TOML = """
 [env]
@@ -75,25 +75,10 @@ np.savez(out, num_devices=result.num_devices, num_padded=result.num_padded, **pa
 """
 
 
-def call(*argv: str) -> SimpleNamespace:
-    """`cli.main(argv)` in-process; returns the exit code and what it printed."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(list(argv))
-    return SimpleNamespace(rc=rc, stdout=out.getvalue(), stderr=err.getvalue())
-
-
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def cpu_env(num_devices: int) -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_CPU_COLLECTIVES_IMPLEMENTATION="gloo",
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
-    env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    return env
 
 
 def wait(proc: subprocess.Popen) -> SimpleNamespace:
@@ -114,21 +99,6 @@ def assert_metrics_close(got: dict, want: dict) -> None:
 # ---- fixtures: every compiled program of the file ---------------------------------------------
 
 
-@pytest.fixture(scope="module", autouse=True)
-def jax_cache_dir(tmp_path_factory):
-    """A persistent compilation cache for this module only; the previous setting is put back after.
-
-    Reset first as well: an earlier module's compile may have settled the cache as unused.
-    """
-    path = tmp_path_factory.mktemp("jax_cache")
-    previous = jax.config.jax_compilation_cache_dir
-    compilation_cache.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    yield path
-    jax.config.update("jax_compilation_cache_dir", previous)
-    compilation_cache.reset_cache()
-
-
 @pytest.fixture(scope="module")
 def tiny_toml(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("exp") / "tiny.toml"
@@ -143,13 +113,13 @@ def background(tmp_path_factory, tiny_toml):
     lrs = ",".join(map(str, LRS))
     pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sharded = subprocess.Popen([sys.executable, "-c", SHARDED_SCRIPT, str(tiny_toml), str(NUM_SEEDS), lrs,
-                                str(root / "sharded.npz")], env=cpu_env(4), **pipes)
+                                str(root / "sharded.npz")], env=forced_devices_env(4), **pipes)
     coordinator = f"127.0.0.1:{free_port()}"
     hosts = [
         subprocess.Popen([sys.executable, "-m", "jaxrl_robots.cli", "sweep", str(tiny_toml), *GRID_ARGS,
                           "--out", str(root / f"hosts_out_{i}"), "--coordinator", coordinator,
                           "--num-processes", "2", "--process-id", str(i), "--timeout", "120"],
-                         env=cpu_env(2), **pipes)
+                         env=forced_devices_env(2), **pipes)
         for i in range(2)
     ]
     yield SimpleNamespace(root=root, sharded=sharded, hosts=hosts)
@@ -454,6 +424,6 @@ def test_a_process_whose_peer_never_joins_fails_within_the_timeout(tiny_toml, tm
     cmd = [sys.executable, "-m", "jaxrl_robots.cli", "sweep", str(tiny_toml), "--seeds", "1", "--out",
            str(tmp_path / "out"), "--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2",
            "--process-id", "0", "--timeout", "2"]
-    result = subprocess.run(cmd, env=cpu_env(1), capture_output=True, text=True, timeout=120)
+    result = subprocess.run(cmd, env=forced_devices_env(1), capture_output=True, text=True, timeout=120)
     assert result.returncode != 0
     assert "distributed service detected fatal errors" in result.stderr

@@ -1,0 +1,40 @@
+"""What several test modules share: the CLI called in-process and its one-line errors, and the
+environment of a subprocess that sees forced host devices. (`conftest.py` holds the shared
+fixtures; pytest puts this folder on `sys.path`, so tests import this as `helpers`.)"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+from types import SimpleNamespace
+
+from jaxrl_robots import cli
+
+
+def call(*argv: str) -> SimpleNamespace:
+    """`cli.main(argv)` in-process; returns the exit code and what it printed."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main(list(argv))
+    return SimpleNamespace(rc=rc, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def assert_one_line_error(result: SimpleNamespace, *words: str):
+    """Exit code 2, nothing on stdout, one `jaxrl-robots: error:` line on stderr holding `words`."""
+    assert result.rc == 2, result
+    assert result.stdout == "", result.stdout
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("jaxrl-robots: error: "), lines[0]
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+def forced_devices_env(num_devices: int) -> dict:
+    """This process's environment for a subprocess on the CPU with `num_devices` host devices (gloo
+    collectives, for multi-process runs), without a compilation cache it may have inherited."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_CPU_COLLECTIVES_IMPLEMENTATION="gloo",
+               XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    return env
