@@ -28,6 +28,7 @@ from jaxrl_robots import checkpoint, config, run
 from helpers import assert_one_line_error, call, forced_devices_env
 
 pytestmark = pytest.mark.usefixtures("jax_cache_dir")
+
 REPO = Path(__file__).resolve().parent.parent
 
 TINY_TOML = """
