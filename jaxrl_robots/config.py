@@ -162,6 +162,8 @@ class ImitationConfig:
     rollout_steps: int = 1_000  # iterations of the env's teacher in train.num_envs envs, the demonstrations
     batch_size: int = 256  # demonstration (obs, action) pairs per gradient step
     lr: float = 1e-3  # Adam learning rate of the pre-training
+    margin_weight: float = 0.0  # weight of DQfD's large-margin loss toward the teacher in Q-learning; 0 = off
+    margin: float = 0.05  # the Q lead that loss asks of the teacher's action over every other action
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,6 +274,12 @@ def _range_errors(cfg: Config) -> list[str]:
         ("imitation.batch_size", 1 <= im.batch_size <= im.rollout_steps * t.num_envs,
          f"in [1, imitation.rollout_steps * train.num_envs] ({im.rollout_steps * t.num_envs})"),
         ("imitation.lr", im.lr > 0, "> 0"),
+        ("imitation.margin_weight", im.margin_weight >= 0, ">= 0 (0 = off)"),
+        ("imitation.margin_weight", im.margin_weight == 0 or a.algo == "dqn",
+         '0 unless agent.algo = "dqn" (the loss ranks Q-values of discrete actions)'),
+        ("imitation.margin_weight", im.margin_weight == 0 or a.obs_features == 0,
+         "0 when agent.obs_features is set (the teacher reads the whole observation)"),
+        ("imitation.margin", im.margin > 0, "> 0"),
         ("eval.envs", cfg.eval.envs >= 1 and cfg.eval.episodes % cfg.eval.envs == 0,
          f"a divisor of eval.episodes ({cfg.eval.episodes})"),
     ]

@@ -190,7 +190,10 @@ class Trainer:
             batch, indices, weights = self.sample(buffer, key_sample, env_steps)
             if self.cfg.agent.shaping > 0:  # static; when off, the program is as before
                 batch = self.shaped(batch, hparams)
-            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams, weights)
+            demo = {}
+            if self.cfg.imitation.margin_weight > 0:  # static; when off, the program is as before
+                demo = {"demo_action": imitation.teacher_of(self.env)(batch.obs_tm1).astype(jnp.int32)}
+            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams, weights, **demo)
             if isinstance(buffer, replay.Prioritized):
                 buffer = replay.update_priorities(buffer, indices, info["errors"], r.alpha, r.priority_eps)
             return agent_state, buffer, key, loss_sum + info["loss"]
@@ -307,12 +310,15 @@ class Trainer:
 def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`.
 
-    With `imitation.steps > 0` the env must offer a teacher (`demonstration_policy()`), else a
-    `ConfigError`."""
+    With `imitation.steps > 0` or `imitation.margin_weight > 0` the env must offer a teacher
+    (`demonstration_policy()`), else a `ConfigError`."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
     if cfg.imitation.steps > 0 and imitation.teacher_of(wrapped) is None:
         raise ConfigError(f"imitation.steps = {cfg.imitation.steps}: env {cfg.env.name!r} has no teacher "
                           f"(demonstration_policy); set imitation.steps = 0")
+    if cfg.imitation.margin_weight > 0 and imitation.teacher_of(wrapped) is None:
+        raise ConfigError(f"imitation.margin_weight = {cfg.imitation.margin_weight}: env {cfg.env.name!r} has no "
+                          f"teacher (demonstration_policy); set imitation.margin_weight = 0")
     if cfg.replay.hindsight_horizon > 0 and hindsight.hindsight_of(wrapped) is None:
         raise ConfigError(f"replay.hindsight_horizon = {cfg.replay.hindsight_horizon}: env {cfg.env.name!r} has no "
                           f"goal to relabel (achieved_goal and relabel); set replay.hindsight_horizon = 0")

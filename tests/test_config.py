@@ -174,6 +174,8 @@ BAD_OVERRIDES = [
     ("imitation.lr=0", "imitation.lr", "> 0"),
     ("imitation.lr=nan", "imitation.lr", "> 0"),
     ("imitation.teacher=hand", "imitation.teacher", "unknown field"),
+    ("imitation.margin_weight=-1", "imitation.margin_weight", ">= 0 (0 = off)"),
+    ("imitation.margin=0", "imitation.margin", "> 0"),
     # not one of the choices
     ("agent.loss=l1", "agent.loss", "'huber', 'mse'"),
     ("agent.algo=ppo", "agent.algo", "'dqn'"),
@@ -214,6 +216,17 @@ def test_imitation_needs_a_q_learner():
     with pytest.raises(ConfigError, match=r'^imitation.steps = 100: must be 0 unless agent.algo = "dqn"'):
         config.load(None, ["agent.algo=ddpg", "imitation.steps=100"])
     assert config.load(None, ["agent.algo=ddpg"]).imitation.steps == 0
+
+
+@pytest.mark.parametrize(("other", "allowed"), [
+    ("agent.algo=ddpg", '0 unless agent.algo = "dqn"'),
+    ("agent.obs_features=4", "0 when agent.obs_features is set"),
+])
+def test_margin_loss_needs_a_q_learner_that_reads_the_whole_observation(other, allowed):
+    with pytest.raises(ConfigError, match=r"^imitation.margin_weight = 1.0: must be ") as err:
+        config.load(None, [other, "imitation.margin_weight=1.0"])
+    assert allowed in str(err.value)
+    assert config.load(None, ["imitation.margin_weight=1.0"]).imitation.margin_weight == 1.0
 
 
 @pytest.mark.parametrize(

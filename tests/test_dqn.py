@@ -27,6 +27,7 @@ from jaxrl_robots.agents.dqn import (
     action_gap,
     categorical_projection,
     double_q_learning_target,
+    large_margin_loss,
     make_dqn,
     q_learning_target,
     td_loss,
@@ -191,6 +192,53 @@ def test_loss_gradient_is_the_semi_gradient(double):
     np.testing.assert_allclose(np.asarray(grads[0]["b"]), expected_b, atol=1e-6)
 
 
+# ---- the large-margin loss toward a teacher (DQfD) -------------------------------------------
+
+
+def test_large_margin_loss_is_zero_only_once_the_teachers_action_leads_by_the_margin():
+    # margin 0.05. Row 0: teacher 0 leads action 1 by 0.02 < 0.05: max(1, 0.98 + 0.05, 0.5 + 0.05) - 1
+    # = 0.03. Row 1: teacher 2, 0.5 below the best: max(1.05, 1.03, 0.5) - 0.5 = 0.55. Row 2:
+    # teacher 0 leads by 0.1 >= 0.05: max(1, 0.95) - 1 = 0.
+    q = jnp.asarray([[1.0, 0.98, 0.5], [1.0, 0.98, 0.5], [1.0, 0.9, 0.0]])
+    loss = large_margin_loss(q, jnp.asarray([0, 2, 0]), 0.05)
+    np.testing.assert_allclose(np.asarray(loss), [0.03, 0.55, 0.0], atol=1e-6)
+
+
+def test_loss_fn_adds_margin_weight_times_the_mean_large_margin_loss():
+    # Online Q(s_tm1) = s_tm1 = (3, 1) and (0, 2) (above); teachers (1, 1), margin 0.5:
+    # row 0 max(3.5, 1) - 1 = 2.5, row 1 max(0.5, 2) - 2 = 0; mean 1.25, times weight 2 on top of
+    # the DQN loss 0.3125. Without a teacher's action the loss is the TD loss alone.
+    agent = _agent(margin_weight=2.0, margin=0.5)
+    demo = jnp.asarray([1, 1], jnp.int32)
+    with_demo, abs_td = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5), ONES, demo)
+    without, _ = jax.jit(agent.loss_fn)(ONLINE, TARGET, BATCH, _hparams(gamma=0.5), ONES)
+    np.testing.assert_allclose(float(with_demo), 0.3125 + 2.0 * 1.25, rtol=1e-6)
+    np.testing.assert_allclose(float(without), 0.3125, rtol=1e-6)
+    np.testing.assert_allclose(float(jnp.mean(abs_td)), 0.75, rtol=1e-6)  # priorities stay the TD errors
+
+
+def test_updates_with_the_teachers_actions_make_them_greedy():
+    """200 updates on one batch whose teacher's actions are drawn independently of everything else:
+    with the margin loss the greedy action is the teacher's on every row; with the TD loss alone
+    it agrees about as often as chance (1 in 3)."""
+    batch = _random_batch(jax.random.key(1))
+    demo = jax.random.randint(jax.random.key(3), (32,), 0, 3, jnp.int32)
+    hp = _hparams(lr=1e-2, gamma=0.9)
+
+    def greedy_after(agent, demo_action):
+        def body(_, state):
+            return agent.update(state, jax.random.key(2), batch, hp, demo_action=demo_action)[0]
+
+        state = jax.lax.fori_loop(0, 200, body, agent.init(jax.random.key(0)))
+        return agent.greedy(state, batch.obs_tm1)
+
+    agent = _mlp_agent(margin_weight=1.0, margin=0.5)
+    taught = jax.jit(lambda d: greedy_after(agent, d))(demo)
+    untaught = jax.jit(lambda: greedy_after(agent, None))()
+    assert np.array_equal(np.asarray(taught), np.asarray(demo))
+    assert np.mean(np.asarray(untaught) == np.asarray(demo)) < 0.6
+
+
 # ---- updates -------------------------------------------------------------------------------
 
 
@@ -273,11 +321,12 @@ def test_make_dqn_refuses_a_box_action_space_naming_agent_algo():
 
 def test_make_dqn_binds_the_spec_and_the_agent_config():
     overrides = ["agent.hidden=[8, 4]", "agent.double=false", "agent.loss=mse", "agent.target_period=7",
-                 "agent.advantage_alpha=0.5"]
+                 "agent.advantage_alpha=0.5", "imitation.margin_weight=2.0", "imitation.margin=0.1"]
     cfg = config.load(None, overrides)
     agent = make_dqn(cfg, EnvSpec(obs_shape=(5,), action=Discrete(3), max_steps=10))
     assert (agent.obs_dim, agent.num_actions, agent.hidden) == (5, 3, (8, 4))
     assert (agent.double, agent.loss, agent.target_period, agent.advantage_alpha) == (False, "mse", 7, 0.5)
+    assert (agent.margin_weight, agent.margin) == (2.0, 0.1)
     q = jax.eval_shape(lambda key: agent.q_values(agent.init(key).params, jnp.zeros((6, 5))), jax.random.key(0))
     assert q.shape == (6, 3)
 

@@ -108,3 +108,33 @@ def test_imitation_without_a_teacher_is_a_config_error():
     cfg = config.load("experiments/cartpole_dqn.toml", ["imitation.steps=10"])
     with pytest.raises(ConfigError, match=r"^imitation.steps = 10: env 'cartpole' has no teacher"):
         build(cfg)
+
+
+def test_margin_loss_without_a_teacher_is_a_config_error():
+    cfg = config.load("experiments/cartpole_dqn.toml", ["imitation.margin_weight=1.0"])
+    with pytest.raises(ConfigError, match=r"^imitation.margin_weight = 1.0: env 'cartpole' has no teacher"):
+        build(cfg)
+
+
+# A short Panda run: 1 040 updates of 256 from the 640th env step to the 4 800th.
+PANDA_SHORT = ["train.num_envs=64", "replay.capacity=8192", "replay.win_capacity=2048", "train.chunk_env_steps=4800",
+               "train.total_env_steps=4800", "train.learning_starts=640", "train.updates_per_train=16",
+               "train.eval_envs=2", "explore.eps_decay_steps=4800"]
+
+
+def test_q_learning_with_the_margin_loss_learns_the_panda_teachers_moves():
+    """Greedy agreement with the Panda teacher on 64 envs x 50 held-out teacher states (key 3) after
+    the short run of experiments/panda_ddqn_her_margin.toml: measured 0.27 (0.27 with margin 0.5 too),
+    against 0.09 for the same run without it (one action in 12: 0.08). So the loop hands the
+    learner the teacher's actions at the replayed states, mostly exploration's, not the teacher's."""
+    cfg = config.load("experiments/panda_ddqn_her_margin.toml", PANDA_SHORT)
+    trainer, hparams = build(cfg)
+    teacher = imitation.teacher_of(trainer.env)
+
+    def run(key):
+        state, _ = trainer.train(key, hparams)
+        held_out = imitation.collect(trainer.env, teacher, jax.random.key(3), 64, 50)
+        return trainer.agent.greedy(state.agent, held_out.obs), held_out.action
+
+    greedy, teacher_action = jax.device_get(jax.jit(run)(jax.random.key(0)))
+    assert np.mean(greedy == teacher_action) > 0.18

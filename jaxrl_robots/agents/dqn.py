@@ -69,6 +69,14 @@ def action_gap(q: jax.Array, action: jax.Array) -> jax.Array:
     return jnp.max(q, axis=-1) - jnp.take_along_axis(q, action[:, None], axis=-1)[:, 0]
 
 
+def large_margin_loss(q: jax.Array, demo_action: jax.Array, margin: float) -> jax.Array:
+    """DQfD's supervised loss (Hester et al. 2018, eq. 2): max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E),
+    with l = `margin` for a != a_E and 0 for a = a_E; 0 once the teacher's action a_E leads every
+    other by at least the margin. q: (B, A); demo_action: (B,) int. Returns (B,)."""
+    lead = jnp.where(jax.nn.one_hot(demo_action, q.shape[-1], dtype=bool), 0.0, margin)
+    return jnp.max(q + lead, axis=-1) - jnp.take_along_axis(q, demo_action[:, None], axis=-1)[:, 0]
+
+
 def td_loss(td: jax.Array, kind: str, huber_delta: float) -> jax.Array:
     """Per-transition 0.5 td^2 ("mse") or the Huber loss with `huber_delta` ("huber"): (B,) -> (B,)."""
     if kind == "mse":
@@ -125,6 +133,8 @@ class DQN:
     v_max: float = 10.0
     advantage_alpha: float = 0.0
     dueling: bool = False
+    margin_weight: float = 0.0  # imitation.margin_weight: the large-margin loss's weight, 0 = off
+    margin: float = 0.05
 
     @property
     def output_dim(self) -> int:
@@ -203,23 +213,32 @@ class DQN:
         cross_entropy = -jnp.sum(target * jax.nn.log_softmax(logits_tm1), axis=-1)
         return cross_entropy, cross_entropy
 
-    def loss_fn(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams, weights):
-        """Weighted mean loss of a batch (leaves (B, ...)); aux: the per-transition errors (B,)."""
+    def loss_fn(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams, weights,
+                demo_action=None):
+        """Weighted mean loss of a batch (leaves (B, ...)), plus `margin_weight` times the mean
+        large-margin loss toward `demo_action` (B,) where given; aux: the per-transition errors (B,)."""
         errors_fn = self.categorical_errors if self.distributional else self.scalar_errors
         per_transition, errors = errors_fn(params, target_params, batch, hp)
-        return jnp.mean(weights * per_transition), jax.lax.stop_gradient(errors)
+        loss = jnp.mean(weights * per_transition)
+        if demo_action is not None:  # static: only with imitation.margin_weight > 0
+            q_tm1 = self.q_values(params, batch.obs_tm1)
+            loss = loss + self.margin_weight * jnp.mean(large_margin_loss(q_tm1, demo_action, self.margin))
+        return loss, jax.lax.stop_gradient(errors)
 
     def update(
-        self, state: DQNState, key: jax.Array, batch: Transition, hp: DQNHParams, weights: jax.Array | None = None
+        self, state: DQNState, key: jax.Array, batch: Transition, hp: DQNHParams, weights: jax.Array | None = None,
+        demo_action: jax.Array | None = None,
     ) -> tuple[DQNState, dict]:
         """One gradient update and the target update; `weights` (B,) are importance weights (all 1
-        if None). Info: "loss" (), "abs_td" () mean error, "errors" (B,) the new priorities' source
-        (|TD error|, or C51's cross-entropy). `key` is unused (kept for the agent protocol)."""
+        if None); `demo_action` (B,) int, the teacher's actions at `batch.obs_tm1`, adds the
+        large-margin loss (None: the TD loss alone). Info: "loss" (), "abs_td" () mean error,
+        "errors" (B,) the new priorities' source (|TD error|, or C51's cross-entropy). `key` is
+        unused (kept for the agent protocol)."""
         del key
         if weights is None:
             weights = jnp.ones(batch.reward_t.shape, jnp.float32)
         grad_fn = jax.value_and_grad(self.loss_fn, has_aux=True)
-        (loss, errors), grads = grad_fn(state.params, state.target_params, batch, hp, weights)
+        (loss, errors), grads = grad_fn(state.params, state.target_params, batch, hp, weights, demo_action)
         clip = self.max_grad_norm if self.max_grad_norm > 0 else None
         params, opt_state = optim.adam_update(grads, state.opt_state, state.params, hp.lr, max_grad_norm=clip)
         updates = state.updates + 1
@@ -253,6 +272,8 @@ def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
         v_max=a.v_max,
         advantage_alpha=a.advantage_alpha,
         dueling=a.dueling,
+        margin_weight=cfg.imitation.margin_weight,
+        margin=cfg.imitation.margin,
     )
 
 
