@@ -313,12 +313,10 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     With `imitation.steps > 0` or `imitation.margin_weight > 0` the env must offer a teacher
     (`demonstration_policy()`), else a `ConfigError`."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
-    if cfg.imitation.steps > 0 and imitation.teacher_of(wrapped) is None:
-        raise ConfigError(f"imitation.steps = {cfg.imitation.steps}: env {cfg.env.name!r} has no teacher "
-                          f"(demonstration_policy); set imitation.steps = 0")
-    if cfg.imitation.margin_weight > 0 and imitation.teacher_of(wrapped) is None:
-        raise ConfigError(f"imitation.margin_weight = {cfg.imitation.margin_weight}: env {cfg.env.name!r} has no "
-                          f"teacher (demonstration_policy); set imitation.margin_weight = 0")
+    for field, value in (("steps", cfg.imitation.steps), ("margin_weight", cfg.imitation.margin_weight)):
+        if value > 0 and imitation.teacher_of(wrapped) is None:
+            raise ConfigError(f"imitation.{field} = {value}: env {cfg.env.name!r} has no teacher "
+                              f"(demonstration_policy); set imitation.{field} = 0")
     if cfg.replay.hindsight_horizon > 0 and hindsight.hindsight_of(wrapped) is None:
         raise ConfigError(f"replay.hindsight_horizon = {cfg.replay.hindsight_horizon}: env {cfg.env.name!r} has no "
                           f"goal to relabel (achieved_goal and relabel); set replay.hindsight_horizon = 0")
