@@ -49,6 +49,17 @@ Modelling choices the paper leaves open (docs/envs.md):
     vector from the flange to the target and the distance in tolerances (1 = on the success
     sphere). Near the target the "relative" offset is a few hundredths of a metre, so the actions'
     values there differ by little in the inputs; the unit vector is as large at 3 cm as at 30 cm.
+  * `observation = "jacobian"` (not the paper's) observes (25,): the "direction" 19, then for each
+    of joints 1-6 the first-order change of the flange's distance to the target that a +omega step
+    of that joint makes, in tolerances: -(u . dp/dq_i) omega / tolerance_m, u the unit vector to the
+    target and dp/dq_i the flange's positional Jacobian column. It hands the learner the linearised
+    kinematics, which the 64-wide network does not learn to 2 cm from sin and cos of the joints
+    (docs/results.md, Panda, session 21); which joint to move, and how far it is to go, it still has
+    to learn.
+  * `action_mask(obs)` says which actions keep the arm in the workspace. With the agent's
+    `agent.action_mask` (not the paper's, whose agent may step out and fail, eq. 2) the agent
+    chooses among those only, as a joint-limit guard in a robot's controller would; a violation
+    then never happens.
 """
 
 from __future__ import annotations
@@ -77,7 +88,8 @@ TARGET_CANDIDATES = 8
 # Joint angles accumulate float32 rounding over hundreds of 1-degree steps (about 2e-6 rad after
 # 240); the workspace test allows this much before a pose counts as outside.
 WORKSPACE_SLACK_RAD = 1e-4
-OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18, "direction": 19}  # observation layout -> size
+# observation layout -> size
+OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18, "direction": 19, "jacobian": 25}
 
 
 def _cos_sin(angle: float) -> tuple[float, float]:
@@ -89,6 +101,11 @@ def _combine(x_coef: float, x: Array, y_coef: float, y: Array) -> Array:
     """x_coef * x + y_coef * y for constant coefficients, without the terms whose coefficient is 0."""
     terms = [v if c == 1.0 else c * v for c, v in ((x_coef, x), (y_coef, y)) if c != 0.0]
     return terms[0] if len(terms) == 1 else terms[0] + terms[1]
+
+
+def _with_joint7(joints: Array) -> Array:
+    """Joints 1-6 (..., 6) with joint 7, held at 0, appended: (..., 7)."""
+    return jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], axis=-1)
 
 
 def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
@@ -148,7 +165,8 @@ class PandaReachConfig:
     min_target_distance_m: float = 0.05  # targets start at least this far from the flange, metres
     # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15);
     # "relative": sin q, cos q, target, target - flange (18); "direction": sin q, cos q, target, the
-    # unit vector from the flange to the target and its distance / tolerance_m (19)
+    # unit vector from the flange to the target and its distance / tolerance_m (19); "jacobian": the
+    # "direction" 19, then each joint's first-order distance change per +omega step / tolerance_m (25)
     observation: str = "joints"
 
     def __post_init__(self):
@@ -207,36 +225,51 @@ class PandaReach:
         flange closest to the target (staying in the workspace). Batched: obs (N, 9) -> (N,) int32.
         It reaches about 99 % of this task's targets at 2 cm (docs/envs.md); the paper's learner
         has no such model, so this is a probe and an option, not the paper's method."""
-        actions = jnp.arange(2 * NUM_CONTROLLED)
-        steps = jax.vmap(lambda a: self._increment(a, jnp.float32))(actions)  # (12, 7): action a's increment
 
         def policy(obs: Array) -> Array:
             joints, target = self.decode(obs)
-            q = jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], axis=-1)
-            q, target = q[:, None, :] + steps, target[:, None, :]  # (N, 12, 7), (N, 1, 3)
-            distance = jnp.linalg.norm(forward_kinematics(q) - target, axis=-1)  # (N, 12)
+            q = _with_joint7(joints)[:, None, :] + self._increments()  # (N, 12, 7)
+            distance = jnp.linalg.norm(forward_kinematics(q) - target[:, None, :], axis=-1)  # (N, 12)
             return jnp.argmin(jnp.where(self._outside(q), jnp.inf, distance), axis=-1).astype(jnp.int32)
 
         return policy
+
+    def action_mask(self, obs: Array) -> Array:
+        """Which actions keep the arm in the workspace: obs (..., obs size) -> (..., 12) bool; at
+        least one of each joint's two is always allowed. `agent.action_mask` limits the agent's
+        choices to these (see the module docstring)."""
+        joints, _ = self.decode(obs)
+        return ~self._outside(_with_joint7(joints)[..., None, :] + self._increments())
+
+    def _increments(self) -> Array:
+        """(12, 7) float32: each action's joint increment."""
+        return jax.vmap(lambda a: self._increment(a, jnp.float32))(jnp.arange(2 * NUM_CONTROLLED))
 
     def _observe(self, q: Array, target: Array, flange: Array) -> Array:
         """(7,) pose, (3,) target and (3,) flange position -> (obs size,) float32."""
         q6 = q[:NUM_CONTROLLED]
         parts = [q6] if self.config.observation == "joints" else [jnp.sin(q6), jnp.cos(q6)]
         parts.append(target)
-        parts.extend(self._offset_features(target - flange))
+        parts.extend(self._offset_features(target - flange, q))
         return jnp.concatenate(parts).astype(jnp.float32)
 
-    def _offset_features(self, offset: Array) -> list[Array]:
-        """The observation's features of the target minus the flange position (..., 3) m: none
-        ("joints", "sincos"), the offset itself ("relative"), or its direction (..., 3) and its length
-        in tolerances (..., 1) ("direction")."""
+    def _offset_features(self, offset: Array, q: Array) -> list[Array]:
+        """The observation's features of the target minus the flange position (..., 3) m at poses q
+        (..., 7): none ("joints", "sincos"), the offset itself ("relative"), or its direction (..., 3)
+        and its length in tolerances (..., 1) ("direction"), then ("jacobian") each joint's
+        first-order distance change per +omega step in tolerances (..., 6)."""
         if self.config.observation == "relative":
             return [offset]
-        if self.config.observation == "direction":
-            length = jnp.linalg.norm(offset, axis=-1, keepdims=True)
-            return [offset / jnp.maximum(length, 1e-6), length / self.config.tolerance_m]
-        return []
+        if self.config.observation not in ("direction", "jacobian"):
+            return []
+        length = jnp.linalg.norm(offset, axis=-1, keepdims=True)
+        unit = offset / jnp.maximum(length, 1e-6)
+        features = [unit, length / self.config.tolerance_m]
+        if self.config.observation == "jacobian":
+            jacobian = jnp.vectorize(jax.jacfwd(forward_kinematics), signature="(7)->(3,7)")(q)  # (..., 3, 7)
+            scale = float(np.deg2rad(self.config.omega_deg)) / self.config.tolerance_m
+            features.append(-scale * jnp.einsum("...k,...kj->...j", unit, jacobian[..., :NUM_CONTROLLED]))
+        return features
 
     def decode(self, obs: Array) -> tuple[Array, Array]:
         """Joint angles (..., 6) rad and target (..., 3) m of observations (..., obs size)."""
@@ -249,7 +282,7 @@ class PandaReach:
         """The flange position (..., 3) m that observations (..., obs size) have reached: the goal
         they would have succeeded at (hindsight relabelling, `jaxrl_robots.hindsight`)."""
         joints, _ = self.decode(obs)
-        return forward_kinematics(jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], -1))
+        return forward_kinematics(_with_joint7(joints))
 
     def potential(self, obs: Array) -> Array:
         """Minus the distance (m) from the flange to the target of observations (..., obs size) -> (...,):
@@ -261,8 +294,9 @@ class PandaReach:
         """Observations (..., obs size) with their target replaced by `target` (..., 3) m; `flange`
         (..., 3) m is their `achieved_goal`, computed here when not given."""
         start = 0 if self.config.observation == "joints" else NUM_CONTROLLED
-        flange = self.achieved_goal(obs) if flange is None else flange
-        parts = [obs[..., :start + NUM_CONTROLLED], target, *self._offset_features(target - flange)]
+        q = _with_joint7(self.decode(obs)[0])
+        flange = forward_kinematics(q) if flange is None else flange
+        parts = [obs[..., :start + NUM_CONTROLLED], target, *self._offset_features(target - flange, q)]
         return jnp.concatenate(parts, axis=-1).astype(obs.dtype)
 
     def relabel(self, batch, target: Array):

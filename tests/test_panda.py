@@ -633,6 +633,61 @@ def test_direction_observation_is_the_unit_offset_and_its_length_in_tolerances()
         np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
 
 
+def test_jacobian_observation_adds_each_joints_distance_change_per_step_in_tolerances():
+    """The 6 features after the "direction" 19 against central differences of the flange's
+    distance to the target (the float64 product-of-exponentials model, steps of 1e-4 rad),
+    scaled to one omega step and tolerances; and a real omega step moves the distance by about that."""
+    direction, jacobian = (PandaReach(panda.PandaReachConfig(observation=o)) for o in ("direction", "jacobian"))
+    assert jacobian.spec.obs_shape == (25,)
+    keys = jax.random.split(jax.random.key(7), 8)
+    a, b = jax.vmap(direction.reset)(keys), jax.vmap(jacobian.reset)(keys)
+    np.testing.assert_array_equal(np.asarray(b.obs[:, :19]), np.asarray(a.obs))
+    q, target = np.asarray(b.physics, np.float64), np.asarray(b.info.target, np.float64)
+    h, per_step = 1e-4, OMEGA_RAD / TOL_M
+    for i in range(6):
+        dq = np.zeros(7)
+        dq[i] = h
+        distance = lambda p: np.linalg.norm(_fk64(p) - target, axis=-1)  # noqa: E731
+        rate = (distance(q + dq) - distance(q - dq)) / (2 * h)
+        np.testing.assert_allclose(np.asarray(b.obs[:, 19 + i]), rate * per_step, atol=2e-4)
+        dq[i] = OMEGA_RAD  # the first-order change is within a few percent of a tolerance of the real one
+        moved = (distance(q + dq) - distance(q)) / TOL_M
+        np.testing.assert_allclose(np.asarray(b.obs[:, 19 + i]), moved, atol=0.05)
+    stepped = jax.vmap(jacobian.step)(b, jnp.arange(8) % 12)  # a step's observation is the reset's layout
+    fresh = jax.vmap(jacobian._observe)(stepped.physics, stepped.info.target, forward_kinematics(stepped.physics))
+    np.testing.assert_allclose(np.asarray(stepped.obs), np.asarray(fresh), atol=1e-6)
+
+
+def _fk64(q: np.ndarray) -> np.ndarray:
+    """Flange positions (..., 3) of poses q (..., 7) in float64, by the product of exponentials above."""
+    flanges = [_poe_flange(pose)[:3, 3] for pose in np.reshape(q, (-1, 7))]
+    return np.reshape(flanges, np.shape(q)[:-1] + (3,))
+
+
+def test_action_mask_allows_exactly_the_steps_that_stay_in_the_workspace():
+    """At a pose with joint 1 on +120 deg and joint 4 on -120 deg, the mask forbids joint 1's plus
+    and joint 4's minus step (actions 0 and 7) and allows the other 10; it is the same for every
+    observation layout, agrees with `step`'s violation on random poses near the limits, and always
+    leaves one of each joint's two steps."""
+    q = jnp.asarray([LIMIT_RAD, 0.3, -0.2, -LIMIT_RAD, 0.5, 1.0, 0.0])
+    target = jnp.asarray([0.4, 0.1, 0.5])
+    for observation in panda.OBSERVATIONS:
+        env = PandaReach(panda.PandaReachConfig(observation=observation))
+        mask = np.asarray(env.action_mask(env._observe(q, target, forward_kinematics(q))))
+        assert mask.shape == (12,) and sorted(np.flatnonzero(~mask)) == [0, 7], observation
+    env = PandaReach(panda.PandaReachConfig(observation="direction"))
+    poses = jax.random.uniform(jax.random.key(8), (64, 7), minval=LIMIT_RAD - 1.5 * OMEGA_RAD, maxval=LIMIT_RAD)
+    poses = (poses * jnp.sign(jax.random.normal(jax.random.key(9), (64, 7)))).at[:, 6].set(0.0)
+    starts = jax.vmap(lambda p: env._start(jax.random.key(0), p))(poses)
+    mask = np.asarray(env.action_mask(starts.obs))
+    assert 0 < (~mask).sum() < mask.size and np.all(mask.reshape(64, 6, 2).any(axis=-1))
+    for action in range(12):
+        left = np.asarray(jax.vmap(env.step, in_axes=(0, None))(starts, jnp.int32(action)).reward) == -1.0
+        stays = ~np.asarray(jax.vmap(env._outside)(poses + env._increments()[action]))
+        np.testing.assert_array_equal(mask[:, action], stays)
+        assert not np.any(left & mask[:, action])
+
+
 def test_unknown_observation_is_refused():
     with pytest.raises(ValueError, match="observation"):
         panda.PandaReachConfig(observation="pixels")
