@@ -64,6 +64,8 @@ class AgentConfig:
     obs_features: int = 0  # the learner reads only the first k observation features (0 = all): the
     #                        networks' weights on the rest start at 0 and stay there, so a sweep may
     #                        vary k in one program (seeds/002 Table 3: 36 + 2n features for n points)
+    action_mask: bool = False  # DQN: choose only among the actions the env's action_mask(obs) allows
+    #                            (greedy, exploring and bootstrap actions); the env must have one
 
     @property
     def actor_widths(self) -> tuple:
@@ -208,6 +210,10 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.dueling", not a.dueling or a.algo == "dqn", 'false unless agent.algo = "dqn" (a Q-network head)'),
         ("agent.dueling", not (a.dueling and a.distributional), "false with agent.distributional (scalar Q only)"),
         ("agent.dueling", not (a.dueling and a.obs_features), "false when agent.obs_features is set"),
+        ("agent.action_mask", not a.action_mask or a.algo == "dqn",
+         'false unless agent.algo = "dqn" (a mask over discrete actions)'),
+        ("agent.action_mask", not (a.action_mask and a.obs_features),
+         "false when agent.obs_features is set (the mask reads the whole observation)"),
         ("agent.shaping", a.shaping >= 0, ">= 0 (0 = off)"),
         ("agent.shaping", a.shaping == 0 or r.n_step == 1, "0 when replay.n_step > 1 (shaping one-step transitions)"),
         ("agent.shaping", a.shaping == 0 or a.obs_features == 0,

@@ -50,15 +50,20 @@ def linear_epsilon(step: jax.Array, start: jax.Array, end: jax.Array, decay_step
     return start + frac * (end - start)
 
 
-def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array) -> jax.Array:
-    """Greedy action with probability 1 - epsilon, else uniform.
+def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array, allowed: jax.Array | None = None) -> jax.Array:
+    """Greedy action with probability 1 - epsilon, else uniform; with `allowed` (N, A) bool (each
+    row with at least one True), both only among the allowed actions.
 
     q: (N, A) float32; epsilon: () or (N,). Returns (N,) int32.
     """
     key_explore, key_action = jax.random.split(key)
     n, num_actions = q.shape
-    greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
-    random = jax.random.randint(key_action, (n,), 0, num_actions, jnp.int32)
+    if allowed is None:
+        greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
+        random = jax.random.randint(key_action, (n,), 0, num_actions, jnp.int32)
+    else:
+        greedy = jnp.argmax(jnp.where(allowed, q, -jnp.inf), axis=-1).astype(jnp.int32)
+        random = jax.random.categorical(key_action, jnp.where(allowed, 0.0, -jnp.inf), axis=-1).astype(jnp.int32)
     explore = jax.random.uniform(key_explore, (n,)) < epsilon
     return jnp.where(explore, random, greedy)
 

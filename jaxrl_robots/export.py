@@ -224,6 +224,9 @@ def write_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
 def export_policy(path: str | Path, cfg: Config, env: Any, agent: Any, params: nets.Params) -> dict:
     """Check and write the greedy policy of `agent` with `params` to `path`; returns the written meta."""
     check_out_path(path)
+    if getattr(agent, "action_mask", None) is not None:
+        raise ExportError("agent.action_mask = true: the exported runtime takes the argmax over all actions "
+                          "and has no env to mask them; export a run trained without it")
     layers, branches = network_layers(agent, params)
     meta = policy_meta(cfg, env, agent)
     # The agent's own support, so the runtime takes the expectation over the very same atoms.

@@ -311,7 +311,8 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`.
 
     With `imitation.steps > 0` or `imitation.margin_weight > 0` the env must offer a teacher
-    (`demonstration_policy()`), else a `ConfigError`."""
+    (`demonstration_policy()`), else a `ConfigError`; with `agent.action_mask` an `action_mask(obs)`,
+    which is bound into the agent here."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
     for field, value in (("steps", cfg.imitation.steps), ("margin_weight", cfg.imitation.margin_weight)):
         if value > 0 and imitation.teacher_of(wrapped) is None:
@@ -323,4 +324,10 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     if cfg.agent.shaping > 0 and find_hook(wrapped, "potential") is None:
         raise ConfigError(f"agent.shaping = {cfg.agent.shaping}: env {cfg.env.name!r} has no potential(obs) to "
                           f"shape with; set agent.shaping = 0")
+    if cfg.agent.action_mask:
+        mask = find_hook(wrapped, "action_mask")
+        if mask is None:
+            raise ConfigError(f"agent.action_mask = true: env {cfg.env.name!r} has no action_mask(obs); "
+                              f"set agent.action_mask = false")
+        agent = dataclasses.replace(agent, action_mask=mask)
     return Trainer(env=wrapped, agent=agent, cfg=cfg)

@@ -10,11 +10,17 @@ squared TD error (C51: the cross-entropy to the projected target distribution) o
 against a target network, then updates the target (hard copy every `target_period` updates, or
 Polyak averaging with `tau`). It returns the per-transition errors that prioritised replay uses
 as new priorities.
+
+With an action mask (`agent.action_mask`: the env's `action_mask(obs)`, (..., A) bool) every
+choice the agent makes is among the allowed actions only: the greedy and exploring actions, the
+bootstrap action of the target, the max of advantage learning's gap and of the large-margin loss.
+The values of forbidden actions are never fitted (no transition takes them) and never read.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +51,12 @@ class DQNState:
     target_params: nets.Params
     opt_state: optim.AdamState
     updates: jax.Array  # () int32, gradient updates so far
+
+
+def masked(q: jax.Array, allowed: jax.Array | None) -> jax.Array:
+    """q (..., A) with the actions that `allowed` (..., A) bool forbids at -inf (q itself if None),
+    so that max and argmax pick among the allowed ones (each row must allow one)."""
+    return q if allowed is None else jnp.where(allowed, q, -jnp.inf)
 
 
 def q_learning_target(q_t_target: jax.Array, r_t: jax.Array, discount_t: jax.Array, gamma: jax.Array) -> jax.Array:
@@ -135,6 +147,7 @@ class DQN:
     dueling: bool = False
     margin_weight: float = 0.0  # imitation.margin_weight: the large-margin loss's weight, 0 = off
     margin: float = 0.05
+    action_mask: Callable | None = None  # agent.action_mask: the env's obs (..., obs_dim) -> (..., A) bool
 
     @property
     def output_dim(self) -> int:
@@ -172,33 +185,38 @@ class DQN:
             return jnp.sum(jax.nn.softmax(self.logits(params, obs), axis=-1) * self.support, axis=-1)
         return (nets.apply_dueling if self.dueling else nets.apply_mlp)(params, obs)
 
+    def allowed(self, obs: jax.Array) -> jax.Array | None:
+        """(..., obs_dim) -> (..., A) bool, the actions the env's mask allows; None without a mask."""
+        return None if self.action_mask is None else self.action_mask(obs)
+
     def greedy(self, state: DQNState, obs: jax.Array) -> jax.Array:
         """Greedy actions: (N, obs_dim) -> (N,) int32."""
-        return jnp.argmax(self.q_values(state.params, obs), axis=-1).astype(jnp.int32)
+        return jnp.argmax(masked(self.q_values(state.params, obs), self.allowed(obs)), axis=-1).astype(jnp.int32)
 
     def act(self, state: DQNState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: DQNHParams) -> jax.Array:
         """Epsilon-greedy actions for a batch: obs (N, obs_dim) -> (N,) int32."""
         epsilon = explore.linear_epsilon(env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
-        return explore.epsilon_greedy(key, self.q_values(state.params, obs), epsilon)
+        return explore.epsilon_greedy(key, self.q_values(state.params, obs), epsilon, self.allowed(obs))
 
     def bootstrap_action(self, params: nets.Params, target_params: nets.Params, obs_t: jax.Array) -> jax.Array:
         """(B,) int32 a' of the target: argmax of the online net (Double) or of the target net."""
         q_t = self.q_values(params if self.double else target_params, obs_t)
-        return jnp.argmax(q_t, axis=-1)
+        return jnp.argmax(masked(q_t, self.allowed(obs_t)), axis=-1)
 
     def scalar_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams):
         """Per-transition (loss, |TD error|), each (B,), of the scalar Q head."""
         q_tm1 = self.q_values(params, batch.obs_tm1)
         q_tm1_a = jnp.take_along_axis(q_tm1, batch.action[:, None], axis=-1)[:, 0]
-        q_t_target = self.q_values(target_params, batch.obs_t)
+        allowed_t = self.allowed(batch.obs_t)
+        q_t_target = masked(self.q_values(target_params, batch.obs_t), allowed_t)
         if self.double:
-            q_t_online = self.q_values(params, batch.obs_t)
+            q_t_online = masked(self.q_values(params, batch.obs_t), allowed_t)
             target = double_q_learning_target(q_t_target, q_t_online, batch.reward_t, batch.discount_t, hp.gamma)
         else:
             target = q_learning_target(q_t_target, batch.reward_t, batch.discount_t, hp.gamma)
         if self.advantage_alpha > 0:  # static; when off, the program is as before
-            target = target - self.advantage_alpha * action_gap(self.q_values(target_params, batch.obs_tm1),
-                                                                batch.action)
+            q_tm1_target = masked(self.q_values(target_params, batch.obs_tm1), self.allowed(batch.obs_tm1))
+            target = target - self.advantage_alpha * action_gap(q_tm1_target, batch.action)
         td = jax.lax.stop_gradient(target) - q_tm1_a
         return td_loss(td, self.loss, self.huber_delta), jnp.abs(td)
 
@@ -221,7 +239,7 @@ class DQN:
         per_transition, errors = errors_fn(params, target_params, batch, hp)
         loss = jnp.mean(weights * per_transition)
         if demo_action is not None:  # static: only with imitation.margin_weight > 0
-            q_tm1 = self.q_values(params, batch.obs_tm1)
+            q_tm1 = masked(self.q_values(params, batch.obs_tm1), self.allowed(batch.obs_tm1))
             loss = loss + self.margin_weight * jnp.mean(large_margin_loss(q_tm1, demo_action, self.margin))
         return loss, jax.lax.stop_gradient(errors)
 
