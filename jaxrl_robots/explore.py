@@ -59,11 +59,11 @@ def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array, allowed: ja
     key_explore, key_action = jax.random.split(key)
     n, num_actions = q.shape
     if allowed is None:
-        greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
         random = jax.random.randint(key_action, (n,), 0, num_actions, jnp.int32)
     else:
-        greedy = jnp.argmax(jnp.where(allowed, q, -jnp.inf), axis=-1).astype(jnp.int32)
+        q = jnp.where(allowed, q, -jnp.inf)
         random = jax.random.categorical(key_action, jnp.where(allowed, 0.0, -jnp.inf), axis=-1).astype(jnp.int32)
+    greedy = jnp.argmax(q, axis=-1).astype(jnp.int32)
     explore = jax.random.uniform(key_explore, (n,)) < epsilon
     return jnp.where(explore, random, greedy)
 
