@@ -108,6 +108,28 @@ def _with_joint7(joints: Array) -> Array:
     return jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], axis=-1)
 
 
+def _chain(q: Array) -> tuple[tuple[Array, Array, Array], Array, list[tuple[Array, Array]]]:
+    """The flange frame's axes (x, y, z) and origin, each (..., 3), and for each joint its
+    rotation axis and a point on it, ((..., 3), (..., 3)) in a list of 7; see `flange_frame`."""
+    q = jnp.asarray(q)
+    eye = jnp.eye(3, dtype=q.dtype)
+    shape = q.shape[:-1] + (3,)
+    x, y, z = (jnp.broadcast_to(eye[k], shape) for k in range(3))
+    p = jnp.zeros(shape, q.dtype)
+    joints = []
+    for i, (a, d, alpha) in enumerate(PANDA_MDH):
+        ca, sa = _cos_sin(alpha)
+        y_twisted, z = _combine(ca, y, sa, z), _combine(ca, z, -sa, y)  # after Rot_x(alpha)
+        if a:
+            p = p + a * x  # Trans_x(a): Rot_x leaves the x axis alone
+        joints.append((z, p))  # joint i turns the rest of the arm about this z axis, through p
+        if d:
+            p = p + d * z  # Trans_z(d): Rot_z leaves the z axis alone
+        ct, st = jnp.cos(q[..., i, None]), jnp.sin(q[..., i, None])
+        x, y = ct * x + st * y_twisted, ct * y_twisted - st * x  # Rot_z(theta)
+    return (x, y, z), p + FLANGE_D_M * z, joints
+
+
 def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
     """Axes and origin of the flange frame in the base frame.
 
@@ -119,21 +141,38 @@ def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
     is a few dozen multiply-adds and 14 sines and cosines, all element-wise, so XLA fuses a
     whole batch of chains into one loop. Batched 4x4 products were 50x slower than numpy on CPU.
     """
-    q = jnp.asarray(q)
-    eye = jnp.eye(3, dtype=q.dtype)
-    shape = q.shape[:-1] + (3,)
-    x, y, z = (jnp.broadcast_to(eye[k], shape) for k in range(3))
-    p = jnp.zeros(shape, q.dtype)
-    for i, (a, d, alpha) in enumerate(PANDA_MDH):
-        ca, sa = _cos_sin(alpha)
-        y_twisted, z = _combine(ca, y, sa, z), _combine(ca, z, -sa, y)  # after Rot_x(alpha)
-        if a:
-            p = p + a * x  # Trans_x(a): Rot_x leaves the x axis alone
-        if d:
-            p = p + d * z  # Trans_z(d): Rot_z leaves the z axis alone
-        ct, st = jnp.cos(q[..., i, None]), jnp.sin(q[..., i, None])
-        x, y = ct * x + st * y_twisted, ct * y_twisted - st * x  # Rot_z(theta)
-    return (x, y, z), p + FLANGE_D_M * z
+    axes, p, _ = _chain(q)
+    return axes, p
+
+
+def joint_axes(q: Array) -> tuple[Array, Array, Array]:
+    """Each joint's rotation axis and a point on it, and the flange position, in the base frame.
+
+    q: (..., 7) rad. Returns axes (..., 7, 3) (unit vectors), points (..., 7, 3) m and the flange
+    position (..., 3) m, from one pass down the chain. Turning joint i turns everything beyond it
+    rigidly about axes[i] through points[i], which gives the Jacobian and exact single-joint steps
+    without further passes (`flange_jacobian`, `flange_after_steps`).
+    """
+    _, flange, joints = _chain(q)
+    return (jnp.stack([k for k, _ in joints], axis=-2), jnp.stack([o for _, o in joints], axis=-2), flange)
+
+
+def flange_jacobian(q: Array) -> Array:
+    """Positional Jacobian of the flange, dp/dq: q (..., 7) rad -> (..., 3, 7) m/rad. Column i is
+    axes[i] x (flange - points[i]) (`joint_axes`), the velocity of a point turned about that axis."""
+    axes, points, flange = joint_axes(q)
+    return jnp.swapaxes(jnp.cross(axes, flange[..., None, :] - points), -1, -2)
+
+
+def flange_after_steps(q: Array, angle: float) -> Array:
+    """Flange positions after turning one joint by +angle or -angle from q: q (..., 7) rad ->
+    (..., 7, 2, 3) m, [..., i, 0] for +angle on joint i and [..., i, 1] for -angle. Exact (a
+    rotation of the flange about the joint's axis, Rodrigues' formula), not first-order."""
+    axes, points, flange = joint_axes(q)
+    r = flange[..., None, :] - points  # (..., 7, 3), the flange seen from each joint
+    along = axes * jnp.sum(axes * r, axis=-1, keepdims=True)
+    across, turned = (r - along) * float(np.cos(angle)), jnp.cross(axes, r) * float(np.sin(angle))
+    return (points + along + across)[..., None, :] + jnp.stack([turned, -turned], axis=-2)
 
 
 def flange_transform(q: Array) -> Array:
@@ -228,9 +267,12 @@ class PandaReach:
 
         def policy(obs: Array) -> Array:
             joints, target = self.decode(obs)
-            q = _with_joint7(joints)[:, None, :] + self._increments()  # (N, 12, 7)
-            distance = jnp.linalg.norm(forward_kinematics(q) - target[:, None, :], axis=-1)  # (N, 12)
-            return jnp.argmin(jnp.where(self._outside(q), jnp.inf, distance), axis=-1).astype(jnp.int32)
+            q = _with_joint7(joints)
+            omega = float(np.deg2rad(self.config.omega_deg))
+            reached = flange_after_steps(q, omega).reshape(q.shape[:-1] + (14, 3))[..., :2 * NUM_CONTROLLED, :]
+            distance = jnp.linalg.norm(reached - target[:, None, :], axis=-1)  # (N, 12)
+            outside = self._outside(q[:, None, :] + self._increments())
+            return jnp.argmin(jnp.where(outside, jnp.inf, distance), axis=-1).astype(jnp.int32)
 
         return policy
 
@@ -266,7 +308,7 @@ class PandaReach:
         unit = offset / jnp.maximum(length, 1e-6)
         features = [unit, length / self.config.tolerance_m]
         if self.config.observation == "jacobian":
-            jacobian = jnp.vectorize(jax.jacfwd(forward_kinematics), signature="(7)->(3,7)")(q)  # (..., 3, 7)
+            jacobian = flange_jacobian(q)  # (..., 3, 7)
             scale = float(np.deg2rad(self.config.omega_deg)) / self.config.tolerance_m
             features.append(-scale * jnp.einsum("...k,...kj->...j", unit, jacobian[..., :NUM_CONTROLLED]))
         return features

@@ -237,6 +237,34 @@ def test_fk_is_batched_over_leading_axes(lead):
     np.testing.assert_allclose(np.asarray(positions).reshape(-1, 3), per_row[:, :3, 3], atol=1e-6)
 
 
+def test_joint_axes_at_zero_are_the_screw_axes():
+    axes, points, position = (np.asarray(x) for x in panda.joint_axes(jnp.zeros(7)))
+    np.testing.assert_allclose(position, [0.088, 0.0, 0.926], atol=1e-6)
+    for i, (axis, point) in enumerate(SCREW_AXES):
+        np.testing.assert_allclose(axes[i], axis, atol=1e-6)
+        np.testing.assert_allclose(np.cross(points[i] - np.asarray(point), axes[i]), 0.0, atol=1e-6)  # same line
+
+
+@settings(max_examples=25, derandomize=True, deadline=None)
+@given(arrays(np.float64, (7,), elements=st.floats(-np.pi, np.pi)))
+def test_flange_jacobian_matches_central_differences_of_the_product_of_exponentials(q):
+    h = 1e-5
+    columns = [(_fk64(q + h * np.eye(7)[i]) - _fk64(q - h * np.eye(7)[i])) / (2 * h) for i in range(7)]
+    jacobian = np.asarray(panda.flange_jacobian(jnp.asarray(q, jnp.float32)))
+    assert jacobian.shape == (3, 7)
+    np.testing.assert_allclose(jacobian, np.stack(columns, axis=-1), rtol=0, atol=1e-5)
+
+
+@settings(max_examples=25, derandomize=True, deadline=None)
+@given(arrays(np.float64, (7,), elements=st.floats(-np.pi, np.pi)), st.floats(0.01, 1.0))
+def test_flange_after_steps_is_the_flange_of_each_single_joint_step(q, angle):
+    moved = np.asarray(panda.flange_after_steps(jnp.asarray(q, jnp.float32), angle))
+    assert moved.shape == (7, 2, 3)
+    for i in range(7):
+        for j, sign in enumerate((1.0, -1.0)):
+            np.testing.assert_allclose(moved[i, j], _fk64(q + sign * angle * np.eye(7)[i]), rtol=0, atol=1e-5)
+
+
 # ----------------------------------------------------------------------------------------------
 # Reset and targets
 
