@@ -271,8 +271,7 @@ class PandaReach:
             omega = float(np.deg2rad(self.config.omega_deg))
             reached = flange_after_steps(q, omega).reshape(q.shape[:-1] + (14, 3))[..., :2 * NUM_CONTROLLED, :]
             distance = jnp.linalg.norm(reached - target[:, None, :], axis=-1)  # (N, 12)
-            outside = self._outside(q[:, None, :] + self._increments())
-            return jnp.argmin(jnp.where(outside, jnp.inf, distance), axis=-1).astype(jnp.int32)
+            return jnp.argmin(jnp.where(self._steps_outside(q), jnp.inf, distance), axis=-1).astype(jnp.int32)
 
         return policy
 
@@ -281,7 +280,11 @@ class PandaReach:
         least one of each joint's two is always allowed. `agent.action_mask` limits the agent's
         choices to these (see the module docstring)."""
         joints, _ = self.decode(obs)
-        return ~self._outside(_with_joint7(joints)[..., None, :] + self._increments())
+        return ~self._steps_outside(_with_joint7(joints))
+
+    def _steps_outside(self, q: Array) -> Array:
+        """Which of the 12 actions would take poses q (..., 7) out of the workspace: (..., 12) bool."""
+        return self._outside(q[..., None, :] + self._increments())
 
     def _increments(self) -> Array:
         """(12, 7) float32: each action's joint increment."""
