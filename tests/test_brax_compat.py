@@ -280,10 +280,13 @@ def _random_mean_length(env, num_envs: int = 16, steps: int = 300) -> float:
     return float(length.sum() / done.sum())
 
 
+# 32 768 env steps: at half that, seeds 0-3 reached greedy lengths 88 / 330 / 1000 / 1000 on an AMD
+# EPYC CPU (session 23), so the test passed or failed with the machine's floating point; at 32 768
+# seeds 0-5 all balance for the whole 1000 steps, seed 4 the latest, 2 chunks before the end.
 TD3_OVERRIDES = (
     'env.name="brax:inverted_pendulum"', 'agent.algo="td3"', "agent.hidden=[64, 64]", "agent.gamma=0.99",
     "agent.max_grad_norm=0.0", 'replay.kind="uniform"', "replay.capacity=50000", "replay.batch_size=128",
-    "explore.noise_std=0.2", "train.num_envs=8", "train.total_env_steps=16384", "train.chunk_env_steps=4096",
+    "explore.noise_std=0.2", "train.num_envs=8", "train.total_env_steps=32768", "train.chunk_env_steps=4096",
     "train.learning_starts=500", "train.updates_per_train=8", "train.eval_envs=10", "train.eval_episodes=1",
 )
 
