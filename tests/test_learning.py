@@ -327,8 +327,43 @@ def test_vmap_train_over_two_keys_matches_two_single_runs(corridor_run):
 
 
 # ---- the rest of the DQN family on the same probes -------------------------------------------
-# C51, prioritised replay, their combination with Double DQN and n-step returns, and the dueling
-# network must learn the same closed-form values. The C51 support [-1, 2] holds every return of these probes.
+# C51, prioritised replay and the dueling network must learn the same closed-form values; with
+# n-step returns the learner's fixed point is lower (below). The C51 support [-1, 2] holds every
+# return of these probes.
+
+
+def n_step_fixed_point(probe: TabularProbe, gamma: float, n: int, eps: float, sweeps: int = 200) -> np.ndarray:
+    """Q (S, A) that Q-learning on uncorrected n-step returns settles at on `probe` when its replay
+    holds eps-greedy behaviour: Q(s, a) = E[r_0 + gamma r_1 + ... + gamma^n max_b Q(s_n, b)], the
+    actions after the first drawn eps-greedily from Q itself, the sum stopped at a terminal step.
+    n = 1 gives Q*. Time limits are left out (they only shorten some windows, toward Q*)."""
+    next_state, reward = np.asarray(probe.next_state), np.asarray(probe.reward)
+    live = ~np.asarray(probe.terminal)
+    num_states, num_actions = reward.shape
+    q = np.zeros((num_states, num_actions))
+    for _ in range(sweeps):
+        behaviour = np.full((num_states, num_actions), eps / num_actions)
+        behaviour[np.arange(num_states), q.argmax(1)] += 1.0 - eps
+        value = q.max(1)  # after the last of the n steps: the max bootstrap
+        for _ in range(n):
+            window = reward + gamma * live * value[next_state]  # (S, A): one more step in front
+            value = (behaviour * window).sum(1)  # the step before is drawn from the behaviour
+        q = window
+    return q
+
+
+def test_n_step_fixed_point_is_the_closed_form_at_one_step_and_lower_at_three():
+    cells = np.arange(CORRIDOR_LENGTH - 1)
+    one = n_step_fixed_point(CORRIDOR, CORRIDOR_GAMMA, 1, 0.2)[:CORRIDOR_LENGTH - 1]
+    np.testing.assert_allclose(one[:, RIGHT], CORRIDOR_GAMMA ** (CORRIDOR_LENGTH - 2 - cells), atol=1e-12)
+    q3 = n_step_fixed_point(CORRIDOR, CORRIDOR_GAMMA, 3, 0.2)
+    three = q3[:CORRIDOR_LENGTH - 1, RIGHT]
+    # By hand, right from cell 5 (reward 0, to cell 6), then from 6: right (behaviour 0.9) the goal,
+    # gamma; left (0.1) back to 5, then right (0.9) to 6 and gamma^3 max Q(6) = gamma^3, or left
+    # (0.1) to 4 and gamma^3 max Q(4).
+    right, left, g3 = 1.0 - 0.2 / 2, 0.2 / 2, CORRIDOR_GAMMA**3
+    assert three[5] == pytest.approx(right * CORRIDOR_GAMMA + left * (right * g3 + left * g3 * q3[4].max()))
+    assert three[6] == pytest.approx(1.0) and np.all(three[:6] < one[:6, RIGHT] - 0.01)
 
 C51 = ("agent.distributional=true", "agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
 PER = ("replay.kind=prioritized", "replay.alpha=0.6", "replay.beta_start=0.4")
@@ -353,7 +388,16 @@ def test_family_corridor_greedy_reaches_goal_with_closed_form_q(family_corridor_
     assert run.final("eval_success_rate") == 1.0
     q = run.q(CORRIDOR.obs_table[: CORRIDOR_LENGTH - 1])
     cells = np.arange(CORRIDOR_LENGTH - 1)
-    np.testing.assert_allclose(q[:, RIGHT], CORRIDOR_GAMMA ** (CORRIDOR_LENGTH - 2 - cells), atol=Q_ATOL)
+    cfg = run.trainer.cfg
+    if cfg.replay.n_step == 1:
+        np.testing.assert_allclose(q[:, RIGHT], CORRIDOR_GAMMA ** (CORRIDOR_LENGTH - 2 - cells), atol=Q_ATOL)
+    else:
+        # The replay's last 4 096 transitions all come from epsilon = eps_end. Measured, seeds 0-5
+        # (session 23): 0.016-0.058 below Q* at cells 0-5, within 0.013 of this fixed point
+        # (0.019-0.047 below Q*), so Q* within 0.05 passed or failed with the seed. 0.03 here, which
+        # Q* itself would miss at 5 of the 7 cells.
+        expected = n_step_fixed_point(CORRIDOR, CORRIDOR_GAMMA, cfg.replay.n_step, cfg.explore.eps_end)
+        np.testing.assert_allclose(q[:, RIGHT], expected[: CORRIDOR_LENGTH - 1, RIGHT], atol=0.03)
 
 
 @pytest.mark.parametrize("variant", ["c51", "per"])
