@@ -365,6 +365,7 @@ def test_n_step_fixed_point_is_the_closed_form_at_one_step_and_lower_at_three():
     assert three[5] == pytest.approx(right * CORRIDOR_GAMMA + left * (right * g3 + left * g3 * q3[4].max()))
     assert three[6] == pytest.approx(1.0) and np.all(three[:6] < one[:6, RIGHT] - 0.01)
 
+
 C51 = ("agent.distributional=true", "agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
 PER = ("replay.kind=prioritized", "replay.alpha=0.6", "replay.beta_start=0.4")
 FAMILY = {
