@@ -13,6 +13,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 
 class ConfigError(ValueError):
     """A config value is unknown, of the wrong type or out of range; the message names the field."""
@@ -111,6 +113,12 @@ class ReplayConfig:
     hindsight_horizon: int = 0
 
 
+def at_least(value, threshold: float) -> np.ndarray:
+    """value (...) >= threshold up to the float32 rounding of an in-run mean (1e-5 relative): the
+    program's 98 of 100 episodes is 98 x float32(0.01) = 0.97999996, and meets stop_success = 0.98."""
+    return np.asarray(value, np.float64) >= threshold - 1e-5 * max(1.0, abs(threshold))
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     seed: int = 0  # PRNG seed of the run
@@ -129,9 +137,10 @@ class TrainConfig:
     policy_history: bool = False  # also keep every chunk's policy: policies/chunk_K.npz (figures through training)
 
     def reached_stop(self, eval_success_rate: float, eval_mean_return: float) -> bool:
-        """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set)."""
-        by_success = self.stop_success > 0 and eval_success_rate >= self.stop_success
-        by_return = self.stop_return > -math.inf and eval_mean_return >= self.stop_return
+        """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set),
+        compared as `at_least` does."""
+        by_success = self.stop_success > 0 and bool(at_least(eval_success_rate, self.stop_success))
+        by_return = self.stop_return > -math.inf and bool(at_least(eval_mean_return, self.stop_return))
         return by_success or by_return
 
     @property

@@ -254,7 +254,7 @@ def steps_to_criterion(env_steps: np.ndarray, eval_success_rate: np.ndarray, sto
     """
     if stop_success <= 0:
         return None
-    reached = np.flatnonzero(np.asarray(eval_success_rate) >= stop_success)
+    reached = np.flatnonzero(config.at_least(eval_success_rate, stop_success))
     return float(env_steps[reached[0]]) if reached.size else None
 
 

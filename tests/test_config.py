@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -369,6 +370,17 @@ def test_stop_criteria_are_either_of_success_and_return():
     assert by_return.reached_stop(0.0, -99.0) and not by_return.reached_stop(1.0, -99.5)
     both = config.load(None, ["train.stop_return=-99", "train.stop_success=0.9"]).train
     assert both.reached_stop(0.9, -500.0) and both.reached_stop(0.0, -50.0) and not both.reached_stop(0.8, -100.0)
+
+
+def test_stop_criteria_compare_at_the_metrics_float32_precision():
+    # 98 of 100 episodes as the program's mean computes it, below the 0.98 asked for as a float64.
+    rate, rate_97 = np.float32(98) * np.float32(0.01), np.float32(97) * np.float32(0.01)
+    assert float(rate) == 0.9799999594688416
+    assert config.load(None, ["train.stop_success=0.98"]).train.reached_stop(rate, 0.0)
+    assert not config.load(None, ["train.stop_success=0.98"]).train.reached_stop(rate_97, 0.0)
+    mean_return = np.float32(-150.3)  # -150.30000305 as a float64
+    assert config.load(None, ["train.stop_return=-150.3"]).train.reached_stop(0.0, mean_return)
+    assert not config.load(None, ["train.stop_return=-150.3"]).train.reached_stop(0.0, np.float32(-150.31))
 
 
 def test_stop_return_minus_inf_round_trips_through_toml():

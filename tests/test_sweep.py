@@ -213,6 +213,8 @@ def test_steps_to_criterion_is_the_first_chunk_reaching_it():
     assert sweep.steps_to_criterion(env_steps, success, 0.5) == 1600.0
     assert sweep.steps_to_criterion(env_steps, success, 0.9) == 3200.0
     assert sweep.steps_to_criterion(env_steps, success, 0.95) is None
+    in_run = np.float32([97, 98, 99]) * np.float32(0.01)  # as the program's mean: 98 of 100 counts
+    assert sweep.steps_to_criterion(env_steps[:3], in_run, 0.98) == 1600.0
     assert sweep.steps_to_criterion(env_steps, success, 0.0) is None  # criterion off
 
 
