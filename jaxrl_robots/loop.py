@@ -243,8 +243,10 @@ class Trainer:
         t = self.cfg.train
         return make_evaluate(self.env, self.greedy_policy, t.eval_envs, t.eval_episodes)(agent_state, key)
 
-    def run_chunk(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict]:
-        """`chunk_iterations` iterations, then a greedy evaluation; returns chunk-level metrics."""
+    def run_iterations(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict, jax.Array]:
+        """The training half of `run_chunk`: `chunk_iterations` iterations. Returns the state (its
+        key moved on), the chunk's sums of the per-step statistics ({name: () float32}) and the
+        key of the chunk's evaluation."""
 
         def body(s, _):
             return self.train_step(s, hparams)
@@ -252,11 +254,15 @@ class Trainer:
         state, per_step = jax.lax.scan(body, state, None, length=self.cfg.train.chunk_iterations)
         sums = {k: jnp.sum(v) for k, v in per_step.items()}
         key, key_eval = jax.random.split(state.key)
-        state = dataclasses.replace(state, key=key)
-        result = self.evaluate(state.agent, key_eval)
+        return dataclasses.replace(state, key=key), sums, key_eval
+
+    def report(self, agent_state: Any, iteration: jax.Array, sums: dict, key_eval: jax.Array) -> dict:
+        """The evaluation half of `run_chunk`: a greedy evaluation of `agent_state` and the chunk's
+        metrics ({name: () float32}) from `run_iterations`' sums, at `iteration` () int32."""
+        result = self.evaluate(agent_state, key_eval)
         episodes = jnp.maximum(sums["episodes"], 1.0)
-        metrics = {
-            "env_steps": self.env_steps(state).astype(jnp.float32),
+        return {
+            "env_steps": (iteration * self.cfg.train.num_envs).astype(jnp.float32),
             "episodes": sums["episodes"],
             "train_success_rate": sums["successes"] / episodes,
             "train_mean_return": sums["return_sum"] / episodes,
@@ -265,7 +271,12 @@ class Trainer:
             "loss": sums["loss_sum"] / jnp.maximum(sums["updates"], 1.0),
             **{f"eval_{k}": v for k, v in result.as_dict().items()},
         }
-        return state, metrics
+
+    def run_chunk(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict]:
+        """`chunk_iterations` iterations, then a greedy evaluation; returns chunk-level metrics.
+        `run_iterations` then `report`: `jaxrl_robots.run` compiles the two as separate programs."""
+        state, sums, key_eval = self.run_iterations(state, hparams)
+        return state, self.report(state.agent, state.iteration, sums, key_eval)
 
     def train(self, key: jax.Array, hparams: Any) -> tuple[TrainState, dict]:
         """The whole run as one program: metrics leaves have a leading (num_chunks,) axis."""

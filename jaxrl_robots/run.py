@@ -23,9 +23,11 @@ first step), and the run diverges from the unsharded one as another seed would.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
+import os
 import signal
 import time
 from pathlib import Path
@@ -51,6 +53,11 @@ METRICS_FILE = "metrics.jsonl"
 SUMMARY_FILE = "summary.json"
 CURVE_FILE = "learning_curve.png"
 ENV_AXIS = "envs"
+# Host CPUs from which `warm_up` compiles the two chunk programs side by side. On a 2-core CPU
+# XLA's compile already takes both cores: side by side took 9.9 s against 9.1-9.5 s one after the
+# other (panda_ddqn_kinematic, compile of init and both programs); on the H200's 16-core host
+# 11.7 s against 15.1 s.
+PARALLEL_COMPILE_CPUS = 4
 
 
 class Interrupted(Exception):
@@ -124,18 +131,57 @@ def env_shardings(template: Any, devices: list | None = None) -> Any:
     return dataclasses.replace(shardings, env_state=jax.tree.map(lambda _: split, template.env_state))
 
 
-def compile_steps(trainer: Trainer, template: Any, shard_envs: bool):
-    """The jitted `init` and `run_chunk` of a run, and the state's shardings (None unsharded)."""
+@dataclasses.dataclass(frozen=True)
+class Programs:
+    """The jitted programs of a run (`compile_steps`) and the state's shardings (None unsharded)."""
+
+    init: Any  # (key, hparams) -> TrainState
+    run_iterations: Any  # (state, hparams) -> (state, sums, key_eval): a chunk's training
+    report: Any  # (agent_state, iteration, sums, key_eval) -> metrics: its greedy check
+    shardings: Any
+
+
+def compile_steps(trainer: Trainer, template: Any, shard_envs: bool) -> Programs:
+    """The jitted programs of a run. A chunk is two programs, `Trainer.run_iterations` then
+    `Trainer.report`, which compute what `Trainer.run_chunk` does (bit for bit on the CPU,
+    tests/test_run_programs.py): two programs can compile side by side (`warm_up`), where one
+    cannot be split."""
     if not shard_envs:
-        return jax.jit(trainer.init), jax.jit(trainer.run_chunk), None
+        return Programs(jax.jit(trainer.init), jax.jit(trainer.run_iterations), jax.jit(trainer.report), None)
     devices = jax.device_count()
     if trainer.cfg.train.num_envs % devices:
         raise ConfigError(f"train.shard_envs: train.num_envs = {trainer.cfg.train.num_envs} is not a multiple of "
                           f"the {devices} devices; use a multiple, or shard_envs = false")
     shardings = env_shardings(template)
     init = jax.jit(trainer.init, out_shardings=shardings)
-    run_chunk = jax.jit(trainer.run_chunk, in_shardings=(shardings, None), out_shardings=(shardings, None))
-    return init, run_chunk, shardings
+    run_iterations = jax.jit(trainer.run_iterations, in_shardings=(shardings, None),
+                             out_shardings=(shardings, None, None))
+    return Programs(init, run_iterations, jax.jit(trainer.report), shardings)
+
+
+def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futures.Future:
+    """Compile a chunk's two programs for `template` on a background thread (XLA releases the
+    GIL while it compiles), so that the caller's `init` and the compilation overlap; `jit` then
+    finds them in its cache. With at least `PARALLEL_COMPILE_CPUS` host CPUs the two compile side
+    by side. `result()` returns None or raises what compiling raised."""
+
+    def work():
+        lowered = programs.run_iterations.lower(template, hparams)
+        state, sums, key_eval = lowered.out_info
+        report = programs.report.lower(state.agent, state.iteration, sums, key_eval)
+        if (os.cpu_count() or 1) < PARALLEL_COMPILE_CPUS:
+            lowered.compile()
+            report.compile()
+            return
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            other = pool.submit(report.compile)
+            lowered.compile()
+            other.result()
+
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    future = pool.submit(work)
+    pool.shutdown(wait=False)
+    return future
 
 
 class _SignalFlag:
@@ -220,7 +266,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         cfg = load_run_config(run_dir)
     trainer, hparams = build(cfg)
     template = state_template(trainer, hparams)
-    init, run_chunk, shardings = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
+    programs = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
     if resume:
         state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
         wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
@@ -233,10 +279,12 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         wall_before = 0.0
 
     t = cfg.train
+    compiled = None
     if state is None:
-        state = init(jax.random.key(t.seed), hparams)
-    elif shardings is not None:
-        state = jax.device_put(state, shardings)
+        compiled = warm_up(programs, template, hparams)  # after the checks above: an error exits at once
+        state = programs.init(jax.random.key(t.seed), hparams)
+    elif programs.shardings is not None:
+        state = jax.device_put(state, programs.shardings)
     first_chunk = int(state.iteration) // t.chunk_iterations
     rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
     (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
@@ -250,12 +298,15 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
 
         bar = tqdm(total=t.total_env_steps, initial=first_chunk * t.chunk_env_steps, unit="step", unit_scale=True,
                    desc=cfg.env.name, dynamic_ncols=True)
+    if compiled is not None:
+        compiled.result()  # compile errors surface here
     flag = _SignalFlag()
     stopped_early = False
     try:
         for chunk in range(first_chunk, t.num_chunks):
             chunk_start = time.perf_counter()
-            state, metrics = run_chunk(state, hparams)
+            state, sums, key_eval = programs.run_iterations(state, hparams)
+            metrics = programs.report(state.agent, state.iteration, sums, key_eval)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             chunk_s = time.perf_counter() - chunk_start
             wall = wall_before + time.perf_counter() - start

@@ -1,0 +1,116 @@
+"""A run's chunk as two programs (`Trainer.run_iterations`, then `Trainer.report`), and
+`run.warm_up`, which compiles them in the background while `init` runs.
+
+A tiny cartpole config (8 envs, chunks of 400 steps); no persistent compilation cache here, so a
+compile the run's own calls make shows up in jax's compile events.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+from jax import monitoring
+from test_cli import assert_bitwise_equal
+
+from jaxrl_robots import config, run
+
+TINY_TOML = """
+[env]
+name = "cartpole"
+
+[agent]
+hidden = [16]
+
+[replay]
+capacity = 2000
+batch_size = 32
+
+[train]
+num_envs = 8
+total_env_steps = 800
+chunk_env_steps = 400
+learning_starts = 0
+eval_envs = 2
+eval_episodes = 1
+"""
+
+BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
+_compiles: list[str] | None = None  # the backend compiles seen while a `count_compiles` block runs
+
+
+def _listen(name: str, _duration: float, **_) -> None:
+    if _compiles is not None and name == BACKEND_COMPILE:
+        _compiles.append(name)
+
+
+monitoring.register_event_duration_secs_listener(_listen)
+
+
+class count_compiles:
+    """`with count_compiles() as seen: ...`: `len(seen)` is the number of XLA compiles inside."""
+
+    def __enter__(self) -> list[str]:
+        global _compiles
+        _compiles = []
+        return _compiles
+
+    def __exit__(self, *exc) -> None:
+        global _compiles
+        _compiles = None
+
+
+@pytest.fixture(scope="module")
+def tiny_toml(tmp_path_factory):
+    path = tmp_path_factory.mktemp("exp") / "tiny.toml"
+    path.write_text(TINY_TOML)
+    return path
+
+
+@pytest.fixture
+def tiny(tiny_toml):
+    """A fresh trainer (its bound methods are new to jit's caches), its hparams and state template."""
+    trainer, hparams = run.build(config.load(tiny_toml))
+    return trainer, hparams, run.state_template(trainer, hparams)
+
+
+def test_a_chunk_as_two_programs_is_run_chunk_bitwise(tiny):
+    trainer, hparams, _ = tiny
+    state = jax.jit(trainer.init)(jax.random.key(3), hparams)
+    want_state, want_metrics = jax.jit(trainer.run_chunk)(state, hparams)
+    got_state, sums, key_eval = jax.jit(trainer.run_iterations)(state, hparams)
+    got_metrics = jax.jit(trainer.report)(got_state.agent, got_state.iteration, sums, key_eval)
+    assert float(want_metrics["updates"]) > 0  # the chunk learned, so the params moved
+    assert_bitwise_equal(got_state, want_state)
+    assert got_metrics.keys() == want_metrics.keys()
+    assert_bitwise_equal(got_metrics, want_metrics)
+
+
+@pytest.mark.parametrize("cpus_for_parallel", [1, 10**6], ids=["side-by-side", "one-after-the-other"])
+def test_warm_up_compiles_what_the_run_then_calls(tiny, monkeypatch, cpus_for_parallel):
+    """After `warm_up`, the chunk's two calls on the state `init` made compile nothing more."""
+    monkeypatch.setattr(run, "PARALLEL_COMPILE_CPUS", cpus_for_parallel)
+    trainer, hparams, template = tiny
+    programs = run.compile_steps(trainer, template, shard_envs=False)
+    assert run.warm_up(programs, template, hparams).result() is None
+    state = programs.init(jax.random.key(0), hparams)
+    with count_compiles() as seen:
+        state, sums, key_eval = programs.run_iterations(state, hparams)
+        metrics = programs.report(state.agent, state.iteration, sums, key_eval)
+        jax.block_until_ready(metrics)
+    assert seen == []
+    assert np.isfinite(float(metrics["eval_success_rate"]))
+    with count_compiles() as seen:  # the check can fail: a program new to jit does compile
+        jax.jit(lambda *args: trainer.report(*args))(state.agent, state.iteration, sums, key_eval)
+    assert seen == [BACKEND_COMPILE]
+
+
+def test_warm_up_raises_what_compiling_raised(tiny):
+    trainer, hparams, template = tiny
+
+    def broken(*_):
+        raise RuntimeError("no such program")
+
+    programs = run.Programs(init=None, run_iterations=jax.jit(broken), report=None, shardings=None)
+    with pytest.raises(RuntimeError, match="no such program"):
+        run.warm_up(programs, template, hparams).result()
