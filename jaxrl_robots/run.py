@@ -10,8 +10,11 @@ A run directory holds:
     policies/           with `train.policy_history`: chunk_K.npz, the greedy policy after chunk K (each chunk)
     learning_curve.png  success rate vs training episodes
     summary.json        final numbers, wall times, time to the stop criterion
-The host touches the compiled program only between chunks. SIGINT and SIGTERM set a flag; the
-runner writes a checkpoint at the next chunk boundary and exits with 130 or 143.
+The host touches the compiled program only between chunks. A chunk's files are written on a
+background thread while the next chunk computes (`BackgroundWriter`); metrics.jsonl may then hold
+one row more than the checkpoint after a crash, and `--resume` drops rows past the checkpoint.
+SIGINT and SIGTERM set a flag; the runner finishes the chunk, waits for its checkpoint, and exits
+with 130 or 143.
 
 With `train.shard_envs`, one run's N envs are laid over all devices (`env_shardings`): the env
 states are split on their leading axis, everything else (params, optimiser, replay, key) is
@@ -25,11 +28,13 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import functools
 import json
 import math
 import os
 import signal
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -184,6 +189,51 @@ def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futur
     return future
 
 
+class BackgroundWriter:
+    """Runs one chunk's file writes (checkpoint, policies) on a background thread while the next
+    chunk computes: on an H100 a Panda chunk's program took 0.24 s and its writes 0.19 s more.
+    `submit` first waits for the previous chunk's writes, so at most one chunk's are in flight and
+    they land in order; `wait` and `close` re-raise what a write raised. The arrays written are the
+    chunk's own (jax arrays are immutable and the programs donate none), so the next chunk cannot
+    change them mid-write."""
+
+    def __init__(self):
+        self._pool = concurrent.futures.ThreadPoolExecutor(1)
+        self._pending: concurrent.futures.Future | None = None
+
+    def submit(self, write: Callable[[], None]) -> None:
+        self.wait()
+        self._pending = self._pool.submit(write)
+
+    def wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def close(self) -> None:
+        try:
+            self.wait()
+        finally:
+            self._pool.shutdown()
+
+
+def write_chunk_files(run_dir: Path, state: Any, policy: Any, chunk: int, wall: float, history_meta: dict | None,
+                      policy_meta: dict | None) -> None:
+    """A finished chunk's files: checkpoint.npz; with `history_meta`, policies/chunk_K.npz; with
+    `policy_meta` (the chunk's policy is the one to keep), policy.npz."""
+    checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
+    if history_meta is not None:
+        save_chunk_policy(run_dir, chunk, policy, history_meta)
+    if policy_meta is not None:
+        checkpoint.save(run_dir / POLICY_FILE, policy, meta=policy_meta)
+
+
+def append_metrics(path: Path, row: dict) -> None:
+    """One chunk's row at the end of metrics.jsonl."""
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(row) + "\n")
+
+
 class _SignalFlag:
     """Remembers the first SIGINT/SIGTERM instead of raising, until `restore`."""
 
@@ -301,6 +351,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     if compiled is not None:
         compiled.result()  # compile errors surface here
     flag = _SignalFlag()
+    writer = BackgroundWriter()
     stopped_early = False
     try:
         for chunk in range(first_chunk, t.num_chunks):
@@ -311,17 +362,15 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             chunk_s = time.perf_counter() - chunk_start
             wall = wall_before + time.perf_counter() - start
             row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "wall_s": wall}
-            checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
-            if t.policy_history:
-                save_chunk_policy(run_dir, chunk, getattr(state.agent, trainer.agent.policy_field),
-                                  {"env": cfg.env.name, "algo": cfg.agent.algo})
+            policy_meta = None
             if not t.keep_best or best is None or check_score(row) > check_score(best):
                 best = row
                 policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo, "chunk": chunk}
-                checkpoint.save(run_dir / POLICY_FILE, getattr(state.agent, trainer.agent.policy_field),
-                                meta=policy_meta)
-            with open(run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
-                f.write(json.dumps(row) + "\n")
+            history_meta = {"env": cfg.env.name, "algo": cfg.agent.algo} if t.policy_history else None
+            policy = getattr(state.agent, trainer.agent.policy_field)
+            writer.submit(functools.partial(write_chunk_files, run_dir, state, policy, chunk, wall, history_meta,
+                                            policy_meta))
+            append_metrics(run_dir / METRICS_FILE, row)
             rows.append(row)
             if bar is not None:
                 bar.update(t.chunk_env_steps)
@@ -332,11 +381,13 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             if reached and time_to_target is None:
                 time_to_target = wall
             if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
+                writer.wait()
                 raise Interrupted(130 if flag.signum == signal.SIGINT else 143, run_dir)
             if reached:
                 stopped_early = chunk < t.num_chunks - 1
                 break
     finally:
+        writer.close()  # the last chunk's files are on disk before anything returns or raises
         flag.restore()
         if bar is not None:
             bar.close()

@@ -104,16 +104,16 @@ def full_run(tmp_path_factory, tiny_toml, jax_cache_dir) -> SimpleNamespace:
 def resumed_run(tmp_path_factory, tiny_toml, full_run) -> SimpleNamespace:
     """The same run, SIGINT'd after its second chunk, then `train --resume`d to the end."""
     run_dir = tmp_path_factory.mktemp("resumed") / "run"
-    original_save = checkpoint.save
+    original_append = run.append_metrics
 
-    def save_then_interrupt(path, tree, meta=None):
-        original_save(path, tree, meta)
-        if Path(path).name == run.CHECKPOINT_FILE and meta["chunk"] == 1:
+    def append_then_interrupt(path, row):
+        original_append(path, row)
+        if row["chunk"] == 1:  # on the main thread, while chunk 1's files may still be in writing
             os.kill(os.getpid(), signal.SIGINT)  # lands on run.train's _SignalFlag, as Ctrl-C would
 
     handler_before = signal.getsignal(signal.SIGINT)  # SIG_IGN where pytest runs in the background
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(checkpoint, "save", save_then_interrupt)
+        mp.setattr(run, "append_metrics", append_then_interrupt)
         try:
             run.train(config.load(tiny_toml), run_dir, progress=False)
             stop = None

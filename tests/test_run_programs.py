@@ -1,5 +1,6 @@
-"""A run's chunk as two programs (`Trainer.run_iterations`, then `Trainer.report`), and
-`run.warm_up`, which compiles them in the background while `init` runs.
+"""The runner's chunk machinery: a chunk as two programs (`Trainer.run_iterations`, then
+`Trainer.report`), `run.warm_up`, which compiles them in the background while `init` runs, and
+`run.BackgroundWriter`, which writes a chunk's files while the next one computes.
 
 A tiny cartpole config (8 envs, chunks of 400 steps); no persistent compilation cache here, so a
 compile the run's own calls make shows up in jax's compile events.
@@ -7,13 +8,16 @@ compile the run's own calls make shows up in jax's compile events.
 
 from __future__ import annotations
 
+import functools
+import time
+
 import jax
 import numpy as np
 import pytest
 from jax import monitoring
 from test_cli import assert_bitwise_equal
 
-from jaxrl_robots import config, run
+from jaxrl_robots import checkpoint, config, run
 
 TINY_TOML = """
 [env]
@@ -114,3 +118,39 @@ def test_warm_up_raises_what_compiling_raised(tiny):
     programs = run.Programs(init=None, run_iterations=jax.jit(broken), report=None, shardings=None)
     with pytest.raises(RuntimeError, match="no such program"):
         run.warm_up(programs, template, hparams).result()
+
+
+# ---- the chunk files' background writer ------------------------------------------------------
+
+
+def test_background_writer_writes_in_order_one_chunk_at_a_time():
+    log = []
+
+    def write(name):
+        log.append(("start", name))
+        time.sleep(0.05)
+        log.append(("end", name))
+
+    writer = run.BackgroundWriter()
+    for name in range(3):
+        writer.submit(functools.partial(write, name))
+        assert ("end", name - 1) in log or name == 0  # submit waited for the previous chunk's files
+    writer.close()
+    assert log == [(edge, name) for name in range(3) for edge in ("start", "end")]
+
+
+def test_background_writer_reraises_a_failed_write():
+    writer = run.BackgroundWriter()
+    writer.submit(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        writer.submit(lambda: None)
+    writer.close()
+
+
+def test_a_failed_checkpoint_write_fails_the_run(tiny_toml, tmp_path, monkeypatch):
+    def disk_full(*_, **__):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(checkpoint, "save", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        run.train(config.load(tiny_toml), tmp_path / "run", progress=False)
