@@ -6,7 +6,8 @@
 For each seed, runs `jaxrl-robots train CONFIG --set train.seed=S` as a fresh process (imports,
 compilation and all) and records the process's wall time, whether the config's stop criterion
 (`train.stop_success` / `train.stop_return`) was met, the in-run time to it (the runner's clock:
-compile included, imports not), env steps and episodes, and the final `jaxrl-robots eval`
+compile included, imports not), the runner's clock at the first chunk's check (mostly compile),
+env steps and episodes, and the final `jaxrl-robots eval`
 (`eval.episodes` consecutive episodes at a seed other than training's). Writes
 DIR/time_to_result.json and prints one JSON line per seed.
 """
@@ -44,9 +45,10 @@ def main(argv: list[str] | None = None) -> dict:
                                  check=True, capture_output=True, text=True).stdout
         # The JSON after any import chatter (MJX prints a line when its optional warp backend is missing).
         evaluation = json.loads(printed[printed.index("{"):])
+        first = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[0])
         record = {"seed": seed, "command_wall_s": wall, "reached": summary["time_to_stop_success_s"] is not None,
                   "in_run_time_to_target_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
-                  "episodes": summary["episodes"], "eval": evaluation}
+                  "episodes": summary["episodes"], "first_check_wall_s": first["wall_s"], "eval": evaluation}
         records.append(record)
         print(json.dumps(record), flush=True)
         # The device as the child saw it: touching jax here would hold GPU memory the next child needs.
