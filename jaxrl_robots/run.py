@@ -159,8 +159,10 @@ def compile_steps(trainer: Trainer, template: Any, shard_envs: bool) -> Programs
                           f"the {devices} devices; use a multiple, or shard_envs = false")
     shardings = env_shardings(template)
     init = jax.jit(trainer.init, out_shardings=shardings)
+    replicated = shardings.iteration  # as every leaf but the env states'
+    # The sums' and the key's layout explicit too: `warm_up` lowers `report` for the layouts it names.
     run_iterations = jax.jit(trainer.run_iterations, in_shardings=(shardings, None),
-                             out_shardings=(shardings, None, None))
+                             out_shardings=(shardings, replicated, replicated))
     return Programs(init, run_iterations, jax.jit(trainer.report), shardings)
 
 
@@ -169,6 +171,10 @@ def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futur
     GIL while it compiles), so that the caller's `init` and the compilation overlap; `jit` then
     finds them in its cache. With at least `PARALLEL_COMPILE_CPUS` host CPUs the two compile side
     by side. `result()` returns None or raises what compiling raised."""
+
+    if programs.shardings is not None:  # the layout the calls will have, or jit compiles them again
+        template = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), template,
+                                programs.shardings)
 
     def work():
         lowered = programs.run_iterations.lower(template, hparams)

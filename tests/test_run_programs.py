@@ -9,6 +9,9 @@ compile the run's own calls make shows up in jax's compile events.
 from __future__ import annotations
 
 import functools
+import json
+import subprocess
+import sys
 import time
 
 import jax
@@ -18,6 +21,8 @@ from jax import monitoring
 from test_cli import assert_bitwise_equal
 
 from jaxrl_robots import checkpoint, config, run
+
+from helpers import forced_devices_env
 
 TINY_TOML = """
 [env]
@@ -107,6 +112,39 @@ def test_warm_up_compiles_what_the_run_then_calls(tiny, monkeypatch, cpus_for_pa
     with count_compiles() as seen:  # the check can fail: a program new to jit does compile
         jax.jit(lambda *args: trainer.report(*args))(state.agent, state.iteration, sums, key_eval)
     assert seen == [BACKEND_COMPILE]
+
+
+SHARDED_WARM_UP = """
+import json, sys
+import jax
+from jax import monitoring
+from jaxrl_robots import config, run
+seen = []
+counting = [False]
+monitoring.register_event_duration_secs_listener(
+    lambda name, _d, **_: counting[0] and name == "/jax/core/compile/backend_compile_duration" and seen.append(name))
+trainer, hparams = run.build(config.load(sys.argv[1], overrides=["train.shard_envs=true"]))
+template = run.state_template(trainer, hparams)
+programs = run.compile_steps(trainer, template, shard_envs=True)
+run.warm_up(programs, template, hparams).result()
+state = programs.init(jax.random.key(0), hparams)
+counting[0] = True
+state, sums, key_eval = programs.run_iterations(state, hparams)
+jax.block_until_ready(programs.report(state.agent, state.iteration, sums, key_eval))
+after_warm_up = len(seen)
+jax.block_until_ready(jax.jit(lambda *a: trainer.report(*a))(state.agent, state.iteration, sums, key_eval))
+print(json.dumps({"devices": jax.device_count(), "after_warm_up": after_warm_up, "control": len(seen) - after_warm_up}))
+"""
+
+
+def test_warm_up_compiles_what_a_sharded_run_then_calls(tiny_toml):
+    """With train.shard_envs over 4 forced host devices, the layouts `warm_up` compiles for are the
+    calls' own (the env states split, the rest replicated): nothing compiles again."""
+    result = subprocess.run([sys.executable, "-c", SHARDED_WARM_UP, str(tiny_toml)], env=forced_devices_env(4),
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    counts = json.loads(result.stdout.strip().splitlines()[-1])
+    assert counts == {"devices": 4, "after_warm_up": 0, "control": 1}
 
 
 def test_warm_up_raises_what_compiling_raised(tiny):
