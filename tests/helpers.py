@@ -1,6 +1,7 @@
-"""What several test modules share: the CLI called in-process and its one-line errors, and the
-environment of a subprocess that sees forced host devices. (`conftest.py` holds the shared
-fixtures; pytest puts this folder on `sys.path`, so tests import this as `helpers`.)"""
+"""What several test modules share: the CLI called in-process and its one-line errors, the
+environment of a subprocess that sees forced host devices, and a tiny cartpole experiment.
+(`conftest.py` holds the shared fixtures; pytest puts this folder on `sys.path`, so tests import
+this as `helpers`.)"""
 
 from __future__ import annotations
 
@@ -38,3 +39,26 @@ def forced_devices_env(num_devices: int) -> dict:
                XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     return env
+
+
+TINY_CARTPOLE_TOML = """
+[env]
+name = "cartpole"
+
+[agent]
+hidden = [16]
+
+[replay]
+capacity = 2000
+batch_size = 32
+
+[train]
+num_envs = 8
+total_env_steps = 800
+chunk_env_steps = 400
+learning_starts = 0
+eval_envs = 2
+eval_episodes = 1
+"""
+"""A cartpole experiment that compiles and runs in seconds: 8 envs, two chunks of 400 env steps,
+learning from the first step, a greedy check of 2 episodes. Append lines to extend its [train]."""

@@ -22,27 +22,7 @@ from test_cli import assert_bitwise_equal
 
 from jaxrl_robots import checkpoint, config, run
 
-from helpers import forced_devices_env
-
-TINY_TOML = """
-[env]
-name = "cartpole"
-
-[agent]
-hidden = [16]
-
-[replay]
-capacity = 2000
-batch_size = 32
-
-[train]
-num_envs = 8
-total_env_steps = 800
-chunk_env_steps = 400
-learning_starts = 0
-eval_envs = 2
-eval_episodes = 1
-"""
+from helpers import TINY_CARTPOLE_TOML, forced_devices_env
 
 BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
 _compiles: list[str] | None = None  # the backend compiles seen while a `count_compiles` block runs
@@ -72,7 +52,7 @@ class count_compiles:
 @pytest.fixture(scope="module")
 def tiny_toml(tmp_path_factory):
     path = tmp_path_factory.mktemp("exp") / "tiny.toml"
-    path.write_text(TINY_TOML)
+    path.write_text(TINY_CARTPOLE_TOML)
     return path
 
 

@@ -9,30 +9,11 @@ from pathlib import Path
 
 from bench import time_to_result
 
+from helpers import TINY_CARTPOLE_TOML
+
 REPO = Path(__file__).resolve().parent.parent
-TINY_TOML = """
-[env]
-name = "cartpole"
-
-[agent]
-hidden = [16]
-
-[replay]
-capacity = 2000
-batch_size = 32
-
-[train]
-num_envs = 8
-total_env_steps = 1600
-chunk_env_steps = 800
-learning_starts = 0
-eval_envs = 2
-eval_episodes = 1
-stop_return = 1.0  # every greedy cartpole episode returns at least 1: met at the first check
-
-[eval]
-episodes = 2
-"""
+# The criterion is met at the first check: every greedy cartpole episode returns at least 1.
+TINY_TOML = TINY_CARTPOLE_TOML + "stop_return = 1.0\n\n[eval]\nepisodes = 2\n"
 
 
 def test_one_seed_is_timed_from_its_own_process(tmp_path, monkeypatch):
@@ -43,7 +24,7 @@ def test_one_seed_is_timed_from_its_own_process(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "out" / "time_to_result.json").read_text()) == result
     (record,) = result["runs"]
     assert record["seed"] == 3 and record["reached"]
-    assert record["env_steps"] == 800  # stopped after the first chunk, as the criterion was met there
+    assert record["env_steps"] == 400  # stopped after the first chunk, as the criterion was met there
     rows = [json.loads(line) for line in (tmp_path / "out" / "seed3" / "metrics.jsonl").read_text().splitlines()]
     assert record["first_check_wall_s"] == rows[0]["wall_s"] == record["in_run_time_to_target_s"]
     assert 0 < record["in_run_time_to_target_s"] < record["command_wall_s"]  # imports and writes come on top
