@@ -7,7 +7,7 @@ For each seed, runs `jaxrl-robots train CONFIG --set train.seed=S` as a fresh pr
 compilation and all) and records the process's wall time, whether the config's stop criterion
 (`train.stop_success` / `train.stop_return`) was met, the in-run time to it (the runner's clock:
 compile included, imports not), the runner's clock at the first chunk's check (mostly compile),
-env steps and episodes, and the final `jaxrl-robots eval`
+env steps and episodes, each chunk's timings (`CHUNK_KEYS`), and the final `jaxrl-robots eval`
 (`eval.episodes` consecutive episodes at a seed other than training's). Writes
 DIR/time_to_result.json and prints one JSON line per seed.
 """
@@ -20,6 +20,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+# Per chunk: where its time went (training `iterations_s`, the rest of `chunk_s` the greedy check of
+# `eval_steps` env steps) and what the check found.
+CHUNK_KEYS = ("chunk", "env_steps", "chunk_s", "iterations_s", "eval_steps", "eval_success_rate", "wall_s")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -45,10 +49,11 @@ def main(argv: list[str] | None = None) -> dict:
                                  check=True, capture_output=True, text=True).stdout
         # The JSON after any import chatter (MJX prints a line when its optional warp backend is missing).
         evaluation = json.loads(printed[printed.index("{"):])
-        first = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[0])
+        rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
         record = {"seed": seed, "command_wall_s": wall, "reached": summary["time_to_stop_success_s"] is not None,
                   "in_run_time_to_target_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
-                  "episodes": summary["episodes"], "first_check_wall_s": first["wall_s"], "eval": evaluation}
+                  "episodes": summary["episodes"], "first_check_wall_s": rows[0]["wall_s"], "eval": evaluation,
+                  "chunks": [{k: r.get(k) for k in CHUNK_KEYS} for r in rows]}
         records.append(record)
         print(json.dumps(record), flush=True)
         # The device as the child saw it: touching jax here would hold GPU memory the next child needs.

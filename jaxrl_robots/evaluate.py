@@ -14,13 +14,15 @@ from envs_mjx.core import EPISODE_METRICS, AutoReset, pytree_dataclass, step_bat
 
 @pytree_dataclass
 class EvalResult:
-    """Totals over the counted episodes (the first `episodes_per_env` of each env): () float32 each."""
+    """Totals over the counted episodes (the first `episodes_per_env` of each env): () float32 each,
+    and the loop's length."""
 
     episodes: jax.Array
     successes: jax.Array
     return_sum: jax.Array
     length_sum: jax.Array
     final_sums: dict  # the env's own metrics (other than success) at each episode's last step, summed
+    steps: jax.Array  # () int32, iterations of the roll-out loop (its cost: the longest env's counted episodes)
 
     @property
     def success_rate(self) -> jax.Array:
@@ -40,6 +42,7 @@ class EvalResult:
             "success_rate": self.success_rate,
             "mean_return": self.mean_return,
             "mean_length": self.mean_length,
+            "steps": self.steps.astype(jnp.float32),
             **{f"final_{k}": v / jnp.maximum(self.episodes, 1.0) for k, v in self.final_sums.items()},
         }
 
@@ -86,10 +89,10 @@ def make_evaluate(
         zero = jnp.zeros((), jnp.float32)
         own = [k for k in state.metrics if k != "success" and k not in EPISODE_METRICS]
         totals = EvalResult(episodes=zero, successes=zero, return_sum=zero, length_sum=zero,
-                            final_sums={k: zero for k in own})
+                            final_sums={k: zero for k in own}, steps=jnp.zeros((), jnp.int32))
         counted = jnp.zeros((num_envs,), jnp.int32)
         start = (jnp.zeros((), jnp.int32), state, counted, totals)
-        _, _, _, totals = jax.lax.while_loop(unfinished, body, start)
-        return totals
+        steps, _, _, totals = jax.lax.while_loop(unfinished, body, start)
+        return dataclasses.replace(totals, steps=steps)
 
     return evaluate

@@ -2,7 +2,8 @@
 
 A run directory holds:
     config.toml         the resolved config (what `--resume` and `eval` rebuild the run from)
-    metrics.jsonl       one JSON object per chunk (env steps, episodes, success rates, loss, wall time)
+    metrics.jsonl       one JSON object per chunk (env steps, episodes, success rates, loss, wall time;
+                        `iterations_s` of a chunk's `chunk_s` is its training, the rest its greedy check)
     checkpoint.npz      the whole TrainState after the last finished chunk (atomic)
     policy.npz          the greedy policy's params only (DQN: Q-net, DDPG: actor); what results/ commits, `eval` reads.
                         The last chunk's, or with `train.keep_best` the best chunk's by its greedy check
@@ -364,10 +365,12 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             chunk_start = time.perf_counter()
             state, sums, key_eval = programs.run_iterations(state, hparams)
             metrics = programs.report(state.agent, state.iteration, sums, key_eval)
+            jax.block_until_ready(sums)  # the report is already queued: waiting here costs it nothing
+            iterations_s = time.perf_counter() - chunk_start
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             chunk_s = time.perf_counter() - chunk_start
             wall = wall_before + time.perf_counter() - start
-            row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "wall_s": wall}
+            row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "iterations_s": iterations_s, "wall_s": wall}
             policy_meta = None
             if not t.keep_best or best is None or check_score(row) > check_score(best):
                 best = row

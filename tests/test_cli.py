@@ -57,10 +57,10 @@ episodes = 3
 NUM_CHUNKS = 4
 CHUNK_FIELDS = {
     "chunk", "env_steps", "episodes", "train_success_rate", "train_mean_return", "train_mean_length", "updates",
-    "loss", "eval_episodes", "eval_success_rate", "eval_mean_return", "eval_mean_length", "chunk_s", "wall_s",
-    "eval_final_distance_m",  # the Panda's own metric at each greedy episode's last step
+    "loss", "eval_episodes", "eval_success_rate", "eval_mean_return", "eval_mean_length", "eval_steps", "chunk_s",
+    "iterations_s", "wall_s", "eval_final_distance_m",  # the Panda's own metric at each greedy episode's last step
 }
-TIMING_FIELDS = {"chunk_s", "wall_s"}
+TIMING_FIELDS = {"chunk_s", "iterations_s", "wall_s"}
 
 
 def read_rows(run_dir: Path) -> list[dict]:
@@ -156,6 +156,9 @@ def test_metrics_have_one_row_per_chunk_with_every_field(full_run):
     assert all(r["eval_episodes"] == 2.0 and 0.0 <= r["eval_success_rate"] <= 1.0 for r in rows)
     walls = [r["wall_s"] for r in rows]
     assert walls == sorted(walls)
+    assert all(0.0 < r["iterations_s"] <= r["chunk_s"] for r in rows)  # training, then the check
+    # 2 envs, one episode each: the loop runs as long as the longer one.
+    assert all(r["eval_mean_length"] <= r["eval_steps"] <= 2 * r["eval_mean_length"] for r in rows)
 
 
 def test_summary_is_printed_and_written(full_run):

@@ -54,8 +54,13 @@ def test_final_metrics_average_the_last_step_of_each_counted_episode(num_envs, e
     evaluate = jax.jit(make_evaluate(AutoReset(Countdown()), always_one, num_envs, episodes_per_env))
     result = jax.device_get(evaluate(None, jax.random.key(0))).as_dict()
     assert result["episodes"] == 12.0 and result["success_rate"] == 1.0
-    assert set(result) == {"episodes", "success_rate", "mean_return", "mean_length", "final_steps_taken",
+    assert set(result) == {"episodes", "success_rate", "mean_return", "mean_length", "steps", "final_steps_taken",
                            "final_seven"}
+    # The loop runs until the env with the longest counted episodes is done: one env's are all of them.
+    length_sum = result["mean_length"] * 12
+    assert result["steps"] * num_envs >= length_sum and result["steps"] <= episodes_per_env * 5
+    if num_envs == 1:
+        assert result["steps"] == length_sum
     # The episode's last step count is its length; a metric constant over steps averages to itself.
     assert result["final_steps_taken"] == pytest.approx(result["mean_length"])
     assert result["final_seven"] == pytest.approx(7.0)

@@ -27,6 +27,7 @@ def test_one_seed_is_timed_from_its_own_process(tmp_path, monkeypatch):
     assert record["env_steps"] == 400  # stopped after the first chunk, as the criterion was met there
     rows = [json.loads(line) for line in (tmp_path / "out" / "seed3" / "metrics.jsonl").read_text().splitlines()]
     assert record["first_check_wall_s"] == rows[0]["wall_s"] == record["in_run_time_to_target_s"]
+    assert record["chunks"] == [{k: row[k] for k in time_to_result.CHUNK_KEYS} for row in rows]
     assert 0 < record["in_run_time_to_target_s"] < record["command_wall_s"]  # imports and writes come on top
     assert record["eval"]["episodes"] == 2 and record["eval"]["seed"] != 3
     assert result["device"] == "cpu"
