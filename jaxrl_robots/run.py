@@ -364,9 +364,11 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         for chunk in range(first_chunk, t.num_chunks):
             chunk_start = time.perf_counter()
             state, sums, key_eval = programs.run_iterations(state, hparams)
-            metrics = programs.report(state.agent, state.iteration, sums, key_eval)
-            jax.block_until_ready(sums)  # the report is already queued: waiting here costs it nothing
+            # Waited for before the report is dispatched: on a GPU the report's dispatch (a while loop,
+            # the check's roll-out) returned only after both programs had run, hiding the split.
+            jax.block_until_ready(sums)
             iterations_s = time.perf_counter() - chunk_start
+            metrics = programs.report(state.agent, state.iteration, sums, key_eval)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             chunk_s = time.perf_counter() - chunk_start
             wall = wall_before + time.perf_counter() - start
