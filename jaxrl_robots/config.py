@@ -52,6 +52,8 @@ class AgentConfig:
     v_min: float = -10.0  # C51 / D4PG support, lowest return
     v_max: float = 10.0  # C51 / D4PG support, highest return
     actor_lr: float = 1e-3  # DDPG/TD3: the actor's Adam learning rate
+    actor_preact_l2: float = 0.0  # DDPG family: weight of the mean squared pre-tanh output in the actor's loss,
+    #                               which keeps tanh off its bounds, where its gradient vanishes (0 = off)
     policy_delay: int = 2  # TD3: critic updates per actor update
     target_noise: float = 0.2  # TD3: target-action noise std, in action half-ranges
     target_noise_clip: float = 0.5  # TD3: clip of that noise, in action half-ranges
@@ -235,6 +237,7 @@ def _range_errors(cfg: Config) -> list[str]:
         ("agent.num_atoms", a.num_atoms >= 2, ">= 2"),
         ("agent.v_max", a.v_max > a.v_min, f"> agent.v_min ({a.v_min})"),
         ("agent.actor_lr", a.actor_lr > 0, "> 0"),
+        ("agent.actor_preact_l2", a.actor_preact_l2 >= 0, ">= 0 (0 = off)"),
         ("agent.policy_delay", a.policy_delay >= 1, ">= 1"),
         ("agent.target_noise", a.target_noise >= 0, ">= 0"),
         ("agent.target_noise_clip", a.target_noise_clip >= 0, ">= 0"),

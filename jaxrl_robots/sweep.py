@@ -74,6 +74,7 @@ TRACED_FIELDS = {
 TRACED_FIELDS["ddpg"] = TRACED_FIELDS["td3"] = TRACED_FIELDS["d4pg"] = {
     "agent.lr": "critic_lr",
     "agent.actor_lr": "actor_lr",
+    "agent.actor_preact_l2": "actor_preact_l2",
     "agent.gamma": "gamma",
     "agent.tau": "tau",
     "explore.noise_std": "noise_std",

@@ -144,6 +144,7 @@ BAD_OVERRIDES = [
     ("agent.lr=0", "agent.lr", "> 0"),
     ("agent.lr=nan", "agent.lr", "> 0"),
     ("agent.gamma=1.5", "agent.gamma", "[0, 1]"),
+    ("agent.actor_preact_l2=-0.1", "agent.actor_preact_l2", ">= 0"),
     ("agent.hidden=[]", "agent.hidden", "positive widths"),
     ("agent.hidden=[16, 0]", "agent.hidden", "positive widths"),
     ("replay.capacity=16", "replay.capacity", "replay.batch_size (256)"),

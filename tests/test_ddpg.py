@@ -29,8 +29,8 @@ from jaxrl_robots.replay import Transition
 
 
 def _hparams(**changes) -> DDPGHParams:
-    values = dict(critic_lr=1e-3, actor_lr=1e-3, gamma=0.5, tau=0.25, noise_std=0.1, target_noise=0.2,
-                  target_noise_clip=0.5, obs_features=0)
+    values = dict(critic_lr=1e-3, actor_lr=1e-3, actor_preact_l2=0.0, gamma=0.5, tau=0.25, noise_std=0.1,
+                  target_noise=0.2, target_noise_clip=0.5, obs_features=0)
     values.update(changes)
     return DDPGHParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
@@ -135,6 +135,26 @@ def test_critic_gradient_treats_the_target_as_fixed():
     grads = jax.grad(lambda c: agent.critic_loss(c, target, batch, jnp.ones((2,)))[0])((critic,))
     td = np.asarray(target) - np.asarray(agent.q(critic, batch.obs_tm1, batch.action))
     np.testing.assert_allclose(float(grads[0][0]["b"][0]), -td.mean(), rtol=1e-5)
+
+
+def test_preact_penalty_pulls_a_saturated_actor_back_and_is_nothing_at_zero():
+    """An actor whose output bias puts tanh at +-9 (the balancer's collapsed DDPG runs): through the
+    critic its gradient has all but vanished; the pre-tanh penalty gives it one towards the middle."""
+    agent = _agent()
+    state = agent.init(jax.random.key(0))
+    actor = [*state.actor[:-1], {**state.actor[-1], "b": jnp.asarray([9.0, -9.0])}]
+    obs = jax.random.normal(jax.random.key(1), (16, 2))
+    critic = state.critics[0]
+    q_only = -jnp.mean(agent.q(critic, obs, agent.policy(actor, obs)))
+    assert float(agent.actor_loss(actor, critic, obs, jnp.float32(0.0))) == float(q_only)
+    grad = lambda l2: jax.grad(agent.actor_loss)(actor, critic, obs, jnp.float32(l2))  # noqa: E731
+    bias_grad_q, bias_grad_l2 = grad(0.0)[-1]["b"], grad(0.01)[-1]["b"]
+    assert float(jnp.max(jnp.abs(bias_grad_q))) < 1e-5  # tanh'(9) = 6e-8
+    pre = agent.actor_out(actor, obs)
+    # d/db_j of 0.01 mean over (16, 2) of pre^2: 0.01 * 2 * mean_b pre_bj / 2.
+    np.testing.assert_allclose(bias_grad_l2 - bias_grad_q, 0.01 * jnp.mean(pre, axis=0), rtol=1e-4)
+    stepped = [*actor[:-1], {**actor[-1], "b": actor[-1]["b"] - 10.0 * bias_grad_l2}]
+    assert float(jnp.mean(jnp.abs(agent.actor_out(stepped, obs)))) < float(jnp.mean(jnp.abs(pre)))
 
 
 def test_d4pg_target_is_the_projected_shifted_distribution():

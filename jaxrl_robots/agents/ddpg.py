@@ -15,7 +15,8 @@ high sigmoid(2 x), the paper's non-negative wheel torque. One update:
     a'   = mu_target(s')                      TD3: + clip(N(0, target_noise), -c, c), onto the bounds
     y    = r + gamma d min_i Q_target_i(s', a')   (DDPG: one critic, so no min)
     critic loss  sum_i mean_b w_b 0.5 (Q_i(s, a) - y)^2
-    actor loss   -mean_b Q_1(s, mu(s))        every `policy_delay` updates (DDPG: every update)
+    actor loss   -mean_b Q_1(s, mu(s)) + l2 mean_b x(s)^2   every `policy_delay` updates (DDPG: every
+                 update); x the pre-tanh output, l2 = `agent.actor_preact_l2` (default 0)
     targets      Polyak with tau, after each critic update (the actor target with the actor)
 
 (Lillicrap et al. 2016; Fujimoto et al. 2018: twin critics, delayed actor, target smoothing.)
@@ -49,6 +50,7 @@ class DDPGHParams:
 
     critic_lr: jax.Array
     actor_lr: jax.Array
+    actor_preact_l2: jax.Array  # weight of mean(pre-tanh output^2) in the actor's loss
     gamma: jax.Array
     tau: jax.Array
     noise_std: jax.Array  # exploration noise, fraction of the action half-range
@@ -256,9 +258,13 @@ class DDPG:
             errors = jnp.abs(td) if errors is None else errors
         return sum(losses), jax.lax.stop_gradient(errors)
 
-    def actor_loss(self, actor: nets.Params, critic: nets.Params, obs: jax.Array) -> jax.Array:
-        """-mean Q_1(s, mu(s)): the deterministic policy gradient through the first critic."""
-        return -jnp.mean(self.q(critic, obs, self.policy(actor, obs)))
+    def actor_loss(self, actor: nets.Params, critic: nets.Params, obs: jax.Array, preact_l2: jax.Array) -> jax.Array:
+        """-mean Q_1(s, mu(s)) + preact_l2 mean(x^2), x the actor's pre-tanh outputs: the deterministic
+        policy gradient through the first critic, and a pull back from tanh's flat tails."""
+        pre = self.actor_out(actor, obs)
+        centre, half = self._bounds()
+        action = centre + half * jnp.tanh(pre)
+        return -jnp.mean(self.q(critic, obs, action)) + preact_l2 * jnp.mean(jnp.square(pre))
 
     # ---- the update --------------------------------------------------------------------------
     def update(
@@ -278,7 +284,8 @@ class DDPG:
                                                 max_grad_norm=clip)
         updates = state.updates + 1
 
-        actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(state.actor, critics[0], batch.obs_tm1)
+        actor_loss, actor_grads = jax.value_and_grad(self.actor_loss)(state.actor, critics[0], batch.obs_tm1,
+                                                                     hp.actor_preact_l2)
         new_actor, new_actor_opt = optim.adam_update(actor_grads, state.actor_opt, state.actor, hp.actor_lr,
                                                      max_grad_norm=clip)
         due = (updates % self.policy_delay) == 0
@@ -327,6 +334,7 @@ def ddpg_hparams(cfg: Config) -> DDPGHParams:
     return DDPGHParams(
         critic_lr=f32(a.lr),
         actor_lr=f32(a.actor_lr),
+        actor_preact_l2=f32(a.actor_preact_l2),
         gamma=f32(a.gamma),
         tau=f32(a.tau),
         noise_std=f32(cfg.explore.noise_std),
