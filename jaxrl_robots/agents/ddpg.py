@@ -178,10 +178,14 @@ class DDPG:
             return nets.apply_mlp(actor, obs)
         return nets.apply_branched(actor, obs)
 
+    def squash(self, pre: jax.Array) -> jax.Array:
+        """Pre-squash outputs onto [low, high] by tanh: (..., action_dim) -> (..., action_dim)."""
+        centre, half = self._bounds()
+        return centre + half * jnp.tanh(pre)
+
     def policy(self, actor: nets.Params, obs: jax.Array) -> jax.Array:
         """mu(s): (..., obs_dim) -> (..., action_dim) in [low, high]."""
-        centre, half = self._bounds()
-        return centre + half * jnp.tanh(self.actor_out(actor, obs))
+        return self.squash(self.actor_out(actor, obs))
 
     def critic_out(self, critic: nets.Params, obs: jax.Array, action: jax.Array) -> jax.Array:
         """The critic on (obs, action in [-1, 1]): (..., 1), or (..., num_atoms) logits (D4PG)."""
@@ -262,9 +266,7 @@ class DDPG:
         """-mean Q_1(s, mu(s)) + preact_l2 mean(x^2), x the actor's pre-tanh outputs: the deterministic
         policy gradient through the first critic, and a pull back from tanh's flat tails."""
         pre = self.actor_out(actor, obs)
-        centre, half = self._bounds()
-        action = centre + half * jnp.tanh(pre)
-        return -jnp.mean(self.q(critic, obs, action)) + preact_l2 * jnp.mean(jnp.square(pre))
+        return -jnp.mean(self.q(critic, obs, self.squash(pre))) + preact_l2 * jnp.mean(jnp.square(pre))
 
     # ---- the update --------------------------------------------------------------------------
     def update(
