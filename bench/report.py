@@ -1,228 +1,46 @@
-"""bench/REPORT.md and its figures, regenerated from the JSON records in bench/results/.
+"""bench/REPORT.md and its figures, regenerated from the records in bench/results/.
 
-    python -m bench.report [--results bench/results] [--out bench/REPORT.md]
+    python -m bench report [--results bench/results] [--out bench/REPORT.md]
 
-Each file is recognised by its content, not its name: the older per-study layouts (env-only
-throughput, time to result, CartPole against peers, Fig. 14, the Panda tune study) and the unified
-`<device>-<date>.json` (keys `env_throughput`, `sweep_efficiency`, `brax_peers`, `scaling`). Keys and fields the report
-does not know are skipped, never fatal; a file it cannot read is listed as such. Figures go to
-`figures/` beside the report (matplotlib, Agg backend). Every table names the file it came from.
+Every file there is one record of `bench.record`'s schema (one study on one device class); a file
+that does not validate is listed with what is wrong, never fatal. Each `kind` has one table maker;
+figures go to `figures/` beside the report (matplotlib, Agg backend). Every table names its file.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
-import re
 import statistics
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
 
+from bench import record as schema
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
+DEFAULT_RESULTS = schema.RESULTS_DIR
 DEFAULT_OUT = Path(__file__).resolve().parent / "REPORT.md"
 THROUGHPUT_FIGURE = "env_throughput.png"
 SWEEP_FIGURE = "sweep_efficiency.png"
 NOT_MEASURED = "not measured"
 
+# reference name in env_throughput data -> its label here
+REFERENCE_LABELS = {"mujoco_c_1_thread": "MuJoCo C mj_step, 1 thread", "mujoco_rollout": "MuJoCo C mujoco.rollout",
+                    "numpy_host_cpu": "numpy, host CPU",
+                    "numpy_single_env_host_cpu": "numpy one env at a time, host CPU"}
 
-@dataclasses.dataclass(frozen=True)
-class Source:
-    """One JSON file of the results folder: its name, its parsed content and the layout recognised."""
-
-    name: str
-    data: dict
-    layout: str  # "unified", "floor", "env_throughput", "time_to_result", "vs_peers", "fig14", "tune" or "unknown"
+Source = tuple[str, dict]  # (file name, record)
 
 
-@dataclasses.dataclass(frozen=True)
-class Throughput:
-    """Env-only steps/s of one env on one device, from one file, with the references timed beside it."""
-
-    env: str
-    device: str
-    source: str
-    records: tuple[dict, ...]  # each with num_envs, env_steps_per_s and maybe compile_s, sorted by N
-    references: tuple[tuple[str, float], ...]  # (label, env steps/s) of C / numpy, timed once in the same run
-    per_size: tuple[str, ...]  # references timed at each record's N (gymnax), in record["references"][name]
-    notes: tuple[str, ...]  # sizes that failed, references not measured
-    substeps: int | None  # physics steps per env step, where the env has physics
-    unified: bool  # from a unified <device>-<date>.json (newer than the per-study files)
-
-
-# ---- reading: small defensive getters, one recogniser -------------------------------------------
+# ---- formatting ---------------------------------------------------------------------------------
 
 
 def number(value) -> float | None:
     """value as a float if it is a number (not a bool), else None."""
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
-
-
-def field(d, *path, default=None):
-    """d[path[0]][path[1]]...; `default` where any step is missing or not a dict."""
-    for key in path:
-        if not isinstance(d, dict) or key not in d:
-            return default
-        d = d[key]
-    return d
-
-
-def as_list(value) -> list:
-    return value if isinstance(value, list) else []
-
-
-def as_dict(value) -> dict:
-    return value if isinstance(value, dict) else {}
-
-
-# the sections `python -m bench` writes
-UNIFIED_SECTIONS = ("env_throughput", "sweep_efficiency", "brax_peers", "scaling")
-
-
-def section_of(data: dict, key: str) -> dict:
-    """data[key] where it is a dict (a unified file's section), else {}."""
-    value = data.get(key) if isinstance(data, dict) else None
-    return value if isinstance(value, dict) else {}
-
-
-def layout_of(data) -> str:
-    if not isinstance(data, dict):
-        return "unknown"
-    if any(key in data for key in UNIFIED_SECTIONS):
-        return "unified"
-    if isinstance(data.get("floor"), dict):
-        return "floor"
-    if isinstance(data.get("mjx"), list) or (isinstance(data.get("records"), list) and "numpy_host_cpu" in data):
-        return "env_throughput"
-    if isinstance(data.get("table"), list) and isinstance(data.get("runs"), list):
-        return "vs_peers"
-    if isinstance(data.get("runs"), list) and "config" in data:
-        return "time_to_result"
-    if isinstance(data.get("algos"), dict):
-        return "fig14"
-    if isinstance(data.get("variants"), dict):
-        return "tune"
-    return "unknown"
-
-
-def load_sources(folder: Path) -> list[Source]:
-    """Every *.json in `folder`, sorted by name; unreadable ones come back with layout "unknown"."""
-    sources = []
-    for path in sorted(Path(folder).glob("*.json")):
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            data = {}
-        sources.append(Source(path.name, data if isinstance(data, dict) else {}, layout_of(data)))
-    return sources
-
-
-def recency(name: str, unified: bool) -> tuple:
-    """Sort key, oldest first: the per-study files before the unified ones, then by the date in the name."""
-    date = re.search(r"\d{4}-\d{2}-\d{2}", name)
-    return (unified, date.group(0) if date else "", name)
-
-
-def clean_records(records) -> tuple[dict, ...]:
-    """Records that have a size and a rate, sorted by size; others are dropped."""
-    ok = [r for r in records or [] if isinstance(r, dict) and number(r.get("num_envs")) and
-          number(r.get("env_steps_per_s"))]
-    return tuple(sorted(ok, key=lambda r: r["num_envs"]))
-
-
-# Reference names of the unified files -> the labels the older files' references get here.
-NUMPY, ROLLOUT = "numpy, host CPU", "MuJoCo C mujoco.rollout"  # the references the targets compare with
-REFERENCE_NAMES = {"mujoco_c_1_thread": "MuJoCo C mj_step, 1 thread", "mujoco_rollout": ROLLOUT,
-                   "numpy_host_cpu": NUMPY, "numpy_single_env_host_cpu": "numpy one env at a time, host CPU"}
-
-
-def reference_label(name: str, value: dict) -> str:
-    name = REFERENCE_NAMES.get(name, name)
-    extras = [f"{int(value['threads'])} threads" if number(value.get("threads")) else "",
-              f"N = {int(value['num_envs'])}" if number(value.get("num_envs")) else ""]
-    return ", ".join([name] + [e for e in extras if e])
-
-
-def unified_references(refs) -> tuple[tuple[str, float], ...]:
-    """{name: rate} or {name: {env_steps_per_s, threads?, num_envs?}} -> ((label, rate), ...)."""
-    out = []
-    for name, value in (refs or {}).items() if isinstance(refs, dict) else ():
-        if number(value):
-            out.append((str(name), float(value)))
-        elif isinstance(value, dict) and number(value.get("env_steps_per_s")):
-            out.append((reference_label(str(name), value), float(value["env_steps_per_s"])))
-    return tuple(out)
-
-
-def old_throughput(source: Source) -> Throughput:
-    """The per-env layouts: panda_env_throughput-* (records, numpy) and *_throughput_* (mjx, C)."""
-    d = source.data
-    env = re.match(r"^([a-z0-9]+?)(?:_env)?_throughput", source.name)
-    refs = []
-    if number(field(d, "numpy_host_cpu", "env_steps_per_s")):
-        refs.append((reference_label(NUMPY, d["numpy_host_cpu"]), d["numpy_host_cpu"]["env_steps_per_s"]))
-    if number(field(d, "c_mj_step_1_thread", "env_steps_per_s")):
-        refs.append(("MuJoCo C mj_step, 1 thread", d["c_mj_step_1_thread"]["env_steps_per_s"]))
-    if number(field(d, "c_rollout", "env_steps_per_s")):
-        refs.append((reference_label(ROLLOUT, d["c_rollout"]), d["c_rollout"]["env_steps_per_s"]))
-    substeps = number(d.get("substeps"))
-    return Throughput(env=env.group(1) if env else source.name, device=str(d.get("device", "unknown device")),
-                      source=source.name, records=clean_records(d.get("records", d.get("mjx"))),
-                      references=tuple(refs), per_size=(), notes=(), substeps=int(substeps) if substeps else None,
-                      unified=False)
-
-
-def size_reference(record: dict, name: str) -> float | None:
-    """env steps/s of reference `name` timed at this record's N, if it was."""
-    return number(field(record, "references", name, "env_steps_per_s"))
-
-
-def unified_notes(once: dict, records: list) -> tuple[str, ...]:
-    """What did not give a number: failed sizes, references not installed or failed."""
-    notes = [f"N = {r.get('num_envs', '?')} failed: {str(r['error']).splitlines()[0][:120]}"
-             for r in records if isinstance(r, dict) and "error" in r]
-    per_record = [field(r, "references") for r in records if isinstance(field(r, "references"), dict)]
-    for refs in [once, *per_record]:
-        for name, value in refs.items():
-            if isinstance(value, str) or (isinstance(value, dict) and "error" in value):
-                reason = value if isinstance(value, str) else str(value["error"]).splitlines()[0][:120]
-                notes.append(f"{REFERENCE_NAMES.get(name, name)}: {reason}")
-    return tuple(dict.fromkeys(notes))  # once each, in order
-
-
-def unified_throughputs(source: Source) -> list[Throughput]:
-    out = []
-    for env, entry in section_of(source.data, "env_throughput").items():
-        if not isinstance(entry, dict):
-            continue
-        once, records = as_dict(entry.get("references")), as_list(entry.get("records"))
-        good = clean_records(records)
-        per_size = tuple(dict.fromkeys(name for r in good for name in as_dict(r.get("references"))
-                                       if name not in once and size_reference(r, name)))
-        substeps = number(entry.get("substeps")) or number(field(entry, "header", "substeps"))
-        out.append(Throughput(env=str(env), device=str(field(entry, "header", "device", default="unknown device")),
-                              source=source.name, records=good, references=unified_references(once),
-                              per_size=per_size, notes=unified_notes(once, records),
-                              substeps=int(substeps) if substeps else None, unified=True))
-    return out
-
-
-def throughputs(sources: Sequence[Source]) -> list[Throughput]:
-    out = []
-    for s in sources:
-        if s.layout == "env_throughput":
-            out.append(old_throughput(s))
-        elif s.layout == "unified":
-            out += unified_throughputs(s)
-    return [t for t in out if t.records]
-
-
-# ---- formatting ---------------------------------------------------------------------------------
 
 
 def rate(x: float | None) -> str:
@@ -250,68 +68,18 @@ def secs(x: float | None) -> str:
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
 
 
-def caption(source: str, device: str, note=None) -> str:
-    text = f"`{source}`, {device}"
-    return text + (f". Note in the file: {note}" if isinstance(note, str) and note else "")
-
-
-def median(values: Sequence[float]) -> float | None:
+def median(values: Sequence[float | None]) -> float | None:
     values = [v for v in values if v is not None]
     return statistics.median(values) if values else None
 
 
-# ---- sections -----------------------------------------------------------------------------------
-
-
-def section_preface(sources: Sequence[Source]) -> str:
-    rows = []
-    for s in sources:
-        devices = sorted({str(v) for v in [s.data.get("device"), *(
-            field(e, "header", "device") for key in UNIFIED_SECTIONS
-            for e in section_of(s.data, key).values() if isinstance(e, dict))] if v})
-        skipped = sorted(k for k in s.data if k not in UNIFIED_SECTIONS) if s.layout == "unified" else []
-        what = s.layout + (f" (keys not read: {', '.join(skipped)})" if skipped else "")
-        rows.append([f"`{s.name}`", ", ".join(devices) or "unknown device", what])
-    return "\n\n".join([
-        "# Benchmark report",
-        "Generated by `python -m bench.report` from the JSON files in `bench/results/`; edit those, not this "
-        "page. Env-only throughput is env steps per second of one compiled `lax.scan` of random-action, "
-        "auto-reset steps, the best of 3 timed calls, with the first call (compile included) apart. Time to "
-        "result is wall time to a config's stop criterion, compile included. Every ratio against a peer or a "
-        "reference (MuJoCo C, numpy, rejax, SB3) compares numbers taken in one run on one machine (on a GPU "
-        "machine, possibly the GPU against its host's CPU); ratios across files are not made. The device of "
-        "each number is the `device` field of its file (`cpu` so far is the 2-core CI-like machine, often "
-        "shared: treat its wall times as +-30 %).",
-        table(["file", "device", "layout"], rows),
-    ])
-
-
-def throughput_table(t: Throughput) -> str:
-    header = ["N", "env steps/s", "compile s"]
-    if t.substeps:
-        header.append(f"physics steps/s (x {t.substeps})")
-    header += [f"x {label}" for label, _ in t.references]
-    for name in t.per_size:
-        header += [f"{name} env steps/s (same N)", f"x {name}"]
-    rows = []
-    for r in t.records:
-        row = [f"{int(r['num_envs'])}", rate(r["env_steps_per_s"]), secs(number(r.get("compile_s")))]
-        if t.substeps:
-            row.append(rate(r["env_steps_per_s"] * t.substeps))
-        row += [ratio_text(r["env_steps_per_s"] / ref) for _, ref in t.references]
-        for name in t.per_size:
-            ref = size_reference(r, name)
-            row += [rate(ref), "-" if ref is None else ratio_text(r["env_steps_per_s"] / ref)]
-        rows.append(row)
-    refs = "; ".join(f"{label}: {rate(ref)} env steps/s" for label, ref in t.references) or "none timed once"
-    notes = "".join(f" {note}." for note in t.notes)
-    return "\n\n".join([f"### {t.env}: {caption(t.source, t.device)}", table(header, rows),
-                        f"References timed in the same run: {refs}.{notes} Compile s is the first call, "
-                        "compile included."])
+def caption(name: str, rec: dict) -> str:
+    """Where a table comes from: file, device, commit, command, and the record's note."""
+    text = f"From `{name}`: {rec['device']}, commit `{rec['commit'][:12]}`, `{rec['command']}`."
+    return text + (f" {rec['note']}" if rec.get("note") else "")
 
 
 def save_figure(fig, path: Path) -> None:
@@ -321,20 +89,85 @@ def save_figure(fig, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_throughput(items: Sequence[Throughput], path: Path) -> None:
+# ---- env-only throughput ------------------------------------------------------------------------
+
+
+def good_records(data: dict) -> list[dict]:
+    """Records with a size and a rate, sorted by size."""
+    ok = [r for r in data["records"] if number(r.get("num_envs")) and number(r.get("env_steps_per_s"))]
+    return sorted(ok, key=lambda r: r["num_envs"])
+
+
+def reference_label(name: str, ref: dict) -> str:
+    extras = [f"{int(ref['threads'])} threads" if number(ref.get("threads")) else "",
+              f"N = {int(ref['num_envs'])}" if number(ref.get("num_envs")) else ""]
+    return ", ".join([REFERENCE_LABELS.get(name, name)] + [e for e in extras if e])
+
+
+def once_references(data: dict) -> list[tuple[str, str, float]]:
+    """(name, label, env steps/s) of the references timed once in the run."""
+    return [(name, reference_label(name, ref), ref["env_steps_per_s"]) for name, ref in data["references"].items()
+            if isinstance(ref, dict) and number(ref.get("env_steps_per_s"))]
+
+
+def size_reference(r: dict, name: str) -> float | None:
+    ref = r.get("references", {}).get(name)
+    return number(ref.get("env_steps_per_s")) if isinstance(ref, dict) else None
+
+
+def per_size_names(data: dict) -> list[str]:
+    """References timed at each record's N (gymnax), apart from those timed once."""
+    return list(dict.fromkeys(name for r in good_records(data) for name in r.get("references", {})
+                              if name not in data["references"] and size_reference(r, name)))
+
+
+def throughput_notes(data: dict) -> list[str]:
+    """What gave no number: failed sizes, references not installed or failed."""
+    notes = [f"N = {r.get('num_envs', '?')} failed: {str(r['error']).splitlines()[0][:120]}"
+             for r in data["records"] if "error" in r]
+    for refs in [data["references"], *(r.get("references", {}) for r in data["records"])]:
+        for name, ref in refs.items():
+            if isinstance(ref, str) or (isinstance(ref, dict) and "error" in ref):
+                reason = ref if isinstance(ref, str) else str(ref["error"]).splitlines()[0][:120]
+                notes.append(f"{REFERENCE_LABELS.get(name, name)}: {reason}")
+    return list(dict.fromkeys(notes))
+
+
+def throughput_table(name: str, rec: dict) -> str:
+    data = rec["data"]
+    substeps, once, per_size = data["substeps"], once_references(data), per_size_names(data)
+    header = ["N", "env steps/s", "compile s"] + ([f"physics steps/s (x {substeps})"] if substeps else [])
+    header += [f"x {label}" for _, label, _ in once]
+    for ref in per_size:
+        header += [f"{ref} env steps/s (same N)", f"x {ref}"]
+    rows = []
+    for r in good_records(data):
+        row = [f"{int(r['num_envs'])}", rate(r["env_steps_per_s"]), secs(number(r.get("compile_s")))]
+        row += [rate(r["env_steps_per_s"] * substeps)] if substeps else []
+        row += [ratio_text(r["env_steps_per_s"] / value) for _, _, value in once]
+        for ref in per_size:
+            value = size_reference(r, ref)
+            row += [rate(value), "-" if value is None else ratio_text(r["env_steps_per_s"] / value)]
+        rows.append(row)
+    refs = "; ".join(f"{label}: {rate(value)} env steps/s" for _, label, value in once) or "none timed once"
+    notes = "".join(f" {note}." for note in throughput_notes(data))
+    return "\n\n".join([f"### {data['env']}, {rec['device']}", table(header, rows),
+                        f"References timed in the same run: {refs}.{notes} {caption(name, rec)}"])
+
+
+def plot_throughput(sources: Sequence[Source], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(8, 5))
-    pairs = [(t.env, t.device) for t in items]
-    for i, t in enumerate(items):
-        colour = f"C{i % 10}"
-        label = f"{t.env}, {t.device}" + (f" ({t.source})" if pairs.count((t.env, t.device)) > 1 else "")
-        ax.plot([r["num_envs"] for r in t.records], [r["env_steps_per_s"] for r in t.records], "o-", color=colour,
-                label=label)
-        for label, ref in t.references:
-            ax.axhline(ref, color=colour, linestyle="--", linewidth=0.8, alpha=0.7)
-            ax.annotate(label, (t.records[0]["num_envs"], ref), color=colour, fontsize=6, va="bottom")
-        for name in t.per_size:  # timed at each N: a dashed curve, not a line
-            points = [(r["num_envs"], size_reference(r, name)) for r in t.records if size_reference(r, name)]
-            ax.plot(*zip(*points, strict=True), "x--", color=colour, linewidth=0.8, label=f"{name}, {t.device}")
+    for i, (_, rec) in enumerate(sources):
+        data, colour = rec["data"], f"C{i % 10}"
+        records = good_records(data)
+        ax.plot([r["num_envs"] for r in records], [r["env_steps_per_s"] for r in records], "o-", color=colour,
+                label=f"{data['env']}, {rec['device']}")
+        for _, label, value in once_references(data):
+            ax.axhline(value, color=colour, linestyle="--", linewidth=0.8, alpha=0.7)
+            ax.annotate(label, (records[0]["num_envs"], value), color=colour, fontsize=6, va="bottom")
+        for ref in per_size_names(data):  # timed at each N: a dashed curve, not a line
+            points = [(r["num_envs"], size_reference(r, ref)) for r in records if size_reference(r, ref)]
+            ax.plot(*zip(*points, strict=True), "x--", color=colour, linewidth=0.8, label=f"{ref}, {rec['device']}")
     ax.set(xscale="log", yscale="log", xlabel="N (parallel envs)", ylabel="env steps/s",
            title="Env-only throughput (dashed: references timed in the same run)")
     ax.grid(True, which="major", alpha=0.3)
@@ -342,122 +175,81 @@ def plot_throughput(items: Sequence[Throughput], path: Path) -> None:
     save_figure(fig, path)
 
 
-def section_throughput(items: Sequence[Throughput], figures: Path) -> str:
-    parts = ["## Env-only throughput"]
-    if not items:
-        return "\n\n".join(parts + [f"{NOT_MEASURED}: no env-only records in the results folder."])
-    plot_throughput(items, figures / THROUGHPUT_FIGURE)
-    parts.append(f"![env steps/s against N]({figures.name}/{THROUGHPUT_FIGURE})")
-    return "\n\n".join(parts + [throughput_table(t) for t in sorted(items, key=lambda t: (t.env, t.device.lower()))])
+# ---- training -----------------------------------------------------------------------------------
 
 
-def time_to_result_table(s: Source) -> str:
-    runs = [r for r in s.data["runs"] if isinstance(r, dict)]
+def time_to_result_table(name: str, rec: dict) -> str:
+    data, runs = rec["data"], rec["data"]["runs"]
+    success = lambda r: r.get("eval", {}).get("success_rate") if isinstance(r.get("eval"), dict) else None
     rows = [[str(r.get("seed", "-")), secs(number(r.get("command_wall_s"))),
              secs(number(r.get("in_run_time_to_target_s"))), rate(number(r.get("env_steps"))),
-             "yes" if r.get("reached") else "no",
-             "-" if number(field(r, "eval", "success_rate")) is None else f"{r['eval']['success_rate']:.2f}"]
-            for r in runs]
+             "yes" if r.get("reached") else "no", "-" if number(success(r)) is None else f"{success(r):.2f}",
+             "cut" if r.get("cut") else ""] for r in runs]
     rows.append(["median", secs(median([number(r.get("command_wall_s")) for r in runs])),
                  secs(median([number(r.get("in_run_time_to_target_s")) for r in runs])),
                  rate(median([number(r.get("env_steps")) for r in runs])),
-                 f"{sum(bool(r.get('reached')) for r in runs)} / {len(runs)}", ""])
-    header = ["seed", "command wall s", "in-run time to criterion s", "env steps", "reached", "held-out success"]
-    title = f"### `{s.data.get('config', '?')}`: {caption(s.name, s.data.get('device', '?'), s.data.get('note'))}"
-    return "\n\n".join([title, table(header, rows), "No peer in this run: no ratio."])
+                 f"{sum(bool(r.get('reached')) for r in runs)} / {len(runs)}", "", ""])
+    header = ["seed", "command wall s", "in-run time to criterion s", "env steps", "reached", "held-out success", ""]
+    overrides = " ".join(f"`{o}`" for o in data["overrides"]) or "none"
+    return "\n\n".join([f"### {rec['study']}, {rec['device']}", table(header, rows),
+                        f"Config `{data['config']}`, overrides {overrides}. {caption(name, rec)}"])
 
 
-def vs_peers_table(s: Source) -> str:
-    seeds = [x for x in as_list(s.data.get("seeds")) if isinstance(x, int)]
-    runs = [r for r in s.data["runs"] if isinstance(r, dict) and isinstance(r.get("seed"), int)]
+def vs_peers_table(name: str, rec: dict) -> str:
+    data = rec["data"]
+    seeds = [x for x in data["seeds"] if isinstance(x, int)]
     rows = []
-    for row in (r for r in s.data["table"] if isinstance(r, dict)):
-        mine = {r["seed"]: r for r in runs if r.get("impl") == row.get("impl")}
-        cells = []
-        for seed in seeds:
-            t, steps = number(field(mine, seed, "time_to_500_s")), number(field(mine, seed, "steps_to_500"))
-            cells.append(NOT_MEASURED if seed not in mine else "not reached" if t is None else
-                         f"{t:.1f} ({rate(steps)})")
+    for row in data["table"]:
+        mine = {r["seed"]: r for r in data["runs"] if r.get("impl") == row.get("impl")}
+        cells = [NOT_MEASURED if seed not in mine else "not reached" if number(mine[seed].get("time_to_500_s")) is None
+                 else f"{mine[seed]['time_to_500_s']:.1f} ({rate(number(mine[seed].get('steps_to_500')))})"
+                 for seed in seeds]
         ratio = number(row.get("time_ratio_vs_first_ours"))
         rows.append([str(row.get("impl", "?")), *cells, secs(number(row.get("median_time_to_500_s"))),
                      rate(number(row.get("median_steps_to_500"))),
                      f"{row.get('reached', '?')} / {row.get('runs', '?')}", "-" if ratio is None else f"{ratio:.2f}"])
     header = ["implementation", *(f"seed {x}: s (env steps)" for x in seeds), "median s", "median env steps",
               "reached", "time / ours (first row)"]
-    return "\n\n".join([f"### CartPole-v1 to a greedy return of 500: {caption(s.name, s.data.get('device', '?'))}",
-                        table(header, rows)])
+    return "\n\n".join([f"### CartPole-v1 to a greedy return of 500, {rec['device']}", table(header, rows),
+                        caption(name, rec)])
 
 
-def fig14_table(s: Source) -> str:
-    rows = []
-    for algo, entry in s.data["algos"].items():
-        steps = as_list(field(entry, "steps_to_500"))
-        rows.append([algo, " / ".join("not reached" if number(x) is None else rate(x) for x in steps),
-                     secs(number(field(entry, "wall_s")))])
-    title = f"### CartPole Fig. 14, fixed budget, seeds vmapped: {caption(s.name, s.data.get('device', '?'))}"
-    return "\n\n".join([title, table(["algorithm", "env steps to 500, per seed", "wall s, all seeds (one program)"],
-                                      rows)])
+def fig14_table(name: str, rec: dict) -> str:
+    rows = [[algo, " / ".join("not reached" if number(x) is None else rate(x) for x in entry.get("steps_to_500", [])),
+             secs(number(entry.get("wall_s")))] for algo, entry in rec["data"]["algos"].items()]
+    return "\n\n".join([f"### CartPole Fig. 14, fixed budget, seeds vmapped, {rec['device']}",
+                        table(["algorithm", "env steps to 500, per seed", "wall s, all seeds (one program)"], rows),
+                        caption(name, rec)])
 
 
-def tune_table(s: Source) -> str:
-    rows = []
-    for name, v in s.data["variants"].items():
-        if not isinstance(v, dict):
-            continue
-        success = as_list(field(v, "metrics", "eval_success_rate"))
-        last = [m[-1] for m in success if isinstance(m, list) and m and number(m[-1]) is not None]
-        env_steps = as_list(field(v, "metrics", "env_steps"))
-        first = as_list(env_steps[0]) if env_steps else []
-        per_member = number(first[-1]) if first else None
-        rows.append([name, ", ".join(map(str, as_list(v.get("overrides")))), str(len(as_list(v.get("members")))),
-                     rate(per_member), secs(number(v.get("wall_s"))),
-                     f"{statistics.mean(last):.3f} / {max(last):.3f}" if last else "-"])
-    header = ["variant", "overrides", "members", "env steps per member", "wall s", "last greedy success, mean / max"]
-    return "\n\n".join([f"### Panda tune study (vmapped sweeps): {caption(s.name, s.data.get('device', '?'))}",
-                        table(header, rows)])
+# ---- sweeps, devices, peers, floor --------------------------------------------------------------
 
 
-def section_training(sources: Sequence[Source]) -> str:
-    makers = {"time_to_result": time_to_result_table, "vs_peers": vs_peers_table, "fig14": fig14_table,
-              "tune": tune_table}
-    parts = [makers[s.layout](s) for s in sources if s.layout in makers]
-    return "\n\n".join(["## Training: time to result", *(parts or [f"{NOT_MEASURED}: no training records."])])
+def sweep_records(rec: dict) -> list[dict]:
+    return sorted((r for r in rec["data"]["records"] if number(r.get("num_members"))), key=lambda r: r["num_members"])
 
 
-def sweep_entries(sources: Sequence[Source]) -> list[tuple[str, str, dict]]:
-    """(source, name, entry) of every `sweep_efficiency` entry that has records."""
-    out = []
-    for s in sources:
-        for name, entry in section_of(s.data, "sweep_efficiency").items():
-            if isinstance(entry, dict) and isinstance(entry.get("records"), list):
-                out.append((s.name, str(name), entry))
-    return out
-
-
-def sweep_table(source: str, name: str, entry: dict) -> str:
-    records = sorted((r for r in entry["records"] if isinstance(r, dict) and number(r.get("num_members"))),
-                     key=lambda r: r["num_members"])
+def sweep_table(name: str, rec: dict) -> str:
     rows = [[str(int(r["num_members"])), secs(number(r.get("compile_s"))), sig(number(r.get("best_s"))),
              sig(number(r.get("s_per_member"))), rate(number(r.get("env_steps_per_s"))),
-             "-" if number(r.get("efficiency")) is None else f"{r['efficiency']:.2f}"] for r in records]
-    s = as_dict(entry.get("settings"))
+             "-" if number(r.get("efficiency")) is None else f"{r['efficiency']:.2f}"] for r in sweep_records(rec)]
+    s = rec["data"]["settings"]
     labels = {"num_envs": "N = {} envs", "env_steps_per_member": "{} env steps", "updates_per_env_step":
               "{} updates per env step", "batch_size": "batch {}", "replay": "{} replay"}
     plain = lambda v: (f"{int(v)}" if float(v).is_integer() else f"{v:.3g}") if number(v) is not None else v
     settings = ", ".join(text.format(plain(s[k])) for k, text in labels.items() if k in s)
     header = ["K", "compile s", "run s", "s per member", "env steps/s, all members", "efficiency K t(1) / t(K)"]
-    return "\n\n".join([f"### {name}: {caption(source, field(entry, 'header', 'device', default='unknown device'))}",
-                        table(header, rows), f"Per member: {settings or 'settings not recorded'}."])
+    return "\n\n".join([f"### {rec['data']['config']}, {rec['device']}", table(header, rows),
+                        f"Per member: {settings or 'settings not recorded'}. {caption(name, rec)}"])
 
 
-def plot_sweep(entries: Sequence[tuple[str, str, dict]], path: Path) -> None:
+def plot_sweep(sources: Sequence[Source], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     largest = 1
-    for _, name, entry in entries:
-        points = sorted((r["num_members"], r["efficiency"]) for r in entry["records"] if isinstance(r, dict)
-                        and number(r.get("num_members")) and number(r.get("efficiency")))
+    for _, rec in sources:
+        points = [(r["num_members"], r["efficiency"]) for r in sweep_records(rec) if number(r.get("efficiency"))]
         if points:
-            ax.plot(*zip(*points, strict=True), "o-", label=f"{name}, {field(entry, 'header', 'device', default='?')}")
+            ax.plot(*zip(*points, strict=True), "o-", label=f"{Path(rec['data']['config']).stem}, {rec['device']}")
             largest = max(largest, points[-1][0])
     ax.plot([1, largest], [1, largest], "k:", linewidth=0.8, label="K members for the price of one")
     ax.set(xscale="log", yscale="log", xlabel="K (members)", ylabel="K t(1) / t(K)", title="Sweep efficiency")
@@ -465,117 +257,66 @@ def plot_sweep(entries: Sequence[tuple[str, str, dict]], path: Path) -> None:
     save_figure(fig, path)
 
 
-def section_sweep(sources: Sequence[Source], figures: Path) -> str:
-    entries = sweep_entries(sources)
-    parts = ["## Sweep efficiency",
-             "Cost of a vmapped sweep of K members (`python -m bench.sweep_efficiency`) against one run with the "
-             "same env steps per member: efficiency K t(1) / t(K) is K when K members cost as much as one, 1 "
-             "when they cost K separate runs. Each table gives N, updates per env step and batch size: they decide "
-             "whether vmapping pays, as a member that already fills the device leaves little room for more."]
-    if not entries:
-        return "\n\n".join(parts + [f"{NOT_MEASURED}: no `sweep_efficiency` records in the results folder."])
-    plot_sweep(entries, figures / SWEEP_FIGURE)
-    parts.append(f"![sweep efficiency against K]({figures.name}/{SWEEP_FIGURE})")
-    return "\n\n".join(parts + [sweep_table(*e) for e in entries])
-
-
-def section_brax(sources: Sequence[Source]) -> str:
-    """brax's own trainers on our envs (`python -m bench brax`): one row per `brax_peers` entry."""
-    rows = []
-    for src in sources:
-        for name, e in section_of(src.data, "brax_peers").items():
-            if not isinstance(e, dict):
-                continue
-            first = as_dict(e.get("first_eval_at_95"))
-            first_text = (f"{rate(number(first.get('env_steps')))} steps, {secs(number(first.get('wall_s')))} s"
-                          if first else "never")
-            flag = number(e.get("flag_rate"))
-            rows.append([str(e.get("algo", name)), str(e.get("env", "?")),
-                         str(field(e, "header", "device", default="?")), str(e.get("brax", "?")),
-                         rate(number(e.get("env_steps"))), secs(number(e.get("wall_s"))),
-                         rate(number(e.get("env_steps_per_s"))), first_text, "-" if flag is None else f"{flag:.2f}",
-                         "yes" if e.get("headline_met") else "no", f"`{src.name}`"])
-    parts = ["## brax's trainers on our envs",
-             "brax's own `sac.train` / `ppo.train` on `to_brax(env)` with brax's published settings "
-             "(`python -m bench brax`, `bench/brax_peers.py`), judged by our greedy evaluation of the returned "
-             "policy (100 episodes): the balancer's headline is the flag in at least 95 of them. Wall time includes "
-             "compilation and brax's own evaluations; the first brax evaluation at >= 95 % flags is brax's, on its "
-             "128 episodes."]
-    if not rows:
-        return "\n\n".join(parts + [f"{NOT_MEASURED}: no `brax_peers` records in the results folder."])
-    header = ["algo", "env", "device", "brax", "env steps", "wall s", "env steps/s", "first brax eval >= 95 %",
-              "our flag rate", "headline", "from"]
-    return "\n\n".join(parts + [table(header, rows)])
-
-
-def scaling_row(src: str, name: str, e: dict) -> list[str] | None:
-    """One row of the scaling table: a `scaling` entry's two records (one device, all devices)."""
-    records = sorted((r for r in as_list(e.get("records")) if isinstance(r, dict) and number(r.get("num_devices"))),
-                     key=lambda r: r["num_devices"])
+def scaling_row(name: str, rec: dict) -> list[str]:
+    """One row: the one-device record against the all-device one (a row says so where one is missing)."""
+    data = rec["data"]
+    records = sorted((r for r in data["records"] if number(r.get("num_devices"))), key=lambda r: r["num_devices"])
     if len(records) != 2:
-        return None
+        return [data["what"], data["config"], "-", rec["device"], "-", "unfinished: not two records", "-", "-",
+                f"`{name}`"]
     one, many = records
-    if name.startswith("sweep_"):
-        what = f"sweep of {e.get('num_members', '?')} members"
+    if data["what"] == "sweep":
+        what = f"sweep of {data.get('num_members', '?')} members"
         times = f"{secs(number(one.get('run_s')))} / {secs(number(many.get('run_s')))} s run"
-        diff = (f"params {sig(number(e.get('max_abs_param_difference')))}, "
-                f"metrics {sig(number(e.get('max_abs_metric_difference')))}")
+        diff = (f"params {sig(number(data.get('max_abs_param_difference')))}, "
+                f"metrics {sig(number(data.get('max_abs_metric_difference')))}")
     else:
         what = "one run, envs sharded"
-        def reach(r: dict) -> str:
-            t = number(r.get("time_to_stop_success_s"))
-            return "not reached" if t is None else f"{secs(t)} s"
-
+        reach = lambda r: ("not reached" if number(r.get("time_to_stop_success_s")) is None
+                           else f"{secs(r['time_to_stop_success_s'])} s")
         rates = [rate(number(r.get("env_steps_per_s"))) for r in (one, many)]
         times = f"{rates[0]} / {rates[1]} env steps/s; to the criterion {reach(one)} / {reach(many)}"
-        diff = (f"greedy checks {sig(number(e.get('max_abs_check_difference')))} "
-                f"over {e.get('chunks_compared', '?')} chunks")
-    speedup = number(e.get("speedup"))
-    return [what, str(e.get("config", "?")), " ".join(as_list(e.get("overrides"))) or "-",
-            str(field(e, "header", "device", default="?")), f"1 / {int(many['num_devices'])}", times,
-            "-" if speedup is None else f"{speedup:.2f}x", diff, f"`{src}`"]
+        diff = (f"greedy checks {sig(number(data.get('max_abs_check_difference')))} "
+                f"over {data.get('chunks_compared')} chunks")
+    speedup = number(data.get("speedup"))
+    return [what, data["config"], " ".join(data["overrides"]) or "-", rec["device"], f"1 / {int(many['num_devices'])}",
+            times, "-" if speedup is None else f"{speedup:.2f}x", diff, f"`{name}`"]
 
 
-def section_scaling(sources: Sequence[Source]) -> str:
-    """One program on all devices against one device (`python -m bench scaling`)."""
-    rows = [row for src in sources for name, e in section_of(src.data, "scaling").items()
-            if isinstance(e, dict) and (row := scaling_row(src.name, str(name), e))]
-    parts = ["## Scaling over devices",
-             "`python -m bench scaling sweep|envs` runs one program on the first device and then on all of them, in "
-             "one process: a sweep's member axis laid over the devices, or one run's N envs "
-             "(`train.shard_envs`). The difference column is the largest absolute difference between the two "
-             "(0 is bit-identical). On a CPU the devices are forced host devices sharing its cores: a rehearsal "
-             "of the multi-GPU command (`bench/device_scaling.sh`), not a speed-up to expect."]
-    if not rows:
-        return "\n\n".join(parts + [f"{NOT_MEASURED}: no `scaling` records in the results folder."])
-    header = ["what", "config", "overrides", "device", "devices", "one / all", "speed-up", "largest difference",
-              "from"]
-    return "\n\n".join(parts + [table(header, rows)])
+def brax_row(name: str, rec: dict) -> list[str]:
+    e = rec["data"]
+    first = e.get("first_eval_at_95")
+    first_text = (f"{rate(number(first.get('env_steps')))} steps, {secs(number(first.get('wall_s')))} s"
+                  if isinstance(first, dict) else "never")
+    flag = number(e["flag_rate"])
+    return [e["algo"], e["env"], rec["device"], e["brax"], rate(number(e["env_steps"])), secs(number(e["wall_s"])),
+            rate(number(e.get("env_steps_per_s"))), first_text, "-" if flag is None else f"{flag:.2f}",
+            "yes" if e.get("headline_met") else "no", f"`{name}`"]
+
+
+def best_rate(rec: dict | None) -> tuple[float, int] | None:
+    """(env steps/s, N) of the fastest size of an env_throughput record."""
+    records = good_records(rec["data"]) if rec else []
+    best = max(records, key=lambda r: r["env_steps_per_s"], default=None)
+    return (best["env_steps_per_s"], int(best["num_envs"])) if best else None
+
+
+def floor_rows(name: str, rec: dict, by_study: dict) -> list[list[str]]:
+    rows = []
+    for env, e in rec["data"]["envs"].items():
+        ceiling = e.get("h100_ceiling_env_steps_per_s", {})
+        gpu = by_study.get((f"env_throughput_{env}", "h100"))
+        best = best_rate(gpu[1] if gpu else None)
+        shares = [f"{100 * best[0] / v:.2g} %" if best and v else NOT_MEASURED
+                  for v in (number(ceiling.get(k)) for k in ("memory_floor", "xla_traffic"))]
+        rows.append([env, sig(number(e.get("flops_per_env_step"))), sig(number(e.get("transcendentals_per_env_step"))),
+                     sig(number(e.get("xla_bytes_accessed_per_env_step"))), sig(number(e.get("state_bytes_per_env"))),
+                     " / ".join(rate(number(ceiling.get(k))) for k in ("memory_floor", "xla_traffic", "arithmetic")),
+                     f"{rate(best[0])} (`{gpu[0]}`)" if best else NOT_MEASURED, " / ".join(shares), f"`{name}`"])
+    return rows
 
 
 # ---- targets ------------------------------------------------------------------------------------
-
-
-PANDA = ("panda", "panda_reach")  # the per-study file's name and the registry's
-
-
-def latest(items: Sequence[Throughput], envs: Sequence[str], on_device) -> Throughput | None:
-    """The newest throughput of any of `envs` on a device that `on_device` accepts."""
-    found = [t for t in items if t.env in envs and on_device(t.device)]
-    return max(found, key=lambda t: recency(t.source, t.unified)) if found else None
-
-
-def is_h100(device: str) -> bool:
-    return "h100" in device.lower()
-
-
-def is_cpu(device: str) -> bool:
-    return device.lower() == "cpu"
-
-
-def reference(t: Throughput, name: str) -> float | None:
-    """env steps/s of the reference whose label starts with `name` (labels add threads, N)."""
-    return next((ref for label, ref in t.references if label.startswith(name)), None)
 
 
 def verdict(value: float | None, goal: float, strictly: bool = False) -> str:
@@ -585,127 +326,169 @@ def verdict(value: float | None, goal: float, strictly: bool = False) -> str:
     return "met" if value > goal or (value == goal and not strictly) else "not met"
 
 
-def panda_targets(items: Sequence[Throughput]) -> list[list[str]]:
-    rows = []
-    gpu = latest(items, PANDA, is_h100)
-    best = max(gpu.records, key=lambda r: r["env_steps_per_s"]) if gpu else None
-    rows.append(["Panda env-only >= 1e9 env steps/s on the H100",
-                 f"{rate(best['env_steps_per_s'])} at N = {int(best['num_envs'])}" if best else NOT_MEASURED,
-                 f"`{gpu.source}`" if gpu else "-", verdict(best["env_steps_per_s"] if best else None, 1e9)])
-    h200 = latest(items, PANDA, lambda d: "h200" in d.lower())
-    if h200:  # context: the target names the H100; an H200 has more memory bandwidth (4.3 vs 3.0 TB/s copy)
-        top = max(h200.records, key=lambda r: r["env_steps_per_s"])
-        rows.append(["(context) the same on an H200, not the H100 the target names",
-                     f"{rate(top['env_steps_per_s'])} at N = {int(top['num_envs'])}", f"`{h200.source}`",
-                     f"{verdict(top['env_steps_per_s'], 1e9)} on the H200"])
-    cpu = latest(items, PANDA, is_cpu)
-    numpy_rate = reference(cpu, NUMPY) if cpu else None
-    ratio = max(r["env_steps_per_s"] for r in cpu.records) / numpy_rate if cpu and numpy_rate else None
+def reference_rate(rec: dict | None, name: str) -> float | None:
+    ref = rec["data"]["references"].get(name) if rec else None
+    return number(ref.get("env_steps_per_s")) if isinstance(ref, dict) else None
+
+
+def target_rows(by_study: dict) -> list[list[str]]:
+    def get(study: str, cls: str) -> tuple[str, dict | None]:
+        name, rec = by_study.get((study, cls), ("-", None))
+        return (f"`{name}`" if rec else "-"), rec
+
+    where, gpu = get("env_throughput_panda_reach", "h100")
+    best = best_rate(gpu)
+    rows = [["Panda env-only >= 1e9 env steps/s on the H100",
+             f"{rate(best[0])} at N = {best[1]}" if best else NOT_MEASURED, where, verdict(best and best[0], 1e9)]]
+    h200_where, h200 = get("env_throughput_panda_reach", "h200")
+    if h200 and best_rate(h200):  # context only: the target names the H100
+        top = best_rate(h200)
+        rows.append(["(context) the same on an H200, not the H100 the target names", f"{rate(top[0])} at N = {top[1]}",
+                     h200_where, f"{verdict(top[0], 1e9)} on the H200"])
+    cpu_where, cpu = get("env_throughput_panda_reach", "cpu")
+    numpy_rate = reference_rate(cpu, "numpy_host_cpu")
+    ratio = best_rate(cpu)[0] / numpy_rate if best_rate(cpu) and numpy_rate else None
     measured = f"{ratio_text(ratio)}x" if ratio else NOT_MEASURED
-    gpu_numpy = reference(gpu, NUMPY) if gpu else None
+    gpu_numpy = reference_rate(gpu, "numpy_host_cpu")
     if not ratio and best and gpu_numpy:  # context only: a ratio across devices does not decide the target
-        cross = ratio_text(best["env_steps_per_s"] / gpu_numpy)
-        measured += f" (the H100 run: JAX on the GPU {cross}x numpy on the host CPU)"
+        measured += f" (the H100 run: JAX on the GPU {ratio_text(best[0] / gpu_numpy)}x numpy on the host CPU)"
     rows.append(["Panda env-only >= 50x numpy on the CPU (JAX and the batched numpy step on the same CPU, same run)",
-                 measured, f"`{cpu.source}`" if cpu else "-", verdict(ratio, 50)])
-    return rows
+                 measured, cpu_where, verdict(ratio, 50)])
 
+    where, bal = get("env_throughput_balancer", "h100")
+    at = next((r for r in good_records(bal["data"]) if r["num_envs"] == 65536), None) if bal else None
+    substeps = bal["data"]["substeps"] if bal else None
+    physics = at["env_steps_per_s"] * substeps if at and substeps else None
+    rollout = reference_rate(bal, "mujoco_rollout")
+    vs_rollout = at["env_steps_per_s"] / rollout if at and rollout else None
+    rows += [["Balancer MJX >= 5e6 physics steps/s on the H100 at N = 65536",
+              f"{rate(physics)} ({rate(at['env_steps_per_s'])} env steps/s x {substeps})" if physics else NOT_MEASURED,
+              where, verdict(physics, 5e6)],
+             ["Balancer MJX faster than MuJoCo C `mujoco.rollout` on the GPU host's cores (N = 65536)",
+              f"{ratio_text(vs_rollout)}x the rollout ({rate(rollout)} env steps/s)" if vs_rollout else NOT_MEASURED,
+              where, verdict(vs_rollout, 1.0, strictly=True)]]
 
-def balancer_targets(items: Sequence[Throughput]) -> list[list[str]]:
-    gpu = latest(items, ("balancer",), is_h100)
-    at = next((r for r in gpu.records if r["num_envs"] == 65536), None) if gpu else None
-    physics = at["env_steps_per_s"] * gpu.substeps if at and gpu.substeps else None
-    rollout = reference(gpu, ROLLOUT) if gpu else None
-    ratio = at["env_steps_per_s"] / rollout if at and rollout else None
-    where = f"`{gpu.source}`" if gpu else "-"
-    return [
-        ["Balancer MJX >= 5e6 physics steps/s on the H100 at N = 65536",
-         f"{rate(physics)} ({rate(at['env_steps_per_s'])} env steps/s x {gpu.substeps})" if physics else NOT_MEASURED,
-         where, verdict(physics, 5e6)],
-        ["Balancer MJX faster than MuJoCo C `mujoco.rollout` on the GPU host's cores (N = 65536)",
-         f"{ratio_text(ratio)}x the rollout ({rate(rollout)} env steps/s)" if ratio else NOT_MEASURED, where,
-         verdict(ratio, 1.0, strictly=True)],
-    ]
-
-
-def cartpole_targets(sources: Sequence[Source]) -> list[list[str]]:
-    rows = []
-    for label, on_device in (("CPU", is_cpu), ("H100", is_h100)):
-        found = [s for s in sources if s.layout == "vs_peers" and on_device(str(s.data.get("device", "")))]
-        s = max(found, key=lambda s: recency(s.name, False)) if found else None
-        rejax = next((r for r in s.data["table"] if isinstance(r, dict) and
-                      str(r.get("impl", "")).lower().startswith("rejax")), None) if s else None
+    for label, cls in (("CPU", "cpu"), ("H100", "h100")):
+        where, peers = get("cartpole_vs_peers", cls)
+        rejax = next((r for r in peers["data"]["table"] if str(r.get("impl", "")).lower().startswith("rejax")),
+                     None) if peers else None
         ratio = number(rejax.get("time_ratio_vs_first_ours")) if rejax else None
+        ours = peers["data"]["table"][0].get("impl", "ours") if peers else ""
         rows.append([f"CartPole training >= 5x rejax in time to return 500, {label}",
-                     f"{ratio:.2f}x (rejax time / {s.data['table'][0].get('impl', 'ours')} time)" if ratio
-                     else NOT_MEASURED, f"`{s.name}`" if s else "-", verdict(ratio, 5.0)])
+                     f"{ratio:.2f}x (rejax time / {ours} time)" if ratio else NOT_MEASURED, where, verdict(ratio, 5.0)])
     return rows
-
-
-def section_targets(items: Sequence[Throughput], sources: Sequence[Source]) -> str:
-    rows = panda_targets(items) + balancer_targets(items) + cartpole_targets(sources)
-    return "\n\n".join(["## Targets",
-                        "Computed from the files above (where several files measure the same thing, the newest)."
-                        " Env-only rates are the best of 3 calls; CartPole ratios are medians over seeds.",
-                        table(["target", "measured", "from", "status"], rows)])
-
-
-def section_floor(sources: Sequence[Source], items: Sequence[Throughput]) -> str:
-    """The physical floor (`python -m bench floor`): per-env-step counts, the H100 rates they allow,
-    and the best H100 rate measured so far as a fraction of them."""
-    rows = []
-    for s in sources:
-        for name, e in section_of(s.data, "floor").items():
-            ceiling = as_dict(field(e, "h100_ceiling_env_steps_per_s"))
-            gpu = latest(items, PANDA if name in PANDA else (name,), is_h100)
-            best = max((r["env_steps_per_s"] for r in gpu.records), default=None) if gpu else None
-
-            shares = [f"{100 * best / v:.2g} %" if best and v else NOT_MEASURED
-                      for v in (number(ceiling.get(k)) for k in ("memory_floor", "xla_traffic"))]
-            ceilings = [rate(number(ceiling.get(k))) for k in ("memory_floor", "xla_traffic", "arithmetic")]
-            rows.append([name, sig(number(e.get("flops_per_env_step"))),
-                         sig(number(e.get("transcendentals_per_env_step"))),
-                         sig(number(e.get("xla_bytes_accessed_per_env_step"))),
-                         sig(number(e.get("state_bytes_per_env"))), " / ".join(ceilings),
-                         f"{rate(best)} (`{gpu.source}`)" if best else NOT_MEASURED, " / ".join(shares),
-                         f"`{s.name}`"])
-    if not rows:
-        return "## The physical floor\n\nNot measured: `python -m bench floor` writes it."
-    return "\n\n".join([
-        "## The physical floor",
-        "Per env step, XLA's cost analysis of one compiled batched auto-reset step (a loop body counted"
-        " once: lower bounds for the MJX envs, whose solver and sub-steps are loops), and the State's"
-        " bytes. H100 ceilings in env steps/s: the memory floor (the State read and written once per"
-        " step at the measured 3.0 TB/s copy rate), XLA's traffic (its bytes accessed at that rate),"
-        " arithmetic (FP32 datasheet rate, a transcendental as 20 FLOPs). `bench/floor.py` says how."
-        " The cost analysis is of the CPU backend's program; the GPU's fusions can move fewer bytes, so"
-        " a GPU rate above the XLA-traffic figure is possible (it is not a bound there), unlike one"
-        " above the memory floor.",
-        table(["env", "FLOPs", "transcendentals", "XLA bytes", "state bytes",
-               "H100 ceilings: memory floor / XLA traffic / arithmetic", "best measured on the H100",
-               "fraction of memory floor / XLA traffic", "from"], rows)])
 
 
 # ---- the report ---------------------------------------------------------------------------------
 
 
+PREFACE = (
+    "Generated by `python -m bench report` from the records in `bench/results/` (one file per study and "
+    "device class, layout in `bench/README.md`); edit those, not this page. Env-only throughput is env steps "
+    "per second of one compiled `lax.scan` of random-action, auto-reset steps, the best of 3 timed calls, with "
+    "the first call (compile included) apart. Time to result is wall time to a config's stop criterion, compile "
+    "included. Every ratio against a peer or a reference (MuJoCo C, numpy, gymnax, rejax, SB3, brax) compares "
+    "numbers taken in one run on one machine (on a GPU machine, possibly the GPU against its host's CPU); ratios "
+    "across files are not made. The `cpu` device class is a 2-core machine, often shared: treat its wall times "
+    "as +-30 %.")
+
+# kind -> (section title, its introduction, table maker of one record)
+SECTIONS: dict[str, tuple[str, str, Callable[[str, dict], str]]] = {
+    "env_throughput": ("Env-only throughput", "", throughput_table),
+    "time_to_result": ("Training: time to result",
+                       "Per seed, a fresh `jaxrl-robots train` process (`bench/time_to_result.py`): the process's "
+                       "wall time, the runner's time to the stop criterion (compile included), and the held-out "
+                       "greedy evaluation of the kept policy. A `full_run_*` study has no stop criterion: its "
+                       "wall time is the whole run.", time_to_result_table),
+    "cartpole_vs_peers": ("CartPole against peers",
+                          "CartPole-v1 time to a greedy return of 500, compile included, ours (fresh processes) "
+                          "against rejax and SB3 in the same run (`bench/cartpole_vs_peers.py`); medians over "
+                          "seeds.", vs_peers_table),
+    "cartpole_fig14": ("CartPole Fig. 14", "", fig14_table),
+    "sweep_efficiency": ("Sweep efficiency",
+                         "Cost of a vmapped sweep of K members (`python -m bench sweep`) against one run with the "
+                         "same env steps per member: efficiency K t(1) / t(K) is K when K members cost as much as "
+                         "one, 1 when they cost K separate runs. N, updates per env step and batch size decide "
+                         "whether vmapping pays: a member that already fills the device leaves little room.",
+                         sweep_table),
+}
+
+
+def section(kind: str, sources: Sequence[Source], figures: Path) -> str:
+    title, intro, make = SECTIONS[kind]
+    parts = [f"## {title}"] + ([intro] if intro else [])
+    if not sources:
+        return "\n\n".join(parts + [f"{NOT_MEASURED}: no `{kind}` records."])
+    figure = {"env_throughput": (plot_throughput, THROUGHPUT_FIGURE), "sweep_efficiency": (plot_sweep, SWEEP_FIGURE)}
+    if kind in figure:
+        plot, file = figure[kind]
+        plot(sources, figures / file)
+        parts.append(f"![{title}]({figures.name}/{file})")
+    return "\n\n".join(parts + [make(name, rec) for name, rec in sources])
+
+
+def row_section(title: str, intro: str, header: Sequence[str], rows: list[list[str]], kind: str) -> str:
+    return "\n\n".join([f"## {title}", intro, table(header, rows) if rows else f"{NOT_MEASURED}: no `{kind}` records."])
+
+
+def render(loaded: Sequence[tuple[str, dict | None, list[str]]], figures: Path) -> str:
+    """The report's markdown from `bench.record.load`'s list; figures are written into `figures`."""
+    good = [(name, rec) for name, rec, _ in loaded if rec is not None]
+    by_kind = {kind: [s for s in good if s[1]["kind"] == kind] for kind in schema.KINDS}
+    by_study = {(rec["study"], rec["device_class"]): (name, rec) for name, rec in good}
+    index = [[f"`{name}`", rec["study"], rec["kind"], rec["device"], f"`{rec['commit'][:12]}`"] for name, rec in good]
+    index += [[f"`{name}`", "-", "not read: " + "; ".join(errors), "-", "-"] for name, rec, errors in loaded
+              if rec is None]
+    parts = ["# Benchmark report", PREFACE, table(["file", "study", "kind", "device", "commit"], index),
+             "## Targets",
+             "Computed from the records (env-only rates are the best of 3 calls; CartPole ratios are medians over "
+             "seeds).",
+             table(["target", "measured", "from", "status"], target_rows(by_study)),
+             *(section(kind, by_kind[kind], figures) for kind in SECTIONS),
+             row_section("Scaling over devices",
+                         "`python -m bench scaling sweep|envs` runs one program on the first device, then on all of "
+                         "them, in one process: a sweep's member axis laid over the devices, or one run's N envs "
+                         "(`train.shard_envs`). The difference column is the largest absolute difference between the "
+                         "two (0 is bit-identical). On a CPU the devices are forced host devices sharing its cores: a "
+                         "rehearsal of the multi-GPU command (`bench/device_scaling.sh`), not a speed-up to expect.",
+                         ["what", "config", "overrides", "device", "devices", "one / all", "speed-up",
+                          "largest difference", "from"], [scaling_row(*s) for s in by_kind["scaling"]], "scaling"),
+             row_section("brax's trainers on our envs",
+                         "brax's own `sac.train` / `ppo.train` on `to_brax(env)` with brax's published settings "
+                         "(`python -m bench brax`), judged by our greedy evaluation of the returned policy (100 "
+                         "episodes): the balancer's headline is the flag in at least 95 of them. Wall time includes "
+                         "compilation and brax's own evaluations; the first brax evaluation at >= 95 % flags is "
+                         "brax's, on its 128 episodes.",
+                         ["algo", "env", "device", "brax", "env steps", "wall s", "env steps/s",
+                          "first brax eval >= 95 %", "our flag rate", "headline", "from"],
+                         [brax_row(*s) for s in by_kind["brax_peers"]], "brax_peers"),
+             row_section("The physical floor",
+                         "Per env step, XLA's cost analysis of one compiled batched auto-reset step (a loop body "
+                         "counted once: lower bounds for the MJX envs, whose solver and sub-steps are loops), and the "
+                         "State's bytes. H100 ceilings in env steps/s: the memory floor (the State read and written "
+                         "once per step at the H100's copy rate), XLA's traffic (its bytes accessed at that rate), "
+                         "arithmetic (FP32 datasheet rate, a transcendental as 20 FLOPs); `bench/floor.py` says how. "
+                         "The cost analysis is of the CPU backend's program; the GPU's fusions can move fewer bytes, "
+                         "so a GPU rate above the XLA-traffic figure is possible (it is not a bound there), unlike one "
+                         "above the memory floor.",
+                         ["env", "FLOPs", "transcendentals", "XLA bytes", "state bytes",
+                          "H100 ceilings: memory floor / XLA traffic / arithmetic", "best measured on the H100",
+                          "fraction of memory floor / XLA traffic", "from"],
+                         [row for s in by_kind["floor"] for row in floor_rows(*s, by_study)], "floor")]
+    return "\n\n".join(parts) + "\n"
+
+
 def write_report(results: Path, out: Path) -> str:
     """Read `results`, write `out` and its figures (in `figures/` beside it); returns the markdown."""
-    sources = load_sources(results)
-    items = throughputs(sources)
-    figures = out.parent / "figures"
-    text = "\n\n".join([section_preface(sources), section_throughput(items, figures), section_training(sources),
-                        section_sweep(sources, figures), section_scaling(sources), section_brax(sources),
-                        section_floor(sources, items),
-                        section_targets(items, sources)]) + "\n"
+    text = render(schema.load(results), out.parent / "figures")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")
     return text
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench.report", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--results", default=str(DEFAULT_RESULTS), help="folder of result JSON files")
+    parser = argparse.ArgumentParser(prog="python -m bench report", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--results", default=str(DEFAULT_RESULTS), help="folder of result records")
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="markdown file to write; figures go beside it")
     args = parser.parse_args(argv)
     write_report(Path(args.results), Path(args.out))
