@@ -1,6 +1,6 @@
 """Env-only throughput of the MJX balancer against MuJoCo C on the same model, in one run.
 
-    python -m bench.balancer_throughput --out DIR [--sizes 1,64,1024] [--steps 100]
+    python -m bench.balancer_throughput [--out DIR] [--sizes 1,64,1024] [--steps 100]
 
 MJX: `steps` auto-reset env steps (random accelerations in [-4, 4]; each env step is the env's
 `substeps` = 4 physics steps) of N envs as one compiled `lax.scan`, reset included; compile time
@@ -8,21 +8,21 @@ apart from the best of 3 timed runs. MuJoCo C on the host CPU, the model of `loa
 same XML, timestep and solver): `mujoco.mj_step` in a Python loop on one thread (the servo
 targets ramped per action as the env does), and `mujoco.rollout` of `--rollout-batch` open-loop
 trajectories with random servo targets on all host cores. C rates are physics steps / 4, in env
-steps, so every number counts the same physics. Writes DIR/balancer_throughput.json.
+steps, so every number counts the same physics. Writes the record `env_throughput_balancer`
+(`bench.record`, kind env_throughput) into DIR (default bench/results).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from bench.timing import mjx_vs_c_record, mujoco_rollout_rate, time_env
+from bench import record
+from bench.timing import device_kind, mjx_vs_c_data, mujoco_rollout_rate, time_env, versions
 from envs_mjx.balancer import WHEEL_RADIUS_M, Balancer, load_model
 from envs_mjx.core import AutoReset
 
@@ -51,14 +51,14 @@ def c_rollout(model: mujoco.MjModel, batch: int, actions: int, substeps: int, th
     return mujoco_rollout_rate(model, control, threads) / substeps
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--out", default=None, help="results folder; default bench/results")
     parser.add_argument("--sizes", default="1,64,1024")
     parser.add_argument("--steps", type=int, default=100, help="env steps per MJX run")
     parser.add_argument("--c-actions", type=int, default=2000, help="env steps of the single-thread C loop")
     parser.add_argument("--rollout-batch", type=int, default=256)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     env = AutoReset(Balancer())
     c = env.env.config
     model = load_model(c)
@@ -71,10 +71,12 @@ def main() -> None:
     threads = os.cpu_count() or 1
     multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
     print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
-    result = mjx_vs_c_record(c, records, single, args.c_actions, multi, threads, args.rollout_batch, args.steps)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "balancer_throughput.json").write_text(json.dumps(result, indent=2))
+    data = mjx_vs_c_data("balancer", c, records, single, args.c_actions, multi, threads, args.rollout_batch, args.steps)
+    path = record.write("env_throughput_balancer", "env_throughput", data, device=device_kind(),
+                        command=record.command_line("bench.balancer_throughput", argv), folder=args.out,
+                        versions=versions())
+    print(f"wrote {path}")
+    return data
 
 
 if __name__ == "__main__":

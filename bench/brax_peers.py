@@ -1,7 +1,7 @@
 """brax's own SAC and PPO on an env of ours, as peers of our learners, judged by our greedy evaluation.
 
     python -m bench brax [--algos sac,ppo] [--env balancer] [--budget-env-steps N] [--seed 0]
-                         [--eval-episodes 100] [--set ppo.learning_rate=1e-3 ...] [--out DIR | FILE.json]
+                         [--eval-episodes 100] [--set ppo.learning_rate=1e-3 ...] [--out DIR]
 
 For each algo, `brax.training.agents.<algo>.train` on `envs_mjx.brax_compat.to_brax(envs_mjx.make(env))`
 inside `jax_compat_for_brax_trainers()` (brax 0.14.2 on our jax), with `episode_length =
@@ -47,10 +47,10 @@ needs (2e6 -> 13 steps = 2 129 920 env steps with 14 evals; 5e6 -> 32 steps in 1
 table's own 20 evals would run 2e6 as 19 steps, 3.1e6 env steps). brax's SAC refuses a run whose
 `min_replay_size` is its budget; `fit_sac` caps it at half the budget (a tiny check run).
 
-Output: the results file of the device and day (`bench.timing.results_path`), merged
-(`bench.timing.update_results`) under `brax_peers` -> `<algo>_<env>` after each algo:
+Output: after each algo, the record `brax_peers_<algo>_<env>` (`bench.record`, kind brax_peers)
+in the results folder (`--out`, default bench/results), replacing the file of that study and
+device class. Its data:
 
-    header          `bench.timing.run_header()` and the date
     algo, env, brax             brax's version
     budget_env_steps, env_steps brax's own count at its last evaluation (>= the budget)
     wall_s          from before brax's `train` call to its parameters being ready: compile,
@@ -74,7 +74,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import datetime
 import functools
 import importlib.metadata
 import inspect
@@ -90,12 +89,12 @@ from brax.training.agents.sac import networks as sac_networks
 from brax.training.agents.sac import train as sac_train
 
 import envs_mjx
-from bench.timing import results_path, run_header, update_results
+from bench import record
+from bench.timing import device_kind, versions
 from envs_mjx.brax_compat import jax_compat_for_brax_trainers, to_brax
 from envs_mjx.core import AutoReset, Box
 from jaxrl_robots.evaluate import make_evaluate
 
-SECTION = "brax_peers"
 DEFAULT_BUDGETS = {"ppo": 2_000_000, "sac": 200_000}  # env steps
 EVAL_SEED_OFFSET = 1000  # our evaluation's seed = --seed + this, as experiments/balancer_ddpg.toml
 PPO_ROUNDING_SLACK = 1.05  # fit_ppo: brax's rounding of epochs may add at most 5 % of training steps
@@ -255,7 +254,6 @@ def run_peer(algo: str, env_name: str, budget: int, seed: int, overrides: dict, 
     env_steps = curve[-1]["env_steps"] if curve else budget
     evaluation = greedy_eval(env, make_policy, params, eval_episodes, seed + EVAL_SEED_OFFSET)
     return {
-        "header": {**run_header(), "date": datetime.date.today().isoformat()},
         "algo": algo, "env": env_name, "brax": importlib.metadata.version("brax"),
         "budget_env_steps": budget, "env_steps": env_steps, "wall_s": wall_s, "env_steps_per_s": env_steps / wall_s,
         "curve": curve, "first_eval_at_95": first_at(curve, HEADLINE_FLAG_RATE),
@@ -292,7 +290,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=100, help="episodes of our greedy evaluation")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="ALGO.NAME=VALUE")
-    parser.add_argument("--out", default=None, help="results folder, or a .json file; default bench/results")
+    parser.add_argument("--out", default=None, help="results folder; default bench/results")
     args = parser.parse_args(argv)
     args.algos = tuple(a.strip() for a in args.algos.split(",") if a.strip())
     unknown = [a for a in args.algos if a not in TRAINERS]
@@ -314,19 +312,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict[str, dict]:
     """Run the peers; returns {"<algo>_<env>": entry}."""
     args = parse_args(argv)
-    path = results_path(args.out)
     results = {}
     for algo in args.algos:
         budget = args.budget_env_steps or DEFAULT_BUDGETS[algo]
-        print(f"brax {algo} on {args.env}, {budget} env steps -> {path}", flush=True)
+        print(f"brax {algo} on {args.env}, {budget} env steps", flush=True)
         entry = run_peer(algo, args.env, budget, args.seed, args.overrides[algo], args.eval_episodes)
         name = f"{algo}_{args.env}"
-        update_results(path, SECTION, name, entry)
+        path = record.write(f"brax_peers_{name}", "brax_peers", entry, device=device_kind(),
+                            command=record.command_line("bench.brax_peers", argv), folder=args.out,
+                            versions=versions())
         results[name] = entry
         print(f"{name}: {entry['env_steps']} env steps in {entry['wall_s']:.1f} s "
               f"({entry['env_steps_per_s']:.3g} env steps/s), flag rate {entry['flag_rate']:.2f} "
-              f"over {entry['eval']['episodes']} greedy episodes", flush=True)
-    print(f"wrote {path}", flush=True)
+              f"over {entry['eval']['episodes']} greedy episodes; wrote {path}", flush=True)
     return results
 
 

@@ -1,7 +1,7 @@
 """CartPole-v1 time to a mean greedy return of 500, ours against rejax and Stable-Baselines3, in one run.
 
     python -m bench.cartpole_vs_peers [--seeds 0,1,2,3,4] [--configs dqn,per,c51] [--peers rejax,sb3]
-                                      [--out bench/results/cartpole_vs_peers_<device>.json]
+                                      [--out DIR]
 
 Ours: each `experiments/cartpole_<config>.toml` as its own fresh process (`jaxrl-robots train`,
 imports and compilation included), one per seed, stopping at the first chunk whose greedy
@@ -16,7 +16,9 @@ Peers (`bench/peers/`, their own virtual environment `bench/.venv-peers`, or `--
 rejax 0.1.3 DQN on gymnax CartPole-v1 with its published config (`time_to_500_s` = compile +
 the pro-rata share of its one compiled run) and SB3 2.9.2 DQN with rl-zoo3's tuned settings
 (evaluation time excluded). A peer whose interpreter is missing is skipped with a note.
-Prints one JSON line per run, then a table of medians; writes everything to --out.
+Prints one JSON line per run, then a table of medians; writes the record `cartpole_vs_peers`
+(`bench.record`, kind cartpole_vs_peers, data {seeds, notes, table, runs}) into the results folder
+(`--out`, default bench/results), replacing the file of that device class.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ import time
 from pathlib import Path
 
 import jax
+
+from bench import record
+from bench.timing import versions
 
 ROOT = Path(__file__).resolve().parent.parent
 PEERS = ROOT / "bench" / "peers"
@@ -84,8 +89,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--peers", default="rejax,sb3", help="comma list of rejax, sb3; empty for none")
     p.add_argument("--peer-python", default=str(ROOT / "bench" / ".venv-peers" / "bin" / "python"))
     p.add_argument("--sb3-torch-threads", type=int, default=1,
-                   help="torch threads for SB3 (1 was its fastest on the 2-core CPU; 0 = torch's default)")
-    p.add_argument("--out", default=None)
+                   help="torch threads for SB3 (1: no contention on a 2-core CPU; 0 = torch's default)")
+    p.add_argument("--out", default=None, help="results folder; default bench/results")
     args = p.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     device = jax.devices()[0].device_kind
@@ -117,7 +122,7 @@ def main(argv: list[str] | None = None) -> dict:
     for t in table:
         if ours and t["median_time_to_500_s"] and ours[0]["median_time_to_500_s"]:
             t["time_ratio_vs_first_ours"] = t["median_time_to_500_s"] / ours[0]["median_time_to_500_s"]
-    result = {"device": device, "seeds": seeds, "notes": notes, "table": table, "runs": records}
+    result = {"seeds": seeds, "notes": notes, "table": table, "runs": records}
     print("\n| impl | reached | median time to 500 (s) | median steps to 500 | median env steps/s | x ours |")
     print("|---|---|---|---|---|---|")
     for t in table:
@@ -125,10 +130,10 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"| {t['impl']} | {t['reached']}/{t['runs']} | {fmt(t['median_time_to_500_s'], '.1f')} | "
               f"{fmt(t['median_steps_to_500'], '.0f')} | {fmt(t['median_env_steps_per_s'], '.0f')} | "
               f"{fmt(t.get('time_ratio_vs_first_ours'), '.1f')} |")
-    default_out = ROOT / "bench" / "results" / f"cartpole_vs_peers_{device.replace(' ', '_')}.json"
-    out = Path(args.out) if args.out else default_out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1) + "\n")
+    path = record.write("cartpole_vs_peers", "cartpole_vs_peers", result, device=device,
+                        command=record.command_line("bench.cartpole_vs_peers", argv), folder=args.out,
+                        versions=versions())
+    print(f"wrote {path}")
     return result
 
 

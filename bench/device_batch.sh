@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Run a list of bench commands on the GPU machine in one call, most important first, each cut at
 # its own limit and none started past the call's deadline; each writes under $OUT as it finishes,
-# so a call cut short keeps what ran. One step per line of STEPS_FILE: "LIMIT_S NAME COMMAND...".
+# so a call cut short keeps what ran. One step per line of STEPS_FILE: "LIMIT_S NAME COMMAND...";
+# a bench command writes its record where its --out / --results says, e.g. "$OUT/results".
 #   source .whl/prelude.sh && DEADLINE_S=560 bash bench/device_batch.sh steps.txt   (device tool)
 set -u
 OUT=${OUT:-runs/device_batch}

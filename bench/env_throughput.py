@@ -23,34 +23,27 @@ References, in the same run:
     bench/.venv-peers and travels to the GPU machine as a wheel), else "not installed".
 explorer has no reference.
 
-Output: the results file of the device and day (`bench.timing.results_path`:
-bench/results/<device slug>-<date>.json, or DIR/<that name>, or FILE.json), merged
-(`bench.timing.update_results`) under `env_throughput` -> env name -> entry; written after every
-size, so a run cut at a time limit keeps the sizes it finished. An entry:
+Output: one record per env (`bench.record`, kind env_throughput), study `env_throughput_<env>`, in
+the results folder (`--out`, default bench/results), replacing the file of that study and device
+class; written after every size, so a run cut at a time limit keeps the sizes it finished. Its data:
 
-    header       `bench.timing.run_header()` and the date, of the latest run
     env, settings, substeps     the registry name, the config overrides of the bench, physics steps
                  per env step (null where the env has no sub-step loop)
-    references   the references timed once in the latest run (MuJoCo C, numpy), as in a record
-    records      sorted by N; a run's record replaces the file's earlier one of the same N, others stay
-
-A record, complete by itself:
-
-    device, jax, mujoco, mujoco_mjx, float, matmul_precision, date     the header, flat
-    env, num_envs, steps, substeps
-    compile_s           first call, compile included, s
-    best_s              best of 3 later calls, s
-    env_steps_per_s     num_envs * steps / best_s
-    physics_steps_per_s env_steps_per_s * substeps (only with substeps)
-    references          {name: {env_steps_per_s, its settings, ratio = ours / it}, or "not installed",
-                         or {error}}; gymnax's is timed at this record's N and steps
-    error               instead of compile_s .. physics_steps_per_s where this size failed
+    references   the references timed once in the run (MuJoCo C, numpy), as in a record
+    records      one per size, sorted by N:
+        num_envs, steps
+        compile_s           first call, compile included, s
+        best_s              best of 3 later calls, s
+        env_steps_per_s     num_envs * steps / best_s
+        physics_steps_per_s env_steps_per_s * substeps (only with substeps)
+        references          {name: {env_steps_per_s, its settings, ratio = ours / it}, or "not installed",
+                             or {error}}; gymnax's is timed at this record's N and steps
+        error               instead of compile_s .. physics_steps_per_s where this size failed
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import importlib.metadata
 import os
 from collections.abc import Callable
@@ -59,27 +52,19 @@ import jax
 import jax.numpy as jnp
 
 import envs_mjx
-from bench import balancer_throughput, spherical_throughput
+from bench import balancer_throughput, record, spherical_throughput
 from bench.panda_env_throughput import numpy_single_env_steps_per_s, numpy_steps_per_s
-from bench.timing import (
-    compile_and_best,
-    make_random_actions,
-    results_path,
-    run_header,
-    time_env,
-    update_results,
-)
+from bench.timing import compile_and_best, device_kind, make_random_actions, time_env, versions
 from envs_mjx.balancer import load_model as load_balancer_model
 from envs_mjx.core import ActionSpace, AutoReset
 from envs_mjx.spherical import load_model as load_spherical_model
 
-SECTION = "env_throughput"
 ALIASES = {"panda": "panda_reach"}
-# Settings the bench runs an env with, as the older per-env scripts and the training configs do:
+# Settings the bench runs an env with, as the per-env scripts and the training configs do:
 # spherical draws each reset's curve from a bank made once (a fresh curve per reset is slow).
 BENCH_SETTINGS = {"spherical": {"curve_bank": 1024}}
 GYMNAX_IDS = {"cartpole": "CartPole-v1", "acrobot": "Acrobot-v1", "pendulum": "Pendulum-v1"}
-ROLLOUT_BATCH = 256  # trajectories of the mujoco.rollout reference, as the older scripts
+ROLLOUT_BATCH = 256  # trajectories of the mujoco.rollout reference, as the per-env scripts
 NUMPY_NUM_ENVS, NUMPY_STEPS = 1024, 50  # the batched numpy Panda reference, as bench/panda_env_throughput.py
 NUMPY_SINGLE_STEPS = 20_000  # the one-env-at-a-time numpy Panda reference
 ERROR_CHARS = 500  # an error message is cut to this many characters (XLA's OOM report is long)
@@ -205,35 +190,34 @@ def measure_env(name: str, sizes: tuple[int, ...], steps: int, save: Callable[[d
     env = AutoReset(envs_mjx.make(name, **BENCH_SETTINGS.get(name, {})))
     config = env.env.config
     substeps = getattr(config, "substeps", None)
-    header = {**run_header(), "date": datetime.date.today().isoformat()}
     once = REFERENCES[name](config, steps) if name in REFERENCES else {}
-    entry = {"header": header, "env": name, "settings": BENCH_SETTINGS.get(name, {}), "substeps": substeps,
-             "references": once, "records": []}
+    entry = {"env": name, "settings": BENCH_SETTINGS.get(name, {}), "substeps": substeps, "references": once,
+             "records": []}
     for n in sizes:
-        record = {**header, "env": name, "num_envs": n, "steps": steps, "substeps": substeps}
+        size = {"num_envs": n, "steps": steps}
         try:
-            record.update(time_env(env, n, steps))
+            size.update(time_env(env, n, steps))
             if substeps is not None:
-                record["physics_steps_per_s"] = record["env_steps_per_s"] * substeps
+                size["physics_steps_per_s"] = size["env_steps_per_s"] * substeps
         except Exception as error:  # out of memory at one size, say: recorded, the run goes on
-            record["error"] = describe_error(error)
+            size["error"] = describe_error(error)
         references = dict(once)
         if name in GYMNAX_IDS:
             references["gymnax"] = gymnax_reference(GYMNAX_IDS[name], env.spec.action, n, steps)
-        record["references"] = with_ratios(references, record.get("env_steps_per_s"))
-        entry["records"].append(record)
+        size["references"] = with_ratios(references, size.get("env_steps_per_s"))
+        entry["records"] = sorted([*entry["records"], size], key=lambda r: r["num_envs"])
         save(entry)
-        print(summary_line(record), flush=True)
+        print(summary_line(name, size), flush=True)
     return entry
 
 
-def summary_line(record: dict) -> str:
-    head = f"{record['env']:>17} N={record['num_envs']:>6}: "
-    if "error" in record:
-        return head + record["error"].splitlines()[0][:200]
-    refs = ", ".join(f"{k} x{v['ratio']:.3g}" for k, v in record["references"].items()
+def summary_line(name: str, size: dict) -> str:
+    head = f"{name:>17} N={size['num_envs']:>6}: "
+    if "error" in size:
+        return head + size["error"].splitlines()[0][:200]
+    refs = ", ".join(f"{k} x{v['ratio']:.3g}" for k, v in size["references"].items()
                      if isinstance(v, dict) and "ratio" in v)
-    return (head + f"{record['env_steps_per_s']:.3g} env steps/s (compile {record['compile_s']:.1f} s)"
+    return (head + f"{size['env_steps_per_s']:.3g} env steps/s (compile {size['compile_s']:.1f} s)"
             + (f"; ours / {refs}" if refs else ""))
 
 
@@ -263,7 +247,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--sizes", type=positive_ints, default=None,
                         help="numbers of envs N; default powers of 4 to 65536 (GPU) or 1024 (CPU)")
     parser.add_argument("--steps", type=int, default=100, help="env steps per timed run")
-    parser.add_argument("--out", default=None, help="results folder, or a .json file; default bench/results")
+    parser.add_argument("--out", default=None, help="results folder; default bench/results")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps {args.steps}: must be at least 1")
@@ -275,16 +259,18 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     args = parse_args(argv)
     names = args.envs if args.envs is not None else env_names(None)
     sizes = args.sizes if args.sizes is not None else default_sizes(jax.default_backend())
-    path = results_path(args.out)
-    print(f"env throughput of {', '.join(names)} at N = {', '.join(map(str, sizes))}, {args.steps} steps -> {path}",
+    folder = args.out if args.out is not None else record.RESULTS_DIR
+    command = record.command_line("bench.env_throughput", argv)
+    print(f"env throughput of {', '.join(names)} at N = {', '.join(map(str, sizes))}, {args.steps} steps -> {folder}",
           flush=True)
-    results = {}
+    results, device, run_versions = {}, device_kind(), versions()
     for name in names:
         def save(entry: dict, name: str = name) -> None:
-            update_results(path, SECTION, name, entry)
+            record.write(f"env_throughput_{name}", "env_throughput", entry, device=device, command=command,
+                         folder=folder, versions=run_versions)
 
         results[name] = measure_env(name, sizes, args.steps, save)
-    print(f"wrote {path}", flush=True)
+        print(f"wrote {folder}/{record.file_name(f'env_throughput_{name}', record.device_class(device))}", flush=True)
     return results
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The physical floor of an env step: FLOPs and bytes per env step, and the H100 rate they allow.
 
-    python -m bench floor [--envs panda_reach,balancer] [--num-envs 1024] [--out bench/results/floor.json]
+    python -m bench floor [--envs panda_reach,balancer] [--num-envs 1024] [--out DIR]
 
 For each env, one batched auto-reset step (`envs_mjx.core.step_batch` of N envs, compiled for this
 machine's backend) is costed by XLA (`Compiled.cost_analysis()`): FLOPs, transcendental calls and
@@ -13,24 +13,24 @@ the scan); that gives the memory floor. The ceilings divide the H100's rates by 
     XLA's traffic copy bandwidth / XLA's bytes accessed      (what the compiled step moves)
     arithmetic    FP32 rate / (FLOPs + 20 x transcendentals) (a sin or exp as ~20 FP32 operations)
 
-H100 rates: 3.0 TB/s device-to-device copy (bytes read plus written) and 798 TFLOP/s for a bf16
-matrix product, both measured on the device machine (the device tool's KINDS.md, 2026-11-13);
-these envs do element-wise FP32 arithmetic, not matrix products, so the arithmetic ceiling uses
-the H100 SXM's datasheet FP32 rate of 67 TFLOP/s instead. Writes `floor` -> env -> entry into
-`--out` (merged, as the other bench commands do).
+H100 rates: the device-to-device copy rate (bytes read plus written) and the bf16 matrix-product
+rate measured on the device machine (the device tool's KINDS.md); these envs do element-wise FP32
+arithmetic, not matrix products, so the arithmetic ceiling uses the H100 SXM's datasheet FP32 rate
+instead. Writes the record `floor` (`bench.record`, kind floor, data {envs: {env: counts and
+ceilings}, the H100 rates used}) into the results folder (`--out`, default bench/results) after
+each env, replacing the file of that device class.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
 import envs_mjx
-from bench.timing import RESULTS_DIR, make_random_actions, run_header, update_results
+from bench import record
+from bench.timing import device_kind, make_random_actions, versions
 from envs_mjx.core import AutoReset, step_batch
 
 H100_COPY_BYTES_PER_S = 3.0e12  # KINDS.md: device-to-device copy, read + written
@@ -77,15 +77,15 @@ def main(argv: list[str] | None = None) -> dict:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="panda_reach,balancer")
     parser.add_argument("--num-envs", type=int, default=1024)
-    parser.add_argument("--out", default=str(RESULTS_DIR / "floor.json"))
+    parser.add_argument("--out", default=None, help="results folder; default bench/results")
     args = parser.parse_args(argv)
-    header = {**run_header(), "date": datetime.date.today().isoformat(),
-              "h100_copy_bytes_per_s": H100_COPY_BYTES_PER_S, "h100_fp32_flops": H100_FP32_FLOPS,
-              "h100_bf16_matmul_flops": H100_BF16_MATMUL_FLOPS}
     entries = {}
     for name in [s.strip() for s in args.envs.split(",") if s.strip()]:
-        entries[name] = {"header": header, **cost_of_step(name, args.num_envs)}
-        update_results(Path(args.out), "floor", name, entries[name])
+        entries[name] = cost_of_step(name, args.num_envs)
+        data = {"envs": entries, "h100_copy_bytes_per_s": H100_COPY_BYTES_PER_S, "h100_fp32_flops": H100_FP32_FLOPS,
+                "h100_bf16_matmul_flops": H100_BF16_MATMUL_FLOPS}
+        record.write("floor", "floor", data, device=device_kind(), command=record.command_line("bench.floor", argv),
+                     folder=args.out, versions=versions())
         ceiling = entries[name]["h100_ceiling_env_steps_per_s"]
         print(f"{name}: {entries[name]['flops_per_env_step']:.0f} FLOPs, "
               f"{entries[name]['state_bytes_per_env']:.0f} state bytes per env step; H100 ceilings "

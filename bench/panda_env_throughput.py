@@ -1,26 +1,25 @@
 """Env-only throughput of the Panda reaching env: a compiled `lax.scan` of random-action steps.
 
-    python -m bench.panda_env_throughput --out DIR [--sizes 1,64,1024,16384,262144] [--steps 200]
+    python -m bench.panda_env_throughput [--out DIR] [--sizes 1,64,1024,16384,262144] [--steps 200]
 
 Each size N runs `steps` auto-reset steps of N envs as one compiled program; compile time is
 reported apart from the best of 3 timed runs. Beside it, in the same run, two plain numpy
 references on the host CPU: the kinematics step batched over N = 1024 poses (FK plus the reward
 test, no target draws: less work than the env's step), and the whole env one at a time as a
-gym-style env steps it (step, and at an episode's end the reset's 8 target candidates). Writes
-DIR/panda_env_throughput.json.
+gym-style env steps it (step, and at an episode's end the reset's 8 target candidates). Writes the
+record `env_throughput_panda_reach` (`bench.record`, kind env_throughput) into DIR (default
+bench/results).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
-import jax
 import numpy as np
 
-from bench.timing import time_env
+from bench import record
+from bench.timing import device_kind, time_env, versions
 from envs_mjx.core import AutoReset
 from envs_mjx.panda import FLANGE_D_M, PANDA_MDH, PandaReach
 
@@ -86,12 +85,12 @@ def numpy_single_env_steps_per_s(steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--out", required=True)
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default=None, help="results folder; default bench/results")
     parser.add_argument("--sizes", default="1,64,1024,16384,262144")
     parser.add_argument("--steps", type=int, default=200)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     env = AutoReset(PandaReach())
     records = []
     for n in [int(s) for s in args.sizes.split(",")]:
@@ -102,13 +101,15 @@ def main() -> None:
     single_rate = numpy_single_env_steps_per_s(20_000)
     print(f"numpy N=1024 on the host CPU: {np_rate:.3g} env steps/s; one env at a time: {single_rate:.3g}",
           flush=True)
-    result = {"device": jax.devices()[0].device_kind, "jax": jax.__version__,
-              "matmul_precision": str(jax.config.jax_default_matmul_precision), "records": records,
-              "numpy_host_cpu": {"num_envs": 1024, "env_steps_per_s": np_rate},
-              "numpy_single_env_host_cpu": {"num_envs": 1, "env_steps_per_s": single_rate}}
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "panda_env_throughput.json").write_text(json.dumps(result, indent=2))
+    data = {"env": "panda_reach", "substeps": None,
+            "references": {"numpy_host_cpu": {"num_envs": 1024, "env_steps_per_s": np_rate},
+                           "numpy_single_env_host_cpu": {"num_envs": 1, "env_steps_per_s": single_rate}},
+            "records": sorted(records, key=lambda r: r["num_envs"])}
+    path = record.write("env_throughput_panda_reach", "env_throughput", data, device=device_kind(),
+                        command=record.command_line("bench.panda_env_throughput", argv), folder=args.out,
+                        versions=versions())
+    print(f"wrote {path}")
+    return data
 
 
 if __name__ == "__main__":

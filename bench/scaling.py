@@ -1,8 +1,8 @@
 """One program on all D devices against the same program on one device, both in one process.
 
     python -m bench scaling sweep [--config experiments/panda_ddqn.toml] [--seeds 16]
-        [--grid agent.lr=2.5e-4,5e-4,1e-3,2e-3] [--set section.field=value ...] [--out FILE]
-    python -m bench scaling envs [--config experiments/balancer_ddpg.toml] [--set ...] [--out FILE]
+        [--grid agent.lr=2.5e-4,5e-4,1e-3,2e-3] [--set section.field=value ...] [--out DIR]
+    python -m bench scaling envs [--config experiments/balancer_ddpg.toml] [--set ...] [--out DIR]
 
 `sweep`: the members of `jaxrl-robots sweep CONFIG --seeds S --grid ...` (default 16 seeds x 4
 learning rates = 64 members of the Panda Double DQN), run by `sweep.run_sweep` twice: the member
@@ -22,14 +22,14 @@ D is `jax.device_count()`. On a CPU, `XLA_FLAGS=--xla_force_host_platform_device
 host devices: a rehearsal of the multi-GPU command (the host devices share the cores, so expect no
 speed-up there). With one device the command refuses: there is nothing to compare.
 
-Merged into the results file of the device and day (`bench.timing.results_path`) under `scaling` ->
-`sweep_<config stem>_<D>` / `envs_<config stem>_<D>`, each with its two records (1 and D devices).
+Writes the record `scaling_sweep_<config stem>` / `scaling_envs_<config stem>` (`bench.record`,
+kind scaling, data {what, config, overrides, num_devices, records (1 and D devices), ...}) into the
+results folder (`--out`, default bench/results), replacing the file of that study and device class.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import statistics
 import tempfile
 from collections.abc import Sequence
@@ -38,11 +38,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from bench.timing import results_path, run_header, update_results
+from bench import record
+from bench.timing import device_kind, versions
 from jaxrl_robots import config, run, sweep
 from jaxrl_robots.config import Config, ConfigError
 
-SECTION = "scaling"
 SWEEP_CONFIG = "experiments/panda_ddqn.toml"
 SWEEP_GRID = "agent.lr=2.5e-4,5e-4,1e-3,2e-3"
 ENVS_CONFIG = "experiments/balancer_ddpg.toml"
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
                         "'' for seeds only)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="override a config field; repeatable")
-    parser.add_argument("--out", help="results folder, or a .json file to merge into; default bench/results")
+    parser.add_argument("--out", help="results folder; default bench/results")
     args = parser.parse_args(argv)
     if jax.device_count() < 2:
         raise ConfigError(f"python -m bench scaling: {jax.device_count()} device; it compares one device with "
@@ -130,7 +130,6 @@ def main(argv: list[str] | None = None) -> dict:
         raise ConfigError(f"--seeds = {args.seeds}: must be >= 1")
     path = args.config or (SWEEP_CONFIG if args.what == "sweep" else ENVS_CONFIG)
     cfg = config.load(path, args.overrides)
-    header = {**run_header(), "date": datetime.date.today().isoformat(), "num_devices": jax.device_count()}
     if args.what == "sweep":
         grid = dict([sweep.parse_grid(args.grid)]) if args.grid else {}
         result = scale_sweep(cfg, sweep.members(cfg, range(args.seeds), grid))
@@ -141,9 +140,10 @@ def main(argv: list[str] | None = None) -> dict:
         with tempfile.TemporaryDirectory() as work:
             result = scale_envs(cfg, Path(work))
         print(f"speed-up {result['speedup']}; largest greedy-check difference {result['max_abs_check_difference']:.3g}")
-    entry = {"header": header, "config": path, "overrides": args.overrides, **result}
-    out = results_path(args.out)
-    update_results(out, SECTION, f"{args.what}_{Path(path).stem}_{jax.device_count()}", entry, same="num_devices")
+    entry = {"what": args.what, "config": path, "overrides": args.overrides, "num_devices": jax.device_count(),
+             **result}
+    out = record.write(f"scaling_{args.what}_{Path(path).stem}", "scaling", entry, device=device_kind(),
+                       command=record.command_line("bench.scaling", argv), folder=args.out, versions=versions())
     print(f"wrote {out}")
     return entry
 

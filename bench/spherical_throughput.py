@@ -1,6 +1,6 @@
 """Env-only throughput of the MJX spherical robot against MuJoCo C on the same model, in one run.
 
-    python -m bench.spherical_throughput --out DIR [--sizes 1,64,1024] [--steps 100]
+    python -m bench.spherical_throughput [--out DIR] [--sizes 1,64,1024] [--steps 100]
 
 MJX: `steps` auto-reset env steps (uniform random fork and wheel commands; each env step is the
 env's `substeps` = 10 physics steps; a random curve from the env's bank at each reset) of N envs
@@ -9,21 +9,21 @@ CPU, the model of `load_model()` (same XML, timestep, solver and motors): `mujoc
 Python loop on one thread and `mujoco.rollout` of `--rollout-batch` open-loop trajectories on all
 host cores, each with random commands held for an env step. C rates are physics steps / 10, in env
 steps, so every number counts the same physics (C does no curve tracking, which is cheap next to
-the physics). Writes DIR/spherical_throughput.json.
+the physics). Writes the record `env_throughput_spherical` (`bench.record`, kind env_throughput)
+into DIR (default bench/results) after each size.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from bench.timing import mjx_vs_c_record, mujoco_rollout_rate, time_env
+from bench import record
+from bench.timing import device_kind, mjx_vs_c_data, mujoco_rollout_rate, time_env, versions
 from envs_mjx.core import AutoReset
 from envs_mjx.spherical import Spherical, SphericalConfig, load_model
 
@@ -50,14 +50,14 @@ def c_rollout(model: mujoco.MjModel, batch: int, actions: int, substeps: int, th
     return mujoco_rollout_rate(model, control, threads) / substeps
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--out", default=None, help="results folder; default bench/results")
     parser.add_argument("--sizes", default="1,64,1024")
     parser.add_argument("--steps", type=int, default=100, help="env steps per MJX run")
     parser.add_argument("--c-actions", type=int, default=1000, help="env steps of the single-thread C loop")
     parser.add_argument("--rollout-batch", type=int, default=256)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     c = SphericalConfig(curve_bank=1024)
     env = AutoReset(Spherical(c))
     model = load_model(c)
@@ -65,17 +65,18 @@ def main() -> None:
     threads = os.cpu_count() or 1
     multi = c_rollout(model, args.rollout_batch, args.steps, c.substeps, threads)
     print(f"MuJoCo C mj_step, 1 thread: {single:.3g} env steps/s; rollout, {threads} threads: {multi:.3g}", flush=True)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    records = []
+    command = record.command_line("bench.spherical_throughput", argv)
+    records, data = [], {}
     for n in [int(s) for s in args.sizes.split(",")]:
         rec = time_env(env, n, args.steps)
         records.append(rec)
         print(f"MJX N={n:>6}: {rec['env_steps_per_s']:.3g} env steps/s (compile {rec['compile_s']:.1f} s)", flush=True)
-        result = mjx_vs_c_record(c, records, single, args.c_actions, multi, threads, args.rollout_batch,
-                                 args.steps)
+        data = mjx_vs_c_data("spherical", c, records, single, args.c_actions, multi, threads, args.rollout_batch,
+                             args.steps)
         # After each size: a run cut at a time limit keeps the sizes it finished.
-        (out / "spherical_throughput.json").write_text(json.dumps(result, indent=2))
+        record.write("env_throughput_spherical", "env_throughput", data, device=device_kind(), command=command,
+                     folder=args.out, versions=versions())
+    return data
 
 if __name__ == "__main__":
     main()

@@ -1,7 +1,7 @@
 """Cost of a vmapped sweep of K members against one run, as `jaxrl-robots sweep CONFIG --seeds K` builds it.
 
     python -m bench.sweep_efficiency [--config experiments/cartpole_dqn.toml] [--ks 1,8,64]
-        [--env-steps 16384] [--set section.field=value ...] [--repeats 3] [--out FILE]
+        [--env-steps 16384] [--set section.field=value ...] [--repeats 3] [--out DIR]
 
 For each K, in one process: the sweep's program (`jax.vmap` of the whole training run over K
 members, returning the members' final policy params and per-chunk metrics, as `sweep.run_sweep`
@@ -14,17 +14,14 @@ the member axis over several devices).
 Per K: compile s, best run s, s per member, env steps/s summed over members, and the efficiency
 K t(1) / t(K) (K when K members cost as much as one, 1 when they cost K runs one after another;
 None in a run without K = 1). Beside them, what decides whether vmapping pays: N, updates per env
-step and batch size. Writes the entry {header, config, overrides, repeats, settings, records} at
-`sweep_efficiency.<config name>` of the results file of the device and day
-(`bench.timing.results_path`: bench/results/<device slug>-<date>.json, or DIR/<that name>, or
-FILE.json), merged by `bench.timing.update_results`: a record replaces the file's earlier one of
-the same K, the others stay. Each record carries the header, so it stands by itself.
+step and batch size. Writes the record `sweep_efficiency_<config stem>` (`bench.record`, kind
+sweep_efficiency, data {config, overrides, repeats, settings, records}, one record per K) into the
+results folder (`--out`, default bench/results), replacing the file of that study and device class.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,14 +29,14 @@ from typing import Any
 
 import jax
 
-from bench.timing import compile_and_best, results_path, run_header, update_results
+from bench import record
+from bench.timing import compile_and_best, device_kind, versions
 from jaxrl_robots import config, sweep
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
 from jaxrl_robots.run import build
 
 DEFAULT_CONFIG = "experiments/cartpole_dqn.toml"
-SECTION = "sweep_efficiency"
 
 
 def sized_config(path: str, overrides: Sequence[str], env_steps: int) -> Config:
@@ -107,22 +104,21 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="override a config field; repeatable")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per K after the first (default 3)")
-    parser.add_argument("--out", help="results folder, or a .json file to merge into; default bench/results")
+    parser.add_argument("--out", help="results folder; default bench/results")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         raise ConfigError(f"--repeats = {args.repeats}: must be >= 1")
     cfg = sized_config(args.config, args.overrides, args.env_steps)
-    header = {**run_header(), "date": datetime.date.today().isoformat()}
     records = []
     for k in parse_ks(args.ks):
-        record = {**header, **time_sweep(cfg, k, args.repeats)}
-        records.append(record)
-        print(f"K={k:>4}: compile {record['compile_s']:.1f} s, run {record['best_s']:.3g} s, "
-              f"{record['env_steps_per_s']:.3g} env steps/s over the members", flush=True)
-    entry = {"header": header, "config": args.config, "overrides": args.overrides, "repeats": args.repeats,
+        records.append(time_sweep(cfg, k, args.repeats))
+        print(f"K={k:>4}: compile {records[-1]['compile_s']:.1f} s, run {records[-1]['best_s']:.3g} s, "
+              f"{records[-1]['env_steps_per_s']:.3g} env steps/s over the members", flush=True)
+    entry = {"config": args.config, "overrides": args.overrides, "repeats": args.repeats,
              "settings": settings(cfg), "records": with_efficiency(records)}
-    out = results_path(args.out)
-    update_results(out, SECTION, Path(args.config).stem, entry, same="num_members")
+    out = record.write(f"sweep_efficiency_{Path(args.config).stem}", "sweep_efficiency", entry, device=device_kind(),
+                       command=record.command_line("bench.sweep_efficiency", argv), folder=args.out,
+                       versions=versions())
     for r in entry["records"]:
         eff = "-" if r["efficiency"] is None else f"{r['efficiency']:.2f}"
         print(f"K={r['num_members']:>4}: {r['s_per_member']:.3g} s per member, efficiency {eff}")

@@ -1,15 +1,21 @@
 """Wall time from the command to an experiment's stop criterion, compile included, per seed.
 
     python -m bench.time_to_result CONFIG --out DIR [--seeds 0,1,2,3,4] [--set section.field=value ...]
-    python -m bench.time_to_result experiments/panda_ddqn.toml --out DIR --set train.stop_success=0.98
+        [--results DIR] [--study NAME] [--note TEXT]
+    python -m bench.time_to_result experiments/panda_reach.toml --out DIR --set train.stop_success=0.98
 
 For each seed, runs `jaxrl-robots train CONFIG --set train.seed=S` as a fresh process (imports,
-compilation and all) and records the process's wall time, whether the config's stop criterion
-(`train.stop_success` / `train.stop_return`) was met, the in-run time to it (the runner's clock:
-compile included, imports not), the runner's clock at the first chunk's check (mostly compile),
-env steps and episodes, each chunk's timings (`CHUNK_KEYS`), and the final `jaxrl-robots eval`
-(`eval.episodes` consecutive episodes at a seed other than training's). Writes
-DIR/time_to_result.json and prints one JSON line per seed.
+compilation and all) into DIR/seed<S>, and records the process's wall time, whether the config's
+stop criterion (`train.stop_success` / `train.stop_return`) was met, the in-run time to it (the
+runner's clock: compile included, imports not), the runner's clock at the first chunk's check
+(mostly compile), env steps and episodes, each chunk's timings (`CHUNK_KEYS`), and the final
+`jaxrl-robots eval` (`eval.episodes` consecutive episodes at a seed other than training's).
+
+Writes the record (`bench.record`, kind time_to_result, data {config, overrides, runs}) into
+`--results` (default bench/results) after each seed, so a run cut at a time limit keeps the seeds
+it finished. Its study is `--study`, by default `time_to_result_<config stem>`, or
+`full_run_<config stem>` where the config with its overrides has no stop criterion (the wall time
+is then the whole run). Prints one JSON line per seed.
 """
 
 from __future__ import annotations
@@ -21,45 +27,66 @@ import sys
 import time
 from pathlib import Path
 
+from bench import record
+from jaxrl_robots import config
+
 # Per chunk: where its time went (training `iterations_s`, the rest of `chunk_s` the greedy check of
 # `eval_steps` env steps) and what the check found.
 CHUNK_KEYS = ("chunk", "env_steps", "chunk_s", "iterations_s", "eval_steps", "eval_success_rate", "wall_s")
 
 
+def default_study(config_path: str, overrides: list[str]) -> str:
+    """time_to_result_<stem>, or full_run_<stem> where the config has no stop criterion."""
+    has_stop = config.load(config_path, overrides).train.has_stop
+    return f"{'time_to_result' if has_stop else 'full_run'}_{Path(config_path).stem}"
+
+
+def time_seed(config_path: str, overrides: list[str], seed: int, run_dir: Path) -> dict:
+    """One seed's run record: a fresh `train` process, then `eval` of what it kept."""
+    sets = [f"train.seed={seed}", *overrides]
+    cmd = [sys.executable, "-m", "jaxrl_robots.cli", "train", config_path, "--out", str(run_dir), "--no-progress"]
+    cmd += [a for s in sets for a in ("--set", s)]
+    start = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - start
+    summary = json.loads((run_dir / "summary.json").read_text())
+    printed = subprocess.run([sys.executable, "-m", "jaxrl_robots.cli", "eval", str(run_dir)],
+                             check=True, capture_output=True, text=True).stdout
+    # The JSON after any import chatter (MJX prints a line when its optional warp backend is missing).
+    evaluation = json.loads(printed[printed.index("{"):])
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return {"seed": seed, "command_wall_s": wall, "reached": summary["time_to_stop_success_s"] is not None,
+            "in_run_time_to_target_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
+            "episodes": summary["episodes"], "first_check_wall_s": rows[0]["wall_s"], "eval": evaluation,
+            "chunks": [{k: r.get(k) for k in CHUNK_KEYS} for r in rows], "device": summary["device"]}
+
+
 def main(argv: list[str] | None = None) -> dict:
+    """Run the seeds; returns the record written."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("config")
-    parser.add_argument("--out", required=True)
+    parser.add_argument("--out", required=True, help="folder of the seeds' run directories")
     parser.add_argument("--seeds", default="0,1,2,3,4")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
+    parser.add_argument("--results", default=None, help="folder of the record; default bench/results")
+    parser.add_argument("--study", default=None, help="the record's study; default from the config (see above)")
+    parser.add_argument("--note", default=None, help="what a reader of the record needs to know")
     args = parser.parse_args(argv)
+    study = args.study or default_study(args.config, args.overrides)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    records = []
+    runs, result = [], {}
     for seed in [int(s) for s in args.seeds.split(",")]:
-        run_dir = out / f"seed{seed}"
-        sets = [f"train.seed={seed}", *args.overrides]
-        cmd = [sys.executable, "-m", "jaxrl_robots.cli", "train", args.config, "--out", str(run_dir), "--no-progress"]
-        cmd += [a for s in sets for a in ("--set", s)]
-        start = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-        wall = time.perf_counter() - start
-        summary = json.loads((run_dir / "summary.json").read_text())
-        printed = subprocess.run([sys.executable, "-m", "jaxrl_robots.cli", "eval", str(run_dir)],
-                                 check=True, capture_output=True, text=True).stdout
-        # The JSON after any import chatter (MJX prints a line when its optional warp backend is missing).
-        evaluation = json.loads(printed[printed.index("{"):])
-        rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-        record = {"seed": seed, "command_wall_s": wall, "reached": summary["time_to_stop_success_s"] is not None,
-                  "in_run_time_to_target_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
-                  "episodes": summary["episodes"], "first_check_wall_s": rows[0]["wall_s"], "eval": evaluation,
-                  "chunks": [{k: r.get(k) for k in CHUNK_KEYS} for r in rows]}
-        records.append(record)
-        print(json.dumps(record), flush=True)
+        run = time_seed(args.config, args.overrides, seed, out / f"seed{seed}")
         # The device as the child saw it: touching jax here would hold GPU memory the next child needs.
-        result = {"device": summary["device"], "config": args.config, "overrides": args.overrides,
-                  "runs": records}
-        (out / "time_to_result.json").write_text(json.dumps(result, indent=2))  # after each seed: a cut run keeps it
+        device = run.pop("device")
+        runs.append(run)
+        print(json.dumps(run), flush=True)
+        result = record.make_record(study, "time_to_result",
+                                    {"config": args.config, "overrides": args.overrides, "runs": runs},
+                                    device=device, command=record.command_line("bench.time_to_result", argv),
+                                    note=args.note)
+        record.write_record(result, args.results)
     return result
 
 

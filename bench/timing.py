@@ -1,17 +1,12 @@
 """Timing a compiled program the way every bench script reports it (compile apart, best of repeats),
-and the pieces the env benches share: a random-action env rollout, a MuJoCo C rollout rate, a record's
-header, and the results file of a device and day that the `python -m bench` subcommands share."""
+and the pieces the env benches share: a random-action env rollout, a MuJoCo C rollout rate, and what
+a record says of the run (device, versions)."""
 
 from __future__ import annotations
 
-import datetime
 import importlib.metadata
-import json
-import os
-import re
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -20,8 +15,6 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from envs_mjx.core import ActionSpace, Discrete, step_batch
-
-RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
 
 def compile_and_best(run: Callable[[jax.Array], object], repeats: int = 3) -> tuple[float, float]:
@@ -89,60 +82,27 @@ def mujoco_rollout_rate(model, control, threads: int) -> float:
     return control.shape[0] * control.shape[1] / (time.perf_counter() - start)
 
 
-def run_header() -> dict:
-    """Device kind, library versions, float dtype and matmul precision: the head of every record."""
-    return {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "mujoco": mujoco.__version__,
+def versions() -> dict:
+    """Library versions, float dtype and matmul precision of this process: a record's `versions`."""
+    return {"jax": jax.__version__, "mujoco": mujoco.__version__,
             "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "float": str(jnp.zeros(()).dtype),
             "matmul_precision": str(jax.config.jax_default_matmul_precision)}
 
 
-def mjx_vs_c_record(config, records: list[dict], single: float, c_actions: int, multi: float, threads: int,
-                    batch: int, steps: int) -> dict:
-    """The record of an MJX env-only bench against MuJoCo C on the same model: the header, the
-    env's physics settings, the MJX sizes, both C rates and the best MJX size's ratio to each."""
-    best = max(r["env_steps_per_s"] for r in records)
+def device_kind() -> str:
+    """The device the compiled programs of this process run on, as a record's `device`."""
+    return jax.devices()[0].device_kind
+
+
+def mjx_vs_c_data(env: str, config, records: list[dict], single: float, c_actions: int, multi: float, threads: int,
+                  batch: int, steps: int) -> dict:
+    """The `data` of an env_throughput record of an MJX env against MuJoCo C on the same model: the
+    env's physics settings, the MJX sizes, and both C rates as the references timed once."""
     return {
-        **run_header(),
-        "substeps": config.substeps, "timestep_s": config.timestep_s, "solver_iterations": config.solver_iterations,
-        "mjx": records,
-        "c_mj_step_1_thread": {"env_steps_per_s": single, "actions": c_actions},
-        "c_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": batch, "actions": steps},
-        "ratio_mjx_best_to_c_1_thread": best / single,
-        "ratio_mjx_best_to_c_rollout": best / multi,
+        "env": env, "substeps": config.substeps, "timestep_s": config.timestep_s,
+        "solver_iterations": config.solver_iterations,
+        "references": {"mujoco_c_1_thread": {"env_steps_per_s": single, "actions": c_actions},
+                       "mujoco_rollout": {"env_steps_per_s": multi, "threads": threads, "batch": batch,
+                                          "actions": steps}},
+        "records": sorted(records, key=lambda r: r["num_envs"]),
     }
-
-
-def device_slug(device_kind: str) -> str:
-    """A file-name form of a device kind: "NVIDIA H100 80GB HBM3" -> "nvidia-h100-80gb-hbm3", "cpu" -> "cpu"."""
-    return re.sub(r"[^a-z0-9]+", "-", device_kind.lower()).strip("-")
-
-
-def results_path(out: str | None = None) -> Path:
-    """The results file of this device and day: `out` if it names a .json file, else
-    `<out or bench/results>/<device slug>-<ISO date>.json`."""
-    if out is not None and out.endswith(".json"):
-        return Path(out)
-    name = f"{device_slug(jax.devices()[0].device_kind)}-{datetime.date.today().isoformat()}.json"
-    return (Path(out) if out is not None else RESULTS_DIR) / name
-
-
-def update_results(path: Path, section: str, name: str, entry: dict, same: str = "num_envs") -> dict:
-    """Put `entry` at `data[section][name]` of the JSON file at `path`, its `records` merged with the
-    file's earlier ones there, and write the file back.
-
-    A record replaces an earlier one with the same value of `same`; the others stay, sorted by it.
-    The entry's other keys replace the earlier ones. Other sections and names are kept, so several
-    runs on one device and day share one file. The file is replaced atomically (a run killed while
-    writing leaves the previous one). Returns the data written.
-    """
-    data = json.loads(path.read_text()) if path.exists() else {}
-    earlier = data.get(section, {}).get(name)
-    earlier_records = earlier.get("records", []) if isinstance(earlier, dict) else []
-    kept = {r[same]: r for r in earlier_records if isinstance(r, dict) and same in r}
-    kept.update({r[same]: r for r in entry.get("records", [])})
-    data.setdefault(section, {})[name] = {**entry, "records": [kept[k] for k in sorted(kept)]}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
-    return data

@@ -1,5 +1,5 @@
 """`python -m bench env` (bench/env_throughput.py): the random-action rollout of Discrete and Box envs,
-the fields of a record, the merge of runs into one results file, a failing size, the entry point.
+the fields of a record, one record per env and device class, a failing size, the entry point.
 
 Only classic envs at N = 2 or 3 and 3 steps (an MJX compile takes 10-20 s); no time is asserted.
 """
@@ -13,16 +13,23 @@ import jax.numpy as jnp
 import pytest
 
 from bench import __main__ as bench_main
-from bench import env_throughput
-from bench.timing import device_slug, make_env_rollout, make_random_actions, run_header, update_results
+from bench import env_throughput, record
+from bench.timing import make_env_rollout, make_random_actions, versions
 from envs_mjx.core import Box, Discrete
 
-RECORD_FIELDS = ("device", "jax", "mujoco", "mujoco_mjx", "float", "matmul_precision", "date", "env", "num_envs",
-                 "steps", "substeps", "compile_s", "best_s", "env_steps_per_s", "references")
+SIZE_FIELDS = ("num_envs", "steps", "compile_s", "best_s", "env_steps_per_s", "references")
+CLASS = record.device_class(jax.devices()[0].device_kind)
 
 
-def run(tmp_path, envs: str, sizes: str = "2", name: str = "results.json") -> dict:
-    return env_throughput.main(["--envs", envs, "--sizes", sizes, "--steps", "3", "--out", str(tmp_path / name)])
+def run(tmp_path, envs: str, sizes: str = "2") -> dict:
+    return env_throughput.main(["--envs", envs, "--sizes", sizes, "--steps", "3", "--out", str(tmp_path)])
+
+
+def on_disk(tmp_path, env: str) -> dict:
+    path = tmp_path / f"env_throughput_{env}_{CLASS}.json"
+    data = json.loads(path.read_text())
+    assert record.validate(data, path.name) == []
+    return data
 
 
 def test_random_actions_are_indices_for_discrete_and_in_bounds_for_box():
@@ -39,20 +46,22 @@ def test_random_actions_are_indices_for_discrete_and_in_bounds_for_box():
 
 def test_records_of_a_discrete_and_a_box_env_have_every_field_and_positive_rates(tmp_path):
     entries = run(tmp_path, "cartpole,pendulum")  # Discrete(2), Box((-2,), (2,))
-    header = run_header()
     for name, entry in entries.items():
         assert entry["env"] == name and entry["substeps"] is None
-        (record,) = entry["records"]
-        assert all(f in record for f in RECORD_FIELDS), [f for f in RECORD_FIELDS if f not in record]
-        assert {k: record[k] for k in header} == header
-        assert (record["env"], record["num_envs"], record["steps"]) == (name, 2, 3)
-        assert record["compile_s"] > 0 and record["best_s"] > 0
-        assert record["env_steps_per_s"] == pytest.approx(2 * 3 / record["best_s"])
-        gymnax = record["references"]["gymnax"]  # a peer of both
+        (size,) = entry["records"]
+        assert all(f in size for f in SIZE_FIELDS), [f for f in SIZE_FIELDS if f not in size]
+        assert (size["num_envs"], size["steps"]) == (2, 3)
+        assert size["compile_s"] > 0 and size["best_s"] > 0
+        assert size["env_steps_per_s"] == pytest.approx(2 * 3 / size["best_s"])
+        gymnax = size["references"]["gymnax"]  # a peer of both
         assert gymnax == "not installed" or gymnax["ratio"] == pytest.approx(
-            record["env_steps_per_s"] / gymnax["env_steps_per_s"])
-    on_disk = json.loads((tmp_path / "results.json").read_text())["env_throughput"]
-    assert on_disk == json.loads(json.dumps(entries))
+            size["env_steps_per_s"] / gymnax["env_steps_per_s"])
+        saved = on_disk(tmp_path, name)
+        assert saved["data"] == json.loads(json.dumps(entry))
+        assert (saved["study"], saved["kind"]) == (f"env_throughput_{name}", "env_throughput")
+        assert saved["device"] == jax.devices()[0].device_kind and saved["versions"] == versions()
+        assert saved["command"].startswith("python -m bench.env_throughput --envs cartpole,pendulum")
+        assert saved["commit"]
 
 
 def test_ratios_are_ours_over_the_reference_and_absent_where_ours_failed():
@@ -73,28 +82,15 @@ def test_gymnax_cartpole_in_the_same_scan_ends_as_many_episodes_as_ours():
     assert 50 < theirs < 100 and 50 < ours < 100
 
 
-def test_two_runs_into_one_file_keep_both_envs(tmp_path):
-    bench_main.main(["env", "--envs", "cartpole", "--sizes", "2", "--steps", "3", "--out", str(tmp_path / "r.json")])
-    bench_main.main(["env", "--envs", "pendulum", "--sizes", "2", "--steps", "3", "--out", str(tmp_path / "r.json")])
-    data = json.loads((tmp_path / "r.json").read_text())
-    assert sorted(data["env_throughput"]) == ["cartpole", "pendulum"]
-    assert [r["num_envs"] for r in data["env_throughput"]["cartpole"]["records"]] == [2]
-
-
-def test_a_record_replaces_the_one_of_the_same_size_and_others_stay(tmp_path):
-    path = tmp_path / "r.json"
-    path.write_text(json.dumps({"sweep_efficiency": {"x": 1}}))
-    update_results(path, "env_throughput", "a", {"env": "a", "records": [{"num_envs": 4, "v": "old"},
-                                                                         {"num_envs": 16, "v": "old"}]})
-    update_results(path, "env_throughput", "b", {"env": "b", "records": [{"num_envs": 1, "v": "b"}]})
-    update_results(path, "env_throughput", "a", {"env": "a", "note": "new", "records": [{"num_envs": 4, "v": "new"},
-                                                                                        {"num_envs": 1, "v": "new"}]})
-    data = json.loads(path.read_text())
-    assert data["sweep_efficiency"] == {"x": 1}
-    assert data["env_throughput"]["b"]["records"] == [{"num_envs": 1, "v": "b"}]
-    a = data["env_throughput"]["a"]
-    assert a["note"] == "new"
-    assert [(r["num_envs"], r["v"]) for r in a["records"]] == [(1, "new"), (4, "new"), (16, "old")]
+def test_two_runs_write_one_file_per_env_and_a_newer_run_replaces_its_env(tmp_path):
+    bench_main.main(["env", "--envs", "cartpole", "--sizes", "2,3", "--steps", "3", "--out", str(tmp_path)])
+    bench_main.main(["env", "--envs", "pendulum", "--sizes", "2", "--steps", "3", "--out", str(tmp_path)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"env_throughput_cartpole_{CLASS}.json",
+                                                          f"env_throughput_pendulum_{CLASS}.json"]
+    assert [r["num_envs"] for r in on_disk(tmp_path, "cartpole")["data"]["records"]] == [2, 3]
+    bench_main.main(["env", "--envs", "cartpole", "--sizes", "4", "--steps", "3", "--out", str(tmp_path)])
+    assert [r["num_envs"] for r in on_disk(tmp_path, "cartpole")["data"]["records"]] == [4]
+    assert [r["num_envs"] for r in on_disk(tmp_path, "pendulum")["data"]["records"]] == [2]
 
 
 def test_a_failing_size_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
@@ -106,25 +102,16 @@ def test_a_failing_size_is_recorded_and_the_run_goes_on(tmp_path, monkeypatch):
         return real_time_env(env, num_envs, steps)
 
     monkeypatch.setattr(env_throughput, "time_env", time_env)
-    (failed, done) = run(tmp_path, "pendulum", sizes="3,2")["pendulum"]["records"]
+    (done, failed) = run(tmp_path, "pendulum", sizes="3,2")["pendulum"]["records"]  # sorted by N
     assert failed["num_envs"] == 3 and failed["error"].startswith("MemoryError: RESOURCE_EXHAUSTED")
     assert "env_steps_per_s" not in failed
     assert done["num_envs"] == 2 and done["env_steps_per_s"] > 0
-    on_disk = json.loads((tmp_path / "results.json").read_text())["env_throughput"]["pendulum"]["records"]
-    assert [r["num_envs"] for r in on_disk] == [2, 3]
+    assert [r["num_envs"] for r in on_disk(tmp_path, "pendulum")["data"]["records"]] == [2, 3]
 
 
 def test_default_sizes_are_powers_of_4_to_1024_on_cpu_and_65536_elsewhere():
     assert env_throughput.default_sizes("cpu") == (1, 4, 16, 64, 256, 1024)
     assert env_throughput.default_sizes("gpu") == (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536)
-
-
-def test_results_file_is_named_for_the_device_and_day(tmp_path):
-    assert device_slug("NVIDIA H100 80GB HBM3") == "nvidia-h100-80gb-hbm3"
-    assert device_slug("cpu") == "cpu"
-    path = env_throughput.results_path(str(tmp_path))
-    assert path.parent == tmp_path and path.name.startswith(device_slug(jax.devices()[0].device_kind) + "-")
-    assert env_throughput.results_path(str(tmp_path / "x.json")) == tmp_path / "x.json"
 
 
 def test_env_names_resolve_the_panda_alias_and_refuse_unknown_ones():

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import envs_mjx
-from bench import brax_peers
+from bench import brax_peers, record
 from envs_mjx.brax_compat import to_brax
 from envs_mjx.core import AutoReset
 from jaxrl_robots.evaluate import make_evaluate
@@ -87,15 +87,20 @@ def stub_ppo(environment, progress_fn, **kwargs):
 
 def test_entry_of_a_stubbed_trainer(tmp_path, monkeypatch):
     monkeypatch.setitem(brax_peers.TRAINERS, "ppo", stub_ppo)
-    out = tmp_path / "cpu-2026-12-15.json"
-    brax_peers.main(["--algos", "ppo", "--env", "pendulum", "--budget-env-steps", "1000", "--eval-episodes", "4",
-                     "--seed", "3", "--out", str(out)])
-    entry = json.loads(out.read_text())["brax_peers"]["ppo_pendulum"]
+    returned = brax_peers.main(["--algos", "ppo", "--env", "pendulum", "--budget-env-steps", "1000",
+                                "--eval-episodes", "4", "--seed", "3", "--out", str(tmp_path)])
+    path = tmp_path / f"brax_peers_ppo_pendulum_{record.device_class(jax.devices()[0].device_kind)}.json"
+    saved = json.loads(path.read_text())
+    assert record.validate(saved, path.name) == []
+    assert saved["device"] == jax.devices()[0].device_kind and saved["kind"] == "brax_peers"
+    assert saved["command"].startswith("python -m bench.brax_peers --algos ppo --env pendulum")
+    entry = saved["data"]
+    assert entry == json.loads(json.dumps(returned["ppo_pendulum"]))
     run = entry["settings"]["run"]
     assert stub_ppo.kwargs == run  # as recorded, no network factory for PPO
     assert (run["num_timesteps"], run["episode_length"], run["seed"], run["deterministic_eval"]) == (1000, 200, 3, True)
     assert entry["settings"]["published"] == brax_peers.PUBLISHED["ppo"]
-    assert entry["header"]["device"] == jax.devices()[0].device_kind and entry["brax"] == "0.14.2"
+    assert entry["brax"] == "0.14.2"
     assert [p["env_steps"] for p in entry["curve"]] == [0, 1280] and entry["env_steps"] == 1280
     assert [p["eval_success"] for p in entry["curve"]] == [0.5, 1.0]
     assert entry["first_eval_at_95"] == {"env_steps": 1280, "wall_s": entry["curve"][1]["wall_s"]}

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import scaling
+from bench import record, scaling
 from jaxrl_robots import config
 from jaxrl_robots.config import ConfigError
 
@@ -42,7 +42,7 @@ eval_episodes = 1
 """
 SCRIPT = """
 import sys
-from bench import scaling
+from bench import record, scaling
 toml, out = sys.argv[1], sys.argv[2]
 scaling.main(["sweep", "--config", toml, "--seeds", "2", "--grid", "agent.lr=1e-3,3e-3", "--out", out])
 """
@@ -51,19 +51,21 @@ scaling.main(["sweep", "--config", toml, "--seeds", "2", "--grid", "agent.lr=1e-
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("scaling")
-    toml, out = root / "tiny.toml", root / "cpu-2026-12-20.json"
+    toml, out = root / "tiny.toml", root / "results"
     toml.write_text(TINY_TOML, encoding="utf-8")
-    out.write_text(json.dumps({"sweep_efficiency": {"x": 1}}))
+    other = record.write_record(record.make_record("floor", "floor", {"envs": {}}, device="cpu", command="c"), out)
     done = subprocess.run([sys.executable, "-c", SCRIPT, str(toml), str(out)], cwd=REPO, env=forced_devices_env(2),
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    data = json.loads(out.read_text())
-    assert data["sweep_efficiency"] == {"x": 1}  # merged, not overwritten
-    return data["scaling"]
+    path = out / "scaling_sweep_tiny_cpu.json"
+    assert sorted(p.name for p in out.iterdir()) == sorted([other.name, path.name])  # the other study stays
+    data = json.loads(path.read_text())
+    assert record.validate(data, path.name) == []
+    return data
 
 
 def test_one_device_is_refused_before_any_work(tmp_path):
-    out = tmp_path / "r.json"
+    out = tmp_path / "results"
     with pytest.raises(ConfigError, match="1 device"):
         scaling.main(["sweep", "--out", str(out)])
     assert not out.exists()
@@ -83,8 +85,10 @@ def test_steady_rate_leaves_out_the_compiling_first_chunk():
 
 
 def test_sharded_sweep_members_equal_the_one_device_members(results):
-    entry = results["sweep_tiny_2"]
-    assert entry["num_members"] == 4 and entry["header"]["num_devices"] == 2
+    assert (results["study"], results["kind"], results["device"]) == ("scaling_sweep_tiny", "scaling", "cpu")
+    assert results["command"].startswith("python -m bench.scaling sweep --config ")
+    entry = results["data"]
+    assert (entry["what"], entry["num_devices"]) == ("sweep", 2) and entry["num_members"] == 4
     assert [r["num_devices"] for r in entry["records"]] == [1, 2]
     assert [r["num_padded"] for r in entry["records"]] == [0, 0]
     one, two = entry["records"]
@@ -114,12 +118,13 @@ def test_envs_records_compare_the_chunks_both_runs_ran(monkeypatch, tmp_path):
     monkeypatch.setattr(scaling.jax, "device_count", lambda: 2)
     monkeypatch.setattr(scaling.run, "train", fake_train({False: [1.0, 2.0, 3.0], True: [1.0, 2.5]},
                                                          {False: None, True: 25.0}))
-    out = tmp_path / "r.json"
-    entry = scaling.main(["envs", "--config", str(PANDA), "--out", str(out)])
+    entry = scaling.main(["envs", "--config", str(PANDA), "--out", str(tmp_path)])
     one, two = entry["records"]
     chunk = config.load(PANDA).train.chunk_env_steps
     assert (one["num_devices"], two["num_devices"]) == (1, 2) and (one["chunks"], two["chunks"]) == (3, 2)
     assert one["env_steps_per_s"] == chunk / 2 and two["env_steps_per_s"] == chunk and entry["speedup"] == 2.0
     assert entry["chunks_compared"] == 2 and entry["max_abs_check_difference"] == 0.5
     assert (one["time_to_stop_success_s"], two["time_to_stop_success_s"]) == (None, 25.0)
-    assert json.loads(out.read_text())["scaling"]["envs_panda_ddqn_2"]["records"] == [one, two]
+    saved = json.loads((tmp_path / "scaling_envs_panda_ddqn_cpu.json").read_text())
+    assert saved["data"]["records"] == [one, two] and saved["data"]["what"] == "envs"
+    assert saved["data"]["num_devices"] == 2

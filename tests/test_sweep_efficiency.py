@@ -1,4 +1,4 @@
-"""bench/sweep_efficiency.py: the records of a tiny CartPole sweep at K = 1, 2, merged into a results file."""
+"""bench/sweep_efficiency.py: the records of a tiny CartPole sweep at K = 1, 2, written as one results record."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from bench import sweep_efficiency
+from bench import record, sweep_efficiency
 
 CONFIG = Path(__file__).resolve().parent.parent / "experiments" / "cartpole_dqn.toml"
 
@@ -20,21 +20,27 @@ def test_efficiency_is_k_times_single_over_k_members():
 
 
 @pytest.fixture(scope="module")
-def merged(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweep") / "cpu-2026-12-15.json"
-    out.write_text(json.dumps({"env_throughput": {"panda": {"records": []}}}))
-    sweep_efficiency.main(["--config", str(CONFIG), "--ks", "2,1", "--env-steps", "1024",
-                           "--repeats", "1", "--set", "train.eval_envs=8", "--out", str(out)])
-    return json.loads(out.read_text())
+def written(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    other = record.write_record(record.make_record("floor", "floor", {"envs": {}}, device="cpu", command="c"), out)
+    returned = sweep_efficiency.main(["--config", str(CONFIG), "--ks", "2,1", "--env-steps", "1024",
+                                      "--repeats", "1", "--set", "train.eval_envs=8", "--out", str(out)])
+    path = out / f"sweep_efficiency_cartpole_dqn_{record.device_class(jax.devices()[0].device_kind)}.json"
+    data = json.loads(path.read_text())
+    assert record.validate(data, path.name) == []
+    assert data["data"] == json.loads(json.dumps(returned))
+    assert sorted(p.name for p in out.iterdir()) == sorted([other.name, path.name])  # the other study stays
+    return data
 
 
-def test_merge_keeps_the_other_keys(merged):
-    assert merged["env_throughput"] == {"panda": {"records": []}}
-    assert list(merged["sweep_efficiency"]) == ["cartpole_dqn"]
+def test_the_record_names_its_study_device_and_command(written):
+    assert (written["study"], written["kind"]) == ("sweep_efficiency_cartpole_dqn", "sweep_efficiency")
+    assert written["device"] == jax.devices()[0].device_kind and written["commit"]
+    assert written["command"].startswith("python -m bench.sweep_efficiency --config ")
 
 
-def test_records_per_k_are_consistent(merged):
-    entry = merged["sweep_efficiency"]["cartpole_dqn"]
+def test_records_per_k_are_consistent(written):
+    entry = written["data"]
     records = entry["records"]
     assert [r["num_members"] for r in records] == [1, 2]
     for r in records:
@@ -45,12 +51,12 @@ def test_records_per_k_are_consistent(merged):
     assert records[1]["efficiency"] == pytest.approx(2 * records[0]["best_s"] / records[1]["best_s"])
 
 
-def test_settings_come_from_the_config(merged):
-    entry = merged["sweep_efficiency"]["cartpole_dqn"]
+def test_settings_come_from_the_config(written):
+    entry = written["data"]
     # cartpole_dqn.toml: 8 envs, 128 updates of 64 every 32 iterations (256 env steps); the chunk
     # (2048) shrinks to the 1024 env steps per member.
     assert entry["settings"] | {"hidden": None} == {
         "env": "cartpole", "algo": "dqn", "num_envs": 8, "env_steps_per_member": 1024, "chunk_env_steps": 1024,
         "updates_per_env_step": 0.5, "batch_size": 64, "replay": "uniform", "capacity": 100_000, "hidden": None,
         "eval_envs": 8}
-    assert entry["header"]["device"] == jax.devices()[0].device_kind and entry["overrides"] == ["train.eval_envs=8"]
+    assert entry["overrides"] == ["train.eval_envs=8"] and entry["repeats"] == 1
