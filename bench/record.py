@@ -33,16 +33,19 @@ SCHEMA = 1
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
 
-# kind -> the keys its `data` must have
-KINDS: dict[str, tuple[str, ...]] = {
-    "time_to_result": ("config", "overrides", "runs"),
-    "env_throughput": ("env", "substeps", "references", "records"),
-    "cartpole_vs_peers": ("seeds", "table", "runs"),
-    "cartpole_fig14": ("steps", "algos"),
-    "sweep_efficiency": ("config", "settings", "records"),
-    "scaling": ("what", "config", "overrides", "records"),
-    "brax_peers": ("algo", "env", "brax", "env_steps", "wall_s", "flag_rate"),
-    "floor": ("envs",),
+NUMBER = (int, float)
+RECORDS = "a list of objects"  # a list whose items are all JSON objects
+# kind -> {key its `data` must have: the type of its value}
+KINDS: dict[str, dict[str, type | tuple[type, ...] | str]] = {
+    "time_to_result": {"config": str, "overrides": list, "runs": RECORDS},
+    "env_throughput": {"env": str, "substeps": (int, type(None)), "references": dict, "records": RECORDS},
+    "cartpole_vs_peers": {"seeds": list, "table": RECORDS, "runs": RECORDS},
+    "cartpole_fig14": {"steps": int, "algos": dict},
+    "sweep_efficiency": {"config": str, "settings": dict, "records": RECORDS},
+    "scaling": {"what": str, "config": str, "overrides": list, "records": RECORDS},
+    "brax_peers": {"algo": str, "env": str, "brax": str, "env_steps": NUMBER, "wall_s": NUMBER,
+                   "flag_rate": NUMBER},
+    "floor": {"envs": dict},
 }
 REQUIRED: dict[str, type | tuple[type, ...]] = {
     "schema": int, "study": str, "kind": str, "device_class": str, "device": str, "commit": str, "command": str,
@@ -50,6 +53,10 @@ REQUIRED: dict[str, type | tuple[type, ...]] = {
 }
 OPTIONAL: dict[str, type | tuple[type, ...]] = {"versions": dict, "note": str}
 NAME = re.compile(r"^[a-z0-9][a-z0-9_]*$")
+
+
+def type_name(expected: type | tuple[type, ...]) -> str:
+    return " or ".join(t.__name__ for t in (expected if isinstance(expected, tuple) else (expected,)))
 
 
 def device_class(device_kind: str) -> str:
@@ -100,7 +107,7 @@ def validate(record, name: str | None = None) -> list[str]:
         if expected is None:
             errors.append(f"{key}: not a field of the schema")
         elif not isinstance(value, expected) or isinstance(value, bool):
-            errors.append(f"{key}: {type(value).__name__}, expected {getattr(expected, '__name__', expected)}")
+            errors.append(f"{key}: {type(value).__name__}, expected {type_name(expected)}")
     if errors:
         return errors
     if record["schema"] != SCHEMA:
@@ -114,9 +121,24 @@ def validate(record, name: str | None = None) -> list[str]:
     if record["kind"] not in KINDS:
         errors.append(f"kind: {record['kind']!r}, expected one of {', '.join(KINDS)}")
     else:
-        errors += [f"data.{key}: missing" for key in KINDS[record["kind"]] if key not in record["data"]]
+        errors += data_errors(record["kind"], record["data"])
     if name is not None and name != file_name(record["study"], record["device_class"]):
         errors.append(f"file name {name}, expected {file_name(record['study'], record['device_class'])}")
+    return errors
+
+
+def data_errors(kind: str, data: dict) -> list[str]:
+    """What is wrong with the `data` of a record of `kind`."""
+    errors = []
+    for key, expected in KINDS[kind].items():
+        value = data.get(key)
+        if key not in data:
+            errors.append(f"data.{key}: missing")
+        elif expected == RECORDS:
+            if not isinstance(value, list) or not all(isinstance(item, dict) for item in value):
+                errors.append(f"data.{key}: expected {RECORDS}")
+        elif not isinstance(value, expected) or isinstance(value, bool):
+            errors.append(f"data.{key}: {type(value).__name__}, expected {type_name(expected)}")
     return errors
 
 

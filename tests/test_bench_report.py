@@ -126,6 +126,11 @@ def test_validate_names_each_problem():
         "device_class: 'h100', but device 'cpu' is 'cpu'"]
     assert record.validate({**SWEEP, "kind": "guess"})[0].startswith("kind: 'guess', expected one of time_to_result")
     assert record.validate({**SWEEP, "data": {"config": "c", "settings": {}}}) == ["data.records: missing"]
+    assert record.validate({**SWEEP, "data": {**SWEEP["data"], "records": [1]}}) == [
+        "data.records: expected a list of objects"]
+    assert record.validate({**SAC, "data": {**SAC["data"], "flag_rate": "high"}}) == [
+        "data.flag_rate: str, expected int or float"]
+    assert record.validate({**SWEEP, "commit": 7}) == ["commit: int, expected str"]
     assert record.validate(SWEEP, "cpu-2026-12-14.json") == [
         "file name cpu-2026-12-14.json, expected sweep_efficiency_cartpole_dqn_cpu.json"]
     with pytest.raises(ValueError, match="data.runs: missing"):
