@@ -184,12 +184,13 @@ def time_to_result_table(name: str, rec: dict) -> str:
     rows = [[str(r.get("seed", "-")), secs(number(r.get("command_wall_s"))),
              secs(number(r.get("in_run_time_to_target_s"))), rate(number(r.get("env_steps"))),
              "yes" if r.get("reached") else "no", "-" if number(success(r)) is None else f"{success(r):.2f}",
-             "cut" if r.get("cut") else ""] for r in runs]
+             "yes" if r.get("cut") else ""] for r in runs]
     rows.append(["median", secs(median([number(r.get("command_wall_s")) for r in runs])),
                  secs(median([number(r.get("in_run_time_to_target_s")) for r in runs])),
                  rate(median([number(r.get("env_steps")) for r in runs])),
                  f"{sum(bool(r.get('reached')) for r in runs)} / {len(runs)}", "", ""])
-    header = ["seed", "command wall s", "in-run time to criterion s", "env steps", "reached", "held-out success", ""]
+    header = ["seed", "command wall s", "in-run time to criterion s", "env steps", "reached", "held-out success",
+              "cut by a limit"]
     overrides = " ".join(f"`{o}`" for o in data["overrides"]) or "none"
     return "\n\n".join([f"### {rec['study']}, {rec['device']}", table(header, rows),
                         f"Config `{data['config']}`, overrides {overrides}. {caption(name, rec)}"])

@@ -176,7 +176,7 @@ def test_files_that_do_not_validate_are_listed_not_fatal(generated):
 def test_time_to_result_rows_and_median(generated):
     _, text = generated
     assert "| 0 | 50.0 | 45.0 | 131 k | yes | 1.00 |  |" in text
-    assert "| 1 | - | 55.0 | 164 k | yes | - | cut |" in text
+    assert "| 1 | - | 55.0 | 164 k | yes | - | yes |" in text
     assert "| 2 | 90.0 | - | 983 k | no | 0.25 |  |" in text
     assert "| median | 70.0 | 50.0 | 164 k | 2 / 3 |  |  |" in text
     assert "Config `experiments/balancer_ddpg.toml`, overrides `agent.lr=1e-3`." in text
