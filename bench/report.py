@@ -160,6 +160,8 @@ def plot_throughput(sources: Sequence[Source], path: Path) -> None:
     for i, (_, rec) in enumerate(sources):
         data, colour = rec["data"], f"C{i % 10}"
         records = good_records(data)
+        if not records:  # every size failed: its table says so
+            continue
         ax.plot([r["num_envs"] for r in records], [r["env_steps_per_s"] for r in records], "o-", color=colour,
                 label=f"{data['env']}, {rec['device']}")
         for _, label, value in once_references(data):
@@ -180,7 +182,7 @@ def plot_throughput(sources: Sequence[Source], path: Path) -> None:
 
 def time_to_result_table(name: str, rec: dict) -> str:
     data, runs = rec["data"], rec["data"]["runs"]
-    success = lambda r: r.get("eval", {}).get("success_rate") if isinstance(r.get("eval"), dict) else None
+    success = lambda r: (r.get("eval") or {}).get("success_rate")
     rows = [[str(r.get("seed", "-")), secs(number(r.get("command_wall_s"))),
              secs(number(r.get("in_run_time_to_target_s"))), rate(number(r.get("env_steps"))),
              "yes" if r.get("reached") else "no", "-" if number(success(r)) is None else f"{success(r):.2f}",

@@ -79,7 +79,17 @@ TIME_TO_RESULT = make("time_to_result_balancer_ddpg", "time_to_result", {
               "eval": None, "cut": "stopped before the held-out eval"},
              {"seed": 2, "command_wall_s": 90.0, "in_run_time_to_target_s": None, "env_steps": 983040,
               "reached": False, "eval": {"success_rate": 0.25}}]}, note="A note for the reader.")
-RECORDS = [BALANCER, PANDA, CARTPOLE, SWEEP, SAC, PPO, SCALING_SWEEP, SCALING_ENVS, SCALING_CUT, TIME_TO_RESULT]
+# The floor of panda_reach: the H100's best measured 2e9 is 50 % of a 4e9 memory floor, 20 % of XLA's traffic.
+FLOOR = make("floor", "floor", {"envs": {"panda_reach": {
+    "flops_per_env_step": 1200.0, "transcendentals_per_env_step": 40.0, "xla_bytes_accessed_per_env_step": 300.0,
+    "state_bytes_per_env": 375.0,
+    "h100_ceiling_env_steps_per_s": {"memory_floor": 4.0e9, "xla_traffic": 1.0e10, "arithmetic": 3.35e10}}}},
+    device="cpu")
+# Every size failed: a table with no rows and the error, and no curve in the figure.
+FAILED = make("env_throughput_explorer", "env_throughput", {
+    "env": "explorer", "substeps": 5, "references": {}, "records": [{"num_envs": 4096, "error": "OOM"}]})
+RECORDS = [BALANCER, PANDA, CARTPOLE, SWEEP, SAC, PPO, SCALING_SWEEP, SCALING_ENVS, SCALING_CUT, TIME_TO_RESULT, FLOOR,
+           FAILED]
 
 
 @pytest.fixture(scope="module")
@@ -223,7 +233,14 @@ def test_targets_are_computed_and_missing_ones_say_not_measured(generated):
     assert len(cartpole) == 2 and all(line.endswith("| - | not measured |") for line in cartpole)
     assert "## CartPole against peers\n\nCartPole-v1 time" in text
     assert "not measured: no `cartpole_vs_peers` records." in text
-    assert "## The physical floor" in text and "not measured: no `floor` records." in text
+
+
+
+def test_floor_row_sets_the_best_h100_rate_against_its_ceilings(generated):
+    _, text = generated
+    assert target_row(text, "panda_reach | 1.2e+03 | 40 | 300 | 375 |").endswith(
+        "| 4 G / 10 G / 33.5 G | 2 G (`env_throughput_panda_reach_h100.json`) | 50 % / 20 % | `floor_cpu.json` |")
+    assert "N = 4096 failed: OOM." in text
 
 
 def test_figures_are_written_as_png(generated):
