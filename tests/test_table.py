@@ -1,0 +1,63 @@
+"""The results table in README.md and docs/results.md is the one `python -m experiments.table`
+generates from the committed runs, and every committed run is of the experiment file it is named
+after."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from experiments import table
+from jaxrl_robots import config
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+RESULT_DIRS = sorted(p.name for p in RESULTS.iterdir() if p.is_dir())
+# A README of a sweep or table output names the command that made it.
+COMMAND = re.compile(r"jaxrl-robots sweep |python -m experiments\.\w+|python -m bench\.\w+")
+
+
+@pytest.mark.parametrize("path", table.TARGETS, ids=lambda p: p.name)
+def test_committed_table_is_the_generated_one(path):
+    text = path.read_text()
+    assert table.MARKERS.search(text), f"{path.name} has no <!-- results:begin --> marker"
+    assert table.rewrite(text, table.read_rows()) == text, (
+        f"{path.name}'s results table differs from the committed results: run python -m experiments.table"
+    )
+
+
+def test_every_result_toml_gives_a_row():
+    rows = table.read_rows()
+    assert len(rows) == len(list(RESULTS.glob("*/result.toml")))
+    assert all(len(row.cells) == len(table.COLUMNS) for row in rows)
+
+
+def test_spread_over_seeds_is_mean_and_range():
+    assert table._measure_text([0.5], "{:.2f}", "x") == "0.50 x"
+    assert table._measure_text([1.0, 1.0], "{:.0f}", "x") == "1 x (every seed)"
+    assert table._measure_text([1.0, 2.0, 6.0], "{:.1f}", "x") == "3.0 (1.0 to 6.0) x"
+
+
+def test_a_marker_with_a_group_takes_only_that_groups_rows():
+    rows = [table.Row("a", "g1", 0, ("a",) * 8), table.Row("b", "g2", 1, ("b",) * 8)]
+    text = "<!-- results:begin g2 -->\nold\n<!-- results:end -->\n"
+    new = table.rewrite(text, rows)
+    assert "| b |" in new and "| a |" not in new and "old" not in new
+
+
+@pytest.mark.parametrize("name", RESULT_DIRS)
+def test_committed_config_is_its_experiment_file(name):
+    """experiments/results/<name>/config.toml is what experiments/<name>.toml resolves to, so the
+    committed policy is a run of the file as it is; a directory without such a file is a sweep or
+    table output (no policy of its own) whose README names the command."""
+    experiment = ROOT / "experiments" / f"{name}.toml"
+    directory = RESULTS / name
+    if not (experiment.exists() and (directory / "config.toml").exists()):
+        assert not (directory / "policy.npz").exists(), f"{name} holds a policy but has no experiments/{name}.toml"
+        readme = directory / "README.md"
+        assert readme.exists() and COMMAND.search(readme.read_text()), f"{name}/README.md names no command"
+        return
+    committed = config.to_dict(config.load(directory / "config.toml"))
+    assert committed == config.to_dict(config.load(experiment))
