@@ -38,6 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--eval", action="store_true", help="after training, print the greedy evaluation")
+    train.add_argument("--log", action="append", default=[], choices=("jsonl", "tensorboard", "wandb"),
+                       help="also log each chunk's row to TensorBoard or W&B (metrics.jsonl is always written); "
+                            "repeatable")
 
     ev = sub.add_parser("eval", help="greedy evaluation of a run or results directory")
     ev.add_argument("run_dir")
@@ -71,13 +74,13 @@ def _train(args) -> int:
     if args.resume:
         if args.config or args.overrides:
             raise ConfigError("--resume takes the config from the run directory; drop CONFIG and --set")
-        summary = run.train(None, args.resume, resume=True, progress=not args.no_progress)
+        summary = run.train(None, args.resume, resume=True, progress=not args.no_progress, log=args.log)
         run_dir = Path(args.resume)
     else:
         path = Path(args.config) if args.config else DEFAULT_EXPERIMENT
         cfg = config.load(path, args.overrides)
         run_dir = Path(args.out) if args.out else Path("runs") / f"{path.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
-        summary = run.train(cfg, run_dir, progress=not args.no_progress)
+        summary = run.train(cfg, run_dir, progress=not args.no_progress, log=args.log)
     print(json.dumps(summary, indent=2))
     if args.eval:
         print(json.dumps(run.evaluate(run_dir), indent=2))

@@ -46,6 +46,7 @@ from jax.sharding import PartitionSpec as P
 
 import envs_mjx
 from jaxrl_robots import checkpoint, config
+from jaxrl_robots import loggers as loggers_module
 from jaxrl_robots.agents import make_agent
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
@@ -312,10 +313,12 @@ def load_history(run_dir: str | Path) -> list[tuple[int, Any]]:
     return out
 
 
-def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
+def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progress: bool = True,
+          log: tuple[str, ...] | list[str] = ()) -> dict:
     """Train (or resume) a run in `run_dir`; returns the summary dict also written to summary.json.
 
-    With `resume`, the config is read from the run directory and `cfg` must be None.
+    With `resume`, the config is read from the run directory and `cfg` must be None. `log` names
+    loggers of `jaxrl_robots.loggers` ("tensorboard", "wandb") that get each chunk's row too.
     """
     start = time.perf_counter()
     run_dir = Path(run_dir)
@@ -324,6 +327,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     trainer, hparams = build(cfg)
     template = state_template(trainer, hparams)
     programs = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
+    loggers_module.check(log)
     if resume:
         state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
         wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
@@ -357,6 +361,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
                    desc=cfg.env.name, dynamic_ncols=True)
     if compiled is not None:
         compiled.result()  # compile errors surface here
+    loggers = loggers_module.make_loggers(log, run_dir, run_dir.name, config.to_dict(cfg))
     flag = _SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
@@ -382,12 +387,15 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             writer.submit(functools.partial(write_chunk_files, run_dir, state, policy, chunk, wall, history_meta,
                                             policy_meta))
             append_metrics(run_dir / METRICS_FILE, row)
+            for logger in loggers:
+                logger.log(row)
             rows.append(row)
             if bar is not None:
                 bar.update(t.chunk_env_steps)
                 bar.set_postfix(steps_per_s=f"{t.chunk_env_steps / chunk_s:.3g}",
                                 success=f"{metrics['train_success_rate']:.2f}",
-                                greedy=f"{metrics['eval_success_rate']:.2f}")
+                                greedy=f"{metrics['eval_success_rate']:.2f}",
+                                greedy_return=f"{metrics['eval_mean_return']:.4g}")
             reached = t.reached_stop(metrics["eval_success_rate"], metrics["eval_mean_return"])
             if reached and time_to_target is None:
                 time_to_target = wall
@@ -400,6 +408,8 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     finally:
         writer.close()  # the last chunk's files are on disk before anything returns or raises
         flag.restore()
+        for logger in loggers:
+            logger.close()
         if bar is not None:
             bar.close()
         if rows:
