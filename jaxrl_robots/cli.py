@@ -6,6 +6,8 @@
     jaxrl-robots sweep CONFIG --seeds K [--grid section.field=v1,v2,... ...] [--set ...] [--out DIR]
                        [--coordinator HOST:PORT --num-processes P --process-id I [--timeout S]]
     jaxrl-robots export RUN_DIR --out POLICY.npz
+    jaxrl-robots render RUN_DIR [--episodes N] [--seed S] [--out FILE.mp4|.gif] [--width W --height H]
+    jaxrl-robots plot RUN_DIR [RUN_DIR ...] --out FILE.png
 
 Bad input (unknown field, wrong type, value out of range, a corrupt checkpoint) prints one line
 naming the problem and exits with status 2, leaving no run directory behind.
@@ -65,7 +67,44 @@ def _parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="the greedy policy of a run or results directory as a numpy-only .npz")
     ex.add_argument("run_dir")
     ex.add_argument("--out", required=True, help="file to write (read it with jaxrl_robots.policy_runtime)")
+    _add_render_parsers(sub)
     return parser
+
+
+def _add_render_parsers(sub) -> None:
+    """The `render` and `plot` subcommands (jaxrl_robots.render, jaxrl_robots.compare)."""
+    rd = sub.add_parser("render", help="a video of the greedy policy of a run or results directory")
+    rd.add_argument("run_dir")
+    rd.add_argument("--episodes", type=int, default=1, help="episodes one after another (default 1)")
+    rd.add_argument("--seed", type=int, help="roll-out seed (default: train.seed + eval.seed_offset)")
+    rd.add_argument("--out", help="video file, .mp4 or .gif (default: RUN_DIR/render.mp4)")
+    rd.add_argument("--width", type=int, default=320, help="frame width, pixels (even; default 320)")
+    rd.add_argument("--height", type=int, default=240, help="frame height, pixels (even; default 240)")
+    rd.add_argument("--max-steps", type=int, help="end an episode after this many steps (default: its time limit)")
+    rd.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a field of the run's config for the roll-out, e.g. env.params.curve=lemniscate")
+
+    pl = sub.add_parser("plot", help="learning curves of several runs or sweeps on one figure")
+    pl.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run, results or sweep directories")
+    pl.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    pl.add_argument("--metric", choices=("success", "return"), default="success",
+                    help="greedy success rate (default) or greedy mean return")
+
+
+def _render(args) -> int:
+    from jaxrl_robots import render
+
+    out = args.out or str(Path(args.run_dir) / "render.mp4")
+    print(json.dumps(render.render_run(args.run_dir, out, args.episodes, args.seed, args.width, args.height,
+                                       args.max_steps, tuple(args.overrides)), indent=2))
+    return 0
+
+
+def _plot(args) -> int:
+    from jaxrl_robots import compare
+
+    print(json.dumps(compare.plot_runs(args.run_dirs, args.out, args.metric), indent=2))
+    return 0
 
 
 def _train(args) -> int:
@@ -178,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     from jaxrl_robots.run import Interrupted
 
     try:
-        return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export}[args.command](args)
+        return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export, "render": _render,
+                "plot": _plot}[args.command](args)
     except (ConfigError, CheckpointError) as err:
         print(f"jaxrl-robots: error: {err}", file=sys.stderr)
         return 2
