@@ -39,6 +39,9 @@ INK = (30, 30, 30)
 TARGET = (220, 40, 40)
 CURVE = (40, 110, 220)
 TRAIL = (240, 150, 30)
+# Camera of the MuJoCo-drawn envs: "track" follows the robot; "overview" stays put over the whole
+# course or curve (the robot small; a still background, so GIFs compress well).
+VIEWS = ("track", "overview")
 
 
 class RenderError(RuntimeError):
@@ -174,7 +177,12 @@ def scene_model(xml_path, checker_geoms: tuple[str, ...] = ()):
             if geom.name in checker_geoms:
                 geom.material = "render_checker"
                 geom.rgba = [1, 1, 1, 1]
-    return spec.compile()
+    model = spec.compile()
+    # The MJCF lights are placed for the physics scenes' defaults; a brighter headlight keeps the
+    # terrain's top faces from going dark as the camera travels away from them.
+    model.vis.headlight.ambient[:] = 0.45
+    model.vis.headlight.diffuse[:] = 0.6
+    return model
 
 
 class _MujocoPainter:
@@ -182,8 +190,12 @@ class _MujocoPainter:
 
     fps: float
 
-    def __init__(self, xml_path, width: int, height: int, checker_geoms: tuple[str, ...] = ()):
+    def __init__(self, xml_path, width: int, height: int, checker_geoms: tuple[str, ...] = (), view: str = "track"):
         import mujoco
+
+        if view not in VIEWS:
+            raise RenderError(f"--view {view!r}: must be one of {', '.join(VIEWS)}")
+        self.view = view
 
         self.mujoco = mujoco
         self.model = scene_model(xml_path, checker_geoms)
@@ -231,18 +243,18 @@ class BalancerPainter(_MujocoPainter):
     """The balancer from the side, following the axle; the flag at `flag_distance_m`; an inset of
     the whole course profile with the robot's place on it."""
 
-    def __init__(self, env, width: int, height: int):
+    def __init__(self, env, width: int, height: int, view: str = "track"):
         from envs_mjx import balancer
 
         self.balancer = balancer
         self.config = env.config
         super().__init__(balancer.ASSET_PATH, width, height,
-                         checker_geoms=("flat_start", "slope_down", "flat_low", "slope_up", "plateau"))
+                         checker_geoms=("flat_start", "slope_down", "flat_low", "slope_up", "plateau"), view=view)
         self.fps = 1.0 / (env.config.timestep_s * env.config.substeps)
         self.course = balancer.course_vertices()
         self.flag_x = balancer.flag_x_m(env.config.flag_distance_m)
         self.flag_z = float(np.interp(self.flag_x, self.course[:, 0], self.course[:, 1]))
-        self.camera.distance = 2.6
+        self.camera.distance = 3.0
         self.camera.azimuth = 90.0  # looking along +y: the course's x runs left to right
         self.camera.elevation = -8.0
 
@@ -272,7 +284,12 @@ class BalancerPainter(_MujocoPainter):
         root_x = self.balancer.ROOT_X
         for t, caption in enumerate(captions):
             self.pose(records["qpos"][t], records["qvel"][t])
-            self.camera.lookat[:] = (self.data.qpos[root_x], 0.0, self.data.qpos[self.balancer.ROOT_Z] + 0.35)
+            if self.view == "track":
+                # Aimed above the body, so the flag (1 m over the course) fits under the caption.
+                self.camera.lookat[:] = (self.data.qpos[root_x], 0.0, self.data.qpos[self.balancer.ROOT_Z] + 0.55)
+            else:
+                self.camera.lookat[:] = (float(np.mean(self.course[[0, -1], 0])), 0.0, 0.0)
+                self.camera.distance = 8.0
             self.renderer.update_scene(self.data, self.camera)
             self._decorate()
             image = self.renderer.render()
@@ -285,13 +302,14 @@ class SphericalPainter(_MujocoPainter):
     """The spherical robot from above and behind, following the shell; the desired curve as a line
     of capsules on the floor, the shell's trail; an inset of the whole curve from above."""
 
-    TRAIL_POINTS = 400  # trail capsules drawn at most (the latest, thinned evenly)
+    TRAIL_POINTS = 150  # trail capsules drawn in the scene at most (the latest); the inset has all
 
-    def __init__(self, env, width: int, height: int):
+    def __init__(self, env, width: int, height: int, view: str = "track"):
         from envs_mjx import spherical
 
         self.spherical = spherical
-        super().__init__(spherical.ASSET_PATH, width, height, checker_geoms=("floor",))
+        super().__init__(spherical.ASSET_PATH, width, height, checker_geoms=("floor",) if view == "track" else (),
+                         view=view)
         self.fps = 1.0 / (env.config.timestep_s * env.config.substeps)
         self.camera.distance = 1.6
         self.camera.elevation = -35.0
@@ -323,17 +341,31 @@ class SphericalPainter(_MujocoPainter):
             self.pose(records["qpos"][t], records["qvel"][t])
             shell = self.data.xpos[self.spherical.SHELL].copy()
             trail.append(shell[:2].copy())
-            self.camera.lookat[:] = shell
-            self.camera.azimuth = 90.0
+            if self.view == "track":
+                self.camera.lookat[:] = shell
+            else:  # from above, the whole curve in view
+                lo, hi = curve.min(axis=0), curve.max(axis=0)
+                self.camera.lookat[:] = (*(0.5 * (lo + hi)), 0.0)
+                self.camera.elevation = -70.0
+                self.camera.distance = 1.3 * float(np.max(hi - lo)) + 0.5
             self.renderer.update_scene(self.data, self.camera)
+            # From afar the lines are drawn thicker, and the whole trail (thinned) instead of its end.
+            thick = 1.0 if self.view == "track" else 3.0
             closed = np.concatenate([curve, curve[:1]])
             for a, b in zip(closed[:-1], closed[1:], strict=True):
-                self.add_segment((*a, floor), (*b, floor), 0.008, (0.15, 0.4, 0.9, 1))
-            path = np.asarray(trail[-self.TRAIL_POINTS:])
+                self.add_segment((*a, floor), (*b, floor), 0.008 * thick, (0.15, 0.4, 0.9, 1))
+            path = np.asarray(trail)
+            if self.view == "track":
+                path = path[-self.TRAIL_POINTS:]
+            else:
+                path = np.concatenate([path[:: max(1, len(path) // self.TRAIL_POINTS)], path[-1:]])
             for a, b in zip(path[:-1], path[1:], strict=True):
-                self.add_segment((*a, 2 * floor), (*b, 2 * floor), 0.005, (0.95, 0.6, 0.1, 1))
+                # Above the curve's capsules, so the trail shows where it runs on the curve.
+                z = floor + 0.009 * thick
+                self.add_segment((*a, z), (*b, z), 0.005 * thick, (0.95, 0.6, 0.1, 1))
             image = self.renderer.render()
-            image = self._inset(image, curve, np.asarray(trail))
+            if self.view == "track":  # the overview shows all the inset would
+                image = self._inset(image, curve, np.asarray(trail))
             yield caption_image(image, f"{caption}\npath {records['path_pct'][t]:5.1f} % of the curve")
 
 
@@ -369,20 +401,20 @@ class PandaPainter:
                                                                           (-reach, reach)))
             image = None
             for k, (i, j, label, xr, yr) in enumerate(views):
-                canvas = _Canvas(self.width, self.height, xr, yr, origin=(k * half, 12), size=(half, self.height - 12),
-                                 image=image)
+                top = self.height // 5  # below the caption
+                canvas = _Canvas(self.width, self.height, xr, yr, origin=(k * half, top),
+                                 size=(half, self.height - top), image=image)
                 image = canvas.image
                 if i == 0 and j == 2:
                     canvas.line([(-reach, 0.0), (reach, 0.0)], (160, 160, 160), 1)
                 for old in done_targets[-8:]:
                     canvas.circle(old[i], old[j], tolerance, fill=(240, 190, 190))
-                target = records["target"][t]
-                canvas.circle(target[i], target[j], tolerance, outline=TARGET, width=2, min_px=3)
-                canvas.circle(target[i], target[j], 0.004, fill=TARGET)
-                canvas.line(chain[:, [i, j]], INK, max(2, self.width // 120))
+                canvas.line(chain[:, [i, j]], INK, max(2, self.width // 90))
                 for p in chain[1:-1]:
                     canvas.circle(p[i], p[j], 0.02, fill=CURVE, min_px=2)
                 canvas.circle(chain[-1][i], chain[-1][j], 0.015, fill=TRAIL, min_px=2)
+                target = records["target"][t]  # over the arm: the reached target stays in view
+                canvas.circle(target[i], target[j], tolerance, outline=TARGET, width=2, min_px=3)
                 canvas.draw.text((k * half + 4, self.height - 14), label, fill=(120, 120, 120), font=_font(10))
             yield caption_image(np.asarray(image), caption)
 
@@ -417,7 +449,7 @@ class ExplorerPainter:
                 trail = []
             pose = records["pose"][t]
             trail.append(pose[:2])
-            canvas = _Canvas(self.width, self.height, (-half, half), (-half, half + 0.3))  # room for the caption
+            canvas = _Canvas(self.width, self.height, (-half, half), (-half, half + 0.5))  # room for the caption
             canvas.rect(-half, -half, half, half, outline=INK, width=3)
             for box in records["boxes"][t]:
                 if box[2] > box[0]:
@@ -478,16 +510,19 @@ class ClassicPainter:
         pass
 
 
-def make_painter(env: Any, width: int, height: int):
-    """The painter of `env` (wrappers looked through) for frames of width x height pixels."""
+def make_painter(env: Any, width: int, height: int, view: str = "track"):
+    """The painter of `env` (wrappers looked through) for frames of width x height pixels; `view`
+    (`VIEWS`) picks the camera of the MuJoCo-drawn envs, the 2-D drawings show everything anyway."""
     base = _base(env)
     name = type(base).__name__
+    if view not in VIEWS:
+        raise RenderError(f"--view {view!r}: must be one of {', '.join(VIEWS)}")
     if name in ("Balancer", "BalancerDiscrete"):
         setup_gl()
-        return BalancerPainter(base, width, height)
+        return BalancerPainter(base, width, height, view)
     if name == "Spherical":
         setup_gl()
-        return SphericalPainter(base, width, height)
+        return SphericalPainter(base, width, height, view)
     if name == "PandaReach":
         return PandaPainter(base, width, height)
     if name == "Explorer":

@@ -81,6 +81,11 @@ def _add_render_parsers(sub) -> None:
     rd.add_argument("--width", type=int, default=320, help="frame width, pixels (even; default 320)")
     rd.add_argument("--height", type=int, default=240, help="frame height, pixels (even; default 240)")
     rd.add_argument("--max-steps", type=int, help="end an episode after this many steps (default: its time limit)")
+    rd.add_argument("--every", type=int, default=1, metavar="K",
+                    help="draw every K-th step only, at the same real-time speed (smaller GIFs; default 1)")
+    rd.add_argument("--view", choices=("track", "overview"), default="track",
+                    help="balancer and spherical: a camera that follows the robot (default) or one over the whole "
+                         "course or curve")
     rd.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="override a field of the run's config for the roll-out, e.g. env.params.curve=lemniscate")
 
@@ -96,7 +101,8 @@ def _render(args) -> int:
 
     out = args.out or str(Path(args.run_dir) / "render.mp4")
     print(json.dumps(render.render_run(args.run_dir, out, args.episodes, args.seed, args.width, args.height,
-                                       args.max_steps, tuple(args.overrides)), indent=2))
+                                       args.max_steps, tuple(args.overrides), args.every,
+                                       args.view), indent=2))
     return 0
 
 

@@ -16,7 +16,6 @@ equal to the one before into it (as GIF encoders do), so it may hold fewer, long
 from __future__ import annotations
 
 import dataclasses
-import math
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +28,7 @@ import numpy as np
 from jaxrl_robots.config import ConfigError
 
 HOLD_S = 1.0
+GIF_COLORS = 64  # palette per GIF frame; undithered, so flat areas stay flat and compress
 FORMATS = (".mp4", ".gif")
 INSTALL_HINT = "pip install -e '.[render]'"
 # Words for how an episode ended, by env class: (success, failure); a time limit is "time limit".
@@ -38,6 +38,9 @@ OUTCOMES = {
     "Spherical": ("lapped the curve", "lost the curve"),
     "PandaReach": ("reached the target", "left the workspace or timed out"),
     "Explorer": ("a minute without a collision", "collided"),
+    "CartPole": ("kept the pole up", "the pole fell or the cart left"),
+    "Acrobot": ("swung the tip above the line", "failed"),
+    "Pendulum": ("held upright", "not upright at the end"),
 }
 
 
@@ -141,12 +144,13 @@ def run_rollout(env: Any, policy, policy_state: Any, record, key: jax.Array, epi
 
 
 def captions(env_name: str, base_env: Any, rollout: Rollout, fps: float, episodes: int) -> list[str]:
-    """The text line of every frame: episode, time, return, and on an episode's last frame its outcome."""
+    """The caption of every frame, two lines: the env and episode; time, return, and on an episode's
+    last frame its outcome."""
     good, bad = OUTCOMES.get(type(base_env).__name__, ("success", "failed"))
     out = []
     for t in range(rollout.num_frames):
-        text = (f"{env_name}  episode {rollout.episode[t] + 1}/{episodes}  t {rollout.step[t] / fps:5.2f} s  "
-                f"return {rollout.ret[t]:.1f}")
+        text = (f"{env_name}  episode {rollout.episode[t] + 1}/{episodes}\n"
+                f"t {rollout.step[t] / fps:.2f} s  return {rollout.ret[t]:.1f}")
         if rollout.last[t]:
             outcome = good if rollout.success[t] > 0 else ("time limit" if rollout.truncated[t] else bad)
             text += f"  -> {outcome}"
@@ -181,7 +185,7 @@ def write_video(frames, last: np.ndarray, path: Path, fps: float) -> int:
             with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=2,
                                     ffmpeg_log_level="error") as writer:
                 for image, is_last in zip(frames, last, strict=True):
-                    for _ in range(hold if is_last else 1):
+                    for _ in range(1 + hold if is_last else 1):
                         writer.append_data(image)
                         written += 1
         return written
@@ -197,7 +201,7 @@ def write_video(frames, last: np.ndarray, path: Path, fps: float) -> int:
             durations[-1] += duration  # as Pillow would merge it; done here so the count returned is the file's
             continue
         previous = image
-        pictures.append(Image.fromarray(image).convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
+        pictures.append(Image.fromarray(image).quantize(colors=GIF_COLORS, dither=Image.Dither.NONE))
         durations.append(duration)
     durations = [int(round(d)) for d in durations]
     pictures[0].save(path, save_all=True, append_images=pictures[1:], duration=durations, loop=0, optimize=True,
@@ -216,13 +220,24 @@ def check_out(out: str | Path, width: int, height: int) -> Path:
     return path
 
 
+def thin(rollout: Rollout, every: int) -> Rollout:
+    """Every `every`-th frame of each episode, and each episode's last frame."""
+    keep = np.flatnonzero((rollout.step % every == 0) | rollout.last)
+    return Rollout(records=jax.tree.map(lambda x: x[keep], rollout.records), episode=rollout.episode[keep],
+                   step=rollout.step[keep], ret=rollout.ret[keep], last=rollout.last[keep],
+                   success=rollout.success[keep], truncated=rollout.truncated[keep])
+
+
 def render_run(run_dir: str | Path, out: str | Path, episodes: int = 1, seed: int | None = None, width: int = 320,
-               height: int = 240, max_steps: int | None = None, overrides: tuple[str, ...] = ()) -> dict:
+               height: int = 240, max_steps: int | None = None, overrides: tuple[str, ...] = (),
+               every: int = 1, view: str = "track") -> dict:
     """Roll the greedy policy of `run_dir` for `episodes` episodes and write the video `out`.
 
     `overrides` are `--set` texts applied to the run's config before the env is built (e.g.
     `env.params.curve=lemniscate` for a classic curve). `max_steps` caps an episode's steps (default:
-    the env's time limit). Returns what was written: frames, episode returns and outcomes.
+    the env's time limit). `every` > 1 draws only every `every`-th step (and each episode's last),
+    played at the same real-time speed: smaller, quicker GIFs. `view` is the camera of the MuJoCo-drawn
+    envs (`envs_mjx.scene.VIEWS`). Returns what was written: frames, episode returns and outcomes.
     """
     from envs_mjx import scene
     from jaxrl_robots import checkpoint, config, run
@@ -230,6 +245,8 @@ def render_run(run_dir: str | Path, out: str | Path, episodes: int = 1, seed: in
     path = check_out(out, width, height)
     if episodes < 1:
         raise ConfigError(f"--episodes = {episodes}: must be >= 1")
+    if every < 1:
+        raise ConfigError(f"--every = {every}: must be >= 1")
     if path.suffix == ".mp4":
         _imageio()
     run_dir = Path(run_dir)
@@ -246,15 +263,20 @@ def render_run(run_dir: str | Path, out: str | Path, episodes: int = 1, seed: in
         raise ConfigError(f"--max-steps = {limit}: must be >= 1")
     seed = cfg.train.seed + cfg.eval.seed_offset if seed is None else seed
     try:
-        painter = scene.make_painter(base, width, height)
+        painter = scene.make_painter(base, width, height, view)
     except scene.RenderError as err:
         raise ConfigError(str(err)) from None
     try:
         rollout = run_rollout(base, trainer.greedy_policy, agent_state, painter.record, jax.random.key(seed),
                               episodes, limit)
+        steps = int(np.sum(rollout.step[rollout.last]))
+        frames = rollout.num_frames
         text = captions(cfg.env.name, base, rollout, painter.fps, episodes)
+        shown = thin(rollout, every)
+        text = [text[i] for i in np.flatnonzero((rollout.step % every == 0) | rollout.last)]
         path.parent.mkdir(parents=True, exist_ok=True)
-        written = write_video(painter.frames(rollout.records, text), rollout.last, path, painter.fps)
+        fps = painter.fps / every
+        written = write_video(painter.frames(shown.records, text), shown.last, path, fps)
     finally:
         painter.close()
     ends = np.flatnonzero(rollout.last)
@@ -263,11 +285,11 @@ def render_run(run_dir: str | Path, out: str | Path, episodes: int = 1, seed: in
         "env": cfg.env.name,
         "seed": seed,
         "episodes": int(len(ends)),
-        "steps": int(np.sum(rollout.step[ends])),
-        "frames": rollout.num_frames,
+        "steps": steps,
+        "frames": frames,  # of the roll-out: each episode's first state and one per step
+        "drawn_frames": shown.num_frames,  # with `every`
         "video_frames": written,
-        "fps": painter.fps,
+        "fps": fps,
         "returns": [float(rollout.ret[i]) for i in ends],
         "successes": [bool(rollout.success[i] > 0) for i in ends],
-        "seconds": float(math.fsum([1.0 / painter.fps] * written)),
     }

@@ -21,6 +21,8 @@ REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "experiments" / "results"
 WIDTH, HEIGHT = 96, 72
 
+# imageio's ffmpeg reader starts a process; JAX warns at every fork.
+pytestmark = pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 imageio = pytest.importorskip("imageio.v2", reason="the render extra: pip install -e '.[render]'")
 Image = pytest.importorskip("PIL.Image")
 
@@ -35,7 +37,7 @@ def results_dir(*names: str) -> Path:
 
 def read_mp4(path: Path) -> np.ndarray:
     with imageio.get_reader(path) as reader:
-        return np.stack(list(reader))
+        return np.stack(list(reader.iter_data()))
 
 
 def read_gif(path: Path) -> tuple[np.ndarray, list[int]]:
@@ -49,9 +51,9 @@ def read_gif(path: Path) -> tuple[np.ndarray, list[int]]:
 
 
 def band_rows(height: int) -> int:
-    """Rows of the caption band at the top of a frame (two lines, `scene.caption_image`)."""
+    """Rows of the caption band at the top of a frame (three lines, `scene.caption_image`)."""
     size = max(9, height // 22)
-    return 2 * (size + 3) + 4
+    return 3 * (size + 3) + 4
 
 
 def picture_change(frames: np.ndarray) -> float:
@@ -75,7 +77,6 @@ def render_cli(tmp_path: Path, run_dir: Path, out_name: str, *extra: str) -> dic
 
 @pytest.mark.parametrize("names, episodes, max_steps", [
     (("balancer_ddpg",), 1, 15),
-    (("spherical_ddpg",), 1, 10),
     (("explorer_dqn",), 2, 12),
 ])
 def test_render_mp4_has_the_rollouts_frames_and_the_robot_moves(tmp_path, names, episodes, max_steps):
@@ -87,6 +88,7 @@ def test_render_mp4_has_the_rollouts_frames_and_the_robot_moves(tmp_path, names,
     assert summary["steps"] <= episodes * max_steps
     # Each episode: its first state and one frame per step; the last frame held HOLD_S seconds.
     assert summary["frames"] == summary["steps"] + episodes
+    assert summary["drawn_frames"] == summary["frames"]
     assert len(frames) == summary["video_frames"] == summary["frames"] + episodes * render.hold_frames(summary["fps"])
     assert picture_change(frames) > 1.0, "the picture below the caption did not change"
 
@@ -112,11 +114,16 @@ def test_render_panda_gif_several_targets_in_a_row(tmp_path):
     assert not np.array_equal(red[0], red[-1])
 
 
-def test_render_set_override_changes_the_env(tmp_path):
-    """--set applies to the roll-out's config: a classic curve for the spherical robot."""
-    summary = render_cli(tmp_path, RESULTS / "spherical_ddpg", "lemniscate.gif", "--max-steps", "3",
-                         "--set", "env.params.curve=lemniscate")
-    assert summary["frames"] == 4
+def test_render_spherical_on_a_set_curve_every_other_step(tmp_path):
+    """--set applies to the roll-out's config (a classic curve for the spherical robot); --every 2
+    draws steps 0, 2, ..., 10 of the 11 frames, at half the frame rate."""
+    summary = render_cli(tmp_path, RESULTS / "spherical_ddpg", "lemniscate.mp4", "--max-steps", "10",
+                         "--set", "env.params.curve=lemniscate", "--every", "2")
+    assert summary["frames"] == 11 and summary["drawn_frames"] == 6
+    assert summary["fps"] == pytest.approx(10.0)
+    frames = read_mp4(Path(summary["out"]))
+    assert len(frames) == summary["video_frames"] == 6 + render.hold_frames(10.0)
+    assert picture_change(frames) > 1.0
 
 
 def test_render_refuses_bad_output_and_missing_extra(tmp_path, monkeypatch):
