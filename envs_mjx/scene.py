@@ -42,6 +42,18 @@ TRAIL = (240, 150, 30)
 # Camera of the MuJoCo-drawn envs: "track" follows the robot; "overview" stays put over the whole
 # course or curve (the robot small; a still background, so GIFs compress well).
 VIEWS = ("track", "overview")
+# How an episode ended, in each env's words, by env class: (success, failure); a time limit is
+# "time limit" everywhere.
+OUTCOMES = {
+    "Balancer": ("reached the flag", "fell or backed off"),
+    "BalancerDiscrete": ("reached the flag", "fell or backed off"),
+    "Spherical": ("lapped the curve", "lost the curve"),
+    "PandaReach": ("reached the target", "left the workspace or timed out"),
+    "Explorer": ("a minute without a collision", "collided"),
+    "CartPole": ("kept the pole up", "the pole fell or the cart left"),
+    "Acrobot": ("swung the tip above the line", "failed"),
+    "Pendulum": ("held upright", "not upright at the end"),
+}
 
 
 class RenderError(RuntimeError):
@@ -508,6 +520,11 @@ class ClassicPainter:
 
     def close(self) -> None:
         pass
+
+
+def outcome_words(env: Any) -> tuple[str, str]:
+    """(success, failure) words of an episode's end for `env` (wrappers looked through)."""
+    return OUTCOMES.get(type(_base(env)).__name__, ("success", "failed"))
 
 
 def make_painter(env: Any, width: int, height: int, view: str = "track"):

@@ -31,17 +31,6 @@ HOLD_S = 1.0
 GIF_COLORS = 64  # palette per GIF frame; undithered, so flat areas stay flat and compress
 FORMATS = (".mp4", ".gif")
 INSTALL_HINT = "pip install -e '.[render]'"
-# Words for how an episode ended, by env class: (success, failure); a time limit is "time limit".
-OUTCOMES = {
-    "Balancer": ("reached the flag", "fell or backed off"),
-    "BalancerDiscrete": ("reached the flag", "fell or backed off"),
-    "Spherical": ("lapped the curve", "lost the curve"),
-    "PandaReach": ("reached the target", "left the workspace or timed out"),
-    "Explorer": ("a minute without a collision", "collided"),
-    "CartPole": ("kept the pole up", "the pole fell or the cart left"),
-    "Acrobot": ("swung the tip above the line", "failed"),
-    "Pendulum": ("held upright", "not upright at the end"),
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +135,9 @@ def run_rollout(env: Any, policy, policy_state: Any, record, key: jax.Array, epi
 def captions(env_name: str, base_env: Any, rollout: Rollout, fps: float, episodes: int) -> list[str]:
     """The caption of every frame, two lines: the env and episode; time, return, and on an episode's
     last frame its outcome."""
-    good, bad = OUTCOMES.get(type(base_env).__name__, ("success", "failed"))
+    from envs_mjx.scene import outcome_words
+
+    good, bad = outcome_words(base_env)
     out = []
     for t in range(rollout.num_frames):
         text = (f"{env_name}  episode {rollout.episode[t] + 1}/{episodes}\n"
