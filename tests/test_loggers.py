@@ -75,3 +75,22 @@ def test_log_refuses_a_missing_library_before_any_file(tmp_path, monkeypatch):
 
 def test_numeric_keeps_numbers_only():
     assert loggers.numeric({"a": 1, "b": 2.5, "c": True, "d": None, "e": "x"}) == {"a": 1.0, "b": 2.5}
+
+
+def test_wandb_offline_run_records_the_rows(tmp_path, monkeypatch):
+    """Offline W&B (no network): the run file holds each logged key and value. wandb's own reader of
+    that file is internal, so the test looks for the rows' JSON values in its protobuf records."""
+    pytest.importorskip("wandb")
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    (logger,) = loggers.make_loggers(["wandb", "jsonl"], tmp_path, "test-run", {"train": {"seed": 3}})
+    rows = [{"chunk": 0, "env_steps": 400.0, "eval_mean_return": 12.34567}, {"chunk": 1, "env_steps": 800.0,
+                                                                            "eval_mean_return": -7.654321}]
+    for row in rows:
+        logger.log(row)
+    logger.close()
+    (run_file,) = tmp_path.glob("wandb/offline-run-*/run-*.wandb")
+    data = run_file.read_bytes()
+    assert b"eval_mean_return" in data
+    for row in rows:
+        assert json.dumps(row["eval_mean_return"]).encode() in data
