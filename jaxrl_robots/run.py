@@ -353,6 +353,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
     best = best_chunk(rows) if t.keep_best else (rows[-1] if rows else None)
 
+    loggers = loggers_module.make_loggers(log, run_dir, run_dir.name, config.to_dict(cfg))
     bar = None
     if progress:
         from tqdm import tqdm
@@ -361,7 +362,6 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
                    desc=cfg.env.name, dynamic_ncols=True)
     if compiled is not None:
         compiled.result()  # compile errors surface here
-    loggers = loggers_module.make_loggers(log, run_dir, run_dir.name, config.to_dict(cfg))
     flag = _SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
