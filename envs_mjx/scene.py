@@ -86,7 +86,7 @@ def setup_gl() -> str:
             context.free()
             return backend
         except Exception as err:  # noqa: BLE001 (any failure means: try the next backend)
-            errors.append(f"{backend}: {err}")
+            errors.append(f"{backend}: {' '.join(str(err).split())}")  # one line
     del os.environ["MUJOCO_GL"]
     raise RenderError("no headless OpenGL for MuJoCo (" + "; ".join(errors) + "); install Mesa's EGL or OSMesa, "
                       "or set MUJOCO_GL")
@@ -218,7 +218,8 @@ class _MujocoPainter:
         try:
             self.renderer = mujoco.Renderer(self.model, height, width, max_geom=4000)
         except Exception as err:  # noqa: BLE001 (the GL backend's own error types vary)
-            raise RenderError(f"MuJoCo cannot render (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): {err}") from None
+            raise RenderError(f"MuJoCo cannot render (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): "
+                              f"{' '.join(str(err).split())}") from None
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
 
