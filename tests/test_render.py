@@ -78,7 +78,7 @@ def render_cli(tmp_path: Path, run_dir: Path, out_name: str, *extra: str) -> dic
 @pytest.mark.parametrize("names, episodes, max_steps", [
     (("balancer_ddpg",), 1, 15),
     (("explorer_dqn",), 2, 12),
-])
+], ids=["balancer", "explorer"])
 def test_render_mp4_has_the_rollouts_frames_and_the_robot_moves(tmp_path, names, episodes, max_steps):
     summary = render_cli(tmp_path, results_dir(*names), "video.mp4", "--episodes", str(episodes),
                          "--max-steps", str(max_steps))
