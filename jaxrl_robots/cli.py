@@ -6,6 +6,8 @@
     jaxrl-robots sweep CONFIG --seeds K [--grid section.field=v1,v2,... ...] [--set ...] [--out DIR]
                        [--coordinator HOST:PORT --num-processes P --process-id I [--timeout S]]
     jaxrl-robots export RUN_DIR --out POLICY.npz
+    jaxrl-robots render RUN_DIR [--episodes N] [--seed S] [--out FILE.mp4|.gif] [--width W --height H]
+    jaxrl-robots plot RUN_DIR [RUN_DIR ...] --out FILE.png
 
 Bad input (unknown field, wrong type, value out of range, a corrupt checkpoint) prints one line
 naming the problem and exits with status 2, leaving no run directory behind.
@@ -38,6 +40,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--eval", action="store_true", help="after training, print the greedy evaluation")
+    train.add_argument("--log", action="append", default=[], choices=("jsonl", "tensorboard", "wandb"),
+                       help="also log each chunk's row to TensorBoard or W&B (metrics.jsonl is always written); "
+                            "repeatable")
 
     ev = sub.add_parser("eval", help="greedy evaluation of a run or results directory")
     ev.add_argument("run_dir")
@@ -62,7 +67,50 @@ def _parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="the greedy policy of a run or results directory as a numpy-only .npz")
     ex.add_argument("run_dir")
     ex.add_argument("--out", required=True, help="file to write (read it with jaxrl_robots.policy_runtime)")
+    _add_render_parsers(sub)
     return parser
+
+
+def _add_render_parsers(sub) -> None:
+    """The `render` and `plot` subcommands (jaxrl_robots.render, jaxrl_robots.compare)."""
+    rd = sub.add_parser("render", help="a video of the greedy policy of a run or results directory")
+    rd.add_argument("run_dir")
+    rd.add_argument("--episodes", type=int, default=1, help="episodes one after another (default 1)")
+    rd.add_argument("--seed", type=int, help="roll-out seed (default: train.seed + eval.seed_offset)")
+    rd.add_argument("--out", help="video file, .mp4 or .gif (default: RUN_DIR/render.mp4)")
+    rd.add_argument("--width", type=int, default=320, help="frame width, pixels (even; default 320)")
+    rd.add_argument("--height", type=int, default=240, help="frame height, pixels (even; default 240)")
+    rd.add_argument("--max-steps", type=int, help="end an episode after this many steps (default: its time limit)")
+    rd.add_argument("--every", type=int, default=1, metavar="K",
+                    help="draw every K-th step only, at the same real-time speed (smaller GIFs; default 1)")
+    rd.add_argument("--view", choices=("track", "overview"), default="track",
+                    help="balancer and spherical: a camera that follows the robot (default) or one over the whole "
+                         "course or curve")
+    rd.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a field of the run's config for the roll-out, e.g. env.params.curve=lemniscate")
+
+    pl = sub.add_parser("plot", help="learning curves of several runs or sweeps on one figure")
+    pl.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run, results or sweep directories")
+    pl.add_argument("--out", required=True, help="figure file (.png, .pdf, .svg)")
+    pl.add_argument("--metric", choices=("success", "return"), default="success",
+                    help="greedy success rate (default) or greedy mean return")
+
+
+def _render(args) -> int:
+    from jaxrl_robots import render
+
+    out = args.out or str(Path(args.run_dir) / "render.mp4")
+    print(json.dumps(render.render_run(args.run_dir, out, args.episodes, args.seed, args.width, args.height,
+                                       args.max_steps, tuple(args.overrides), args.every,
+                                       args.view), indent=2))
+    return 0
+
+
+def _plot(args) -> int:
+    from jaxrl_robots import compare
+
+    print(json.dumps(compare.plot_runs(args.run_dirs, args.out, args.metric), indent=2))
+    return 0
 
 
 def _train(args) -> int:
@@ -71,13 +119,13 @@ def _train(args) -> int:
     if args.resume:
         if args.config or args.overrides:
             raise ConfigError("--resume takes the config from the run directory; drop CONFIG and --set")
-        summary = run.train(None, args.resume, resume=True, progress=not args.no_progress)
+        summary = run.train(None, args.resume, resume=True, progress=not args.no_progress, log=args.log)
         run_dir = Path(args.resume)
     else:
         path = Path(args.config) if args.config else DEFAULT_EXPERIMENT
         cfg = config.load(path, args.overrides)
         run_dir = Path(args.out) if args.out else Path("runs") / f"{path.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
-        summary = run.train(cfg, run_dir, progress=not args.no_progress)
+        summary = run.train(cfg, run_dir, progress=not args.no_progress, log=args.log)
     print(json.dumps(summary, indent=2))
     if args.eval:
         print(json.dumps(run.evaluate(run_dir), indent=2))
@@ -175,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     from jaxrl_robots.run import Interrupted
 
     try:
-        return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export}[args.command](args)
+        return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export, "render": _render,
+                "plot": _plot}[args.command](args)
     except (ConfigError, CheckpointError) as err:
         print(f"jaxrl-robots: error: {err}", file=sys.stderr)
         return 2
