@@ -117,7 +117,7 @@ def test_render_panda_gif_several_targets_in_a_row(tmp_path):
 def test_render_spherical_on_a_set_curve_every_other_step(tmp_path):
     """--set applies to the roll-out's config (a classic curve for the spherical robot); --every 2
     draws steps 0, 2, ..., 10 of the 11 frames, at half the frame rate."""
-    summary = render_cli(tmp_path, RESULTS / "spherical_ddpg", "lemniscate.mp4", "--max-steps", "10",
+    summary = render_cli(tmp_path, RESULTS / "spherical_ddpg_keep_best", "lemniscate.mp4", "--max-steps", "10",
                          "--set", "env.params.curve=lemniscate", "--every", "2")
     assert summary["frames"] == 11 and summary["drawn_frames"] == 6
     assert summary["fps"] == pytest.approx(10.0)
