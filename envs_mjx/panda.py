@@ -90,6 +90,8 @@ TARGET_CANDIDATES = 8
 WORKSPACE_SLACK_RAD = 1e-4
 # observation layout -> size
 OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18, "direction": 19, "jacobian": 25}
+# reached point -> its offset along frame 7's z axis, metres
+REACHED_POINTS = {"flange": FLANGE_D_M, "frame7": 0.0}
 
 
 def _cos_sin(angle: float) -> tuple[float, float]:
@@ -108,9 +110,11 @@ def _with_joint7(joints: Array) -> Array:
     return jnp.concatenate([joints, jnp.zeros(joints.shape[:-1] + (1,), joints.dtype)], axis=-1)
 
 
-def _chain(q: Array) -> tuple[tuple[Array, Array, Array], Array, list[tuple[Array, Array]]]:
+def _chain(q: Array, offset_m: float = FLANGE_D_M) -> tuple[tuple[Array, Array, Array], Array,
+                                                             list[tuple[Array, Array]]]:
     """The flange frame's axes (x, y, z) and origin, each (..., 3), and for each joint its
-    rotation axis and a point on it, ((..., 3), (..., 3)) in a list of 7; see `flange_frame`."""
+    rotation axis and a point on it, ((..., 3), (..., 3)) in a list of 7; see `flange_frame`.
+    The origin is `offset_m` along frame 7's z axis (FLANGE_D_M: the flange; 0: frame 7's origin)."""
     q = jnp.asarray(q)
     eye = jnp.eye(3, dtype=q.dtype)
     shape = q.shape[:-1] + (3,)
@@ -127,7 +131,7 @@ def _chain(q: Array) -> tuple[tuple[Array, Array, Array], Array, list[tuple[Arra
             p = p + d * z  # Trans_z(d): Rot_z leaves the z axis alone
         ct, st = jnp.cos(q[..., i, None]), jnp.sin(q[..., i, None])
         x, y = ct * x + st * y_twisted, ct * y_twisted - st * x  # Rot_z(theta)
-    return (x, y, z), p + FLANGE_D_M * z, joints
+    return (x, y, z), (p + offset_m * z if offset_m else p), joints
 
 
 def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
@@ -145,30 +149,32 @@ def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
     return axes, p
 
 
-def joint_axes(q: Array) -> tuple[Array, Array, Array]:
+def joint_axes(q: Array, offset_m: float = FLANGE_D_M) -> tuple[Array, Array, Array]:
     """Each joint's rotation axis and a point on it, and the flange position, in the base frame.
 
     q: (..., 7) rad. Returns axes (..., 7, 3) (unit vectors), points (..., 7, 3) m and the flange
     position (..., 3) m, from one pass down the chain. Turning joint i turns everything beyond it
     rigidly about axes[i] through points[i], which gives the Jacobian and exact single-joint steps
-    without further passes (`flange_jacobian`, `flange_after_steps`).
+    without further passes (`flange_jacobian`, `flange_after_steps`). `offset_m`: as in `_chain`.
     """
-    _, flange, joints = _chain(q)
+    _, flange, joints = _chain(q, offset_m)
     return (jnp.stack([k for k, _ in joints], axis=-2), jnp.stack([o for _, o in joints], axis=-2), flange)
 
 
-def flange_jacobian(q: Array) -> Array:
+def flange_jacobian(q: Array, offset_m: float = FLANGE_D_M) -> Array:
     """Positional Jacobian of the flange, dp/dq: q (..., 7) rad -> (..., 3, 7) m/rad. Column i is
-    axes[i] x (flange - points[i]) (`joint_axes`), the velocity of a point turned about that axis."""
-    axes, points, flange = joint_axes(q)
+    axes[i] x (flange - points[i]) (`joint_axes`), the velocity of a point turned about that axis.
+    `offset_m`: as in `_chain`."""
+    axes, points, flange = joint_axes(q, offset_m)
     return jnp.swapaxes(jnp.cross(axes, flange[..., None, :] - points), -1, -2)
 
 
-def flange_after_steps(q: Array, angle: float) -> Array:
+def flange_after_steps(q: Array, angle: float, offset_m: float = FLANGE_D_M) -> Array:
     """Flange positions after turning one joint by +angle or -angle from q: q (..., 7) rad ->
     (..., 7, 2, 3) m, [..., i, 0] for +angle on joint i and [..., i, 1] for -angle. Exact (a
-    rotation of the flange about the joint's axis, Rodrigues' formula), not first-order."""
-    axes, points, flange = joint_axes(q)
+    rotation of the flange about the joint's axis, Rodrigues' formula), not first-order.
+    `offset_m`: as in `_chain`."""
+    axes, points, flange = joint_axes(q, offset_m)
     r = flange[..., None, :] - points  # (..., 7, 3), the flange seen from each joint
     along = axes * jnp.sum(axes * r, axis=-1, keepdims=True)
     across, turned = (r - along) * float(np.cos(angle)), jnp.cross(axes, r) * float(np.sin(angle))
@@ -186,22 +192,36 @@ def flange_transform(q: Array) -> Array:
     return jnp.concatenate([top, bottom], axis=-2)
 
 
-def forward_kinematics(q: Array) -> Array:
-    """Flange position in the base frame: q (..., 7) rad -> (..., 3) m."""
-    return flange_frame(q)[1]
+def forward_kinematics(q: Array, offset_m: float = FLANGE_D_M) -> Array:
+    """Flange position in the base frame: q (..., 7) rad -> (..., 3) m; with `offset_m` = 0 the
+    origin of frame 7 (no flange offset)."""
+    return _chain(q, offset_m)[1]
 
 
 @dataclasses.dataclass(frozen=True)
 class PandaReachConfig:
-    """Static settings of the reaching task (changing one recompiles)."""
+    """Static settings of the reaching task (changing one recompiles). The defaults are the
+    project's reading of the paper (module docstring); `experiments/panda_ddqn_paper.toml` sets
+    the co-author's task (docs/envs.md)."""
 
     omega_deg: float = 1.0  # joint increment per action, degrees
     tolerance_m: float = 0.02  # success radius around the target, metres
     timeout_steps: int = 200  # steps before a timeout (reward -1)
     timeout_terminates: bool = True  # a timeout ends the task as a failure (paper eq. 2); False: truncation
-    workspace_deg: float = 120.0  # |q_i| limit on joints 1-6, degrees
-    target_span_deg: float = 60.0  # largest target joint offset from the current pose, degrees
-    min_target_distance_m: float = 0.05  # targets start at least this far from the flange, metres
+    workspace_deg: float = 120.0  # |q_i| limit on joints 1-6, degrees, unless joint_low_deg / joint_high_deg
+    joint_low_deg: tuple = ()  # lower limits of joints 1-6, degrees (6 values); () = -workspace_deg each
+    joint_high_deg: tuple = ()  # upper limits of joints 1-6, degrees (6 values); () = +workspace_deg each.
+    #                             low = high holds a joint there (its two actions then move nothing
+    #                             under leave_box = "block", and fail under "fail")
+    leave_box: str = "fail"  # a step out of the joint box: "fail" (reward -1, terminated, eq. 2) or
+    #                          "block" (not taken: q unchanged, the episode goes on)
+    targets: str = "near"  # "near": flange of a joint vector near the current pose (module docstring);
+    #                        "lattice": of a joint vector on the omega_deg lattice of the joint box
+    home_deg: tuple = ()  # the pose of `reset`, joints 1-6, degrees (6 values); () = a random pose in the box
+    start: str = "carry"  # next episode: "carry" (from the pose the last one ended in) or "home" (home_deg)
+    reached_point: str = "flange"  # the point that reaches: "flange" (frame 7 + 0.107 m) or "frame7" (its origin)
+    target_span_deg: float = 60.0  # targets = "near": largest target joint offset from the pose, degrees
+    min_target_distance_m: float = 0.05  # targets start at least this far from the reached point, metres
     # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15);
     # "relative": sin q, cos q, target, target - flange (18); "direction": sin q, cos q, target, the
     # unit vector from the flange to the target and its distance / tolerance_m (19); "jacobian": the
@@ -212,6 +232,29 @@ class PandaReachConfig:
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"panda_reach.observation = {self.observation!r}: "
                              f"must be one of {', '.join(OBSERVATIONS)}")
+        for name, allowed in (("leave_box", ("fail", "block")), ("targets", ("near", "lattice")),
+                              ("start", ("carry", "home")), ("reached_point", REACHED_POINTS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"panda_reach.{name} = {getattr(self, name)!r}: must be one of {', '.join(allowed)}")
+        for name in ("joint_low_deg", "joint_high_deg", "home_deg"):
+            value = getattr(self, name)  # TOML gives lists; a frozen config must hash
+            if len(value) not in (0, NUM_CONTROLLED):
+                raise ValueError(f"panda_reach.{name} = {list(value)}: must have {NUM_CONTROLLED} values (or none)")
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+        low, high = self.box_deg
+        if any(lo > hi for lo, hi in zip(low, high)):
+            raise ValueError(f"panda_reach.joint_low_deg = {list(low)}: must be <= joint_high_deg = {list(high)}")
+        if self.start == "home" and not self.home_deg:
+            raise ValueError('panda_reach.start = "home": needs home_deg (the home pose, joints 1-6, degrees)')
+        if self.home_deg and any(not lo - 1e-9 <= h <= hi + 1e-9 for h, lo, hi in zip(self.home_deg, low, high)):
+            raise ValueError(f"panda_reach.home_deg = {list(self.home_deg)}: must lie in the joint box")
+
+    @property
+    def box_deg(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Lower and upper limits of joints 1-6, degrees, 6 each."""
+        low = self.joint_low_deg or (-self.workspace_deg,) * NUM_CONTROLLED
+        high = self.joint_high_deg or (self.workspace_deg,) * NUM_CONTROLLED
+        return low, high
 
 
 @pytree_dataclass
@@ -232,28 +275,49 @@ class PandaReach:
                        max_steps=self.config.timeout_steps)
 
     @property
-    def _limit_rad(self) -> float:
-        return float(np.deg2rad(self.config.workspace_deg))
+    def _box_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper limits of joints 1-6, rad, (6,) float64 each."""
+        low, high = self.config.box_deg
+        return np.deg2rad(np.asarray(low)), np.deg2rad(np.asarray(high))
+
+    @property
+    def _offset_m(self) -> float:
+        """How far the reached point lies along frame 7's z axis, metres."""
+        return REACHED_POINTS[self.config.reached_point]
+
+    def reached(self, q: Array) -> Array:
+        """The reached point (flange or frame-7 origin, `reached_point`) of poses q (..., 7) rad: (..., 3) m."""
+        return forward_kinematics(q, self._offset_m)
 
     def target_candidates(self, key: Key, q: Array) -> Array:
-        """`TARGET_CANDIDATES` joint vectors near `q` inside the workspace: (7,) -> (K, 7).
+        """`TARGET_CANDIDATES` joint vectors inside the joint box: (7,) -> (K, 7), joint 7 at 0.
 
-        Each is q + s * u, u uniform in +-target_span_deg on joints 1-6 and s ~ U(0, 1), clipped
-        to the workspace, joint 7 at 0; the scale s spreads reach distances from short to long.
+        targets = "near": each is q + s * u, u uniform in +-target_span_deg on joints 1-6 and
+        s ~ U(0, 1), clipped to the box; the scale s spreads reach distances from short to long.
+        targets = "lattice": each joint uniform on the omega_deg lattice of its box, low + k omega
+        (from the co-author's code; the paper gives none), so a pose on the lattice reaches it
+        exactly in omega steps.
         """
-        span = float(np.deg2rad(self.config.target_span_deg))
-        key_scale, key_offset = jax.random.split(key)
-        scale = jax.random.uniform(key_scale, (TARGET_CANDIDATES, 1))
-        offset = jax.random.uniform(key_offset, (TARGET_CANDIDATES, NUM_CONTROLLED), minval=-span, maxval=span)
-        q6 = jnp.clip(q[:NUM_CONTROLLED] + scale * offset, -self._limit_rad, self._limit_rad)
+        low, high = self._box_rad
+        if self.config.targets == "lattice":
+            low_deg, high_deg = (np.asarray(v) for v in self.config.box_deg)
+            counts = np.floor((high_deg - low_deg) / self.config.omega_deg + 1e-6).astype(np.int32) + 1
+            k = jax.random.randint(key, (TARGET_CANDIDATES, NUM_CONTROLLED), 0, counts)
+            q6 = jnp.deg2rad(low_deg.astype(np.float32) + k.astype(jnp.float32) * np.float32(self.config.omega_deg))
+        else:
+            span = float(np.deg2rad(self.config.target_span_deg))
+            key_scale, key_offset = jax.random.split(key)
+            scale = jax.random.uniform(key_scale, (TARGET_CANDIDATES, 1))
+            offset = jax.random.uniform(key_offset, (TARGET_CANDIDATES, NUM_CONTROLLED), minval=-span, maxval=span)
+            q6 = jnp.clip(q[:NUM_CONTROLLED] + scale * offset, low, high)
         return jnp.concatenate([q6, jnp.zeros((TARGET_CANDIDATES, 1), q6.dtype)], axis=-1)
 
     def _draw_target(self, key: Key, q: Array, flange: Array | None = None) -> Array:
-        """The flange position of the first candidate at least `min_target_distance_m` from the
-        flange (the last if none is), so an episode does not start solved: (7,) -> (3,) m.
-        flange: (3,) the flange position at q, if already computed."""
-        targets = forward_kinematics(self.target_candidates(key, q))
-        flange = forward_kinematics(q) if flange is None else flange
+        """The reached point of the first candidate at least `min_target_distance_m` from the
+        reached point at q (the last if none is), so an episode does not start solved: (7,) -> (3,) m.
+        flange: (3,) the reached point at q, if already computed."""
+        targets = self.reached(self.target_candidates(key, q))
+        flange = self.reached(q) if flange is None else flange
         far = jnp.linalg.norm(targets - flange, axis=-1) >= self.config.min_target_distance_m
         first = jnp.where(jnp.any(far), jnp.argmax(far), TARGET_CANDIDATES - 1)
         return targets[first]
@@ -269,7 +333,7 @@ class PandaReach:
             joints, target = self.decode(obs)
             q = _with_joint7(joints)
             omega = float(np.deg2rad(self.config.omega_deg))
-            reached = flange_after_steps(q, omega).reshape(q.shape[:-1] + (14, 3))[..., :2 * NUM_CONTROLLED, :]
+            reached = flange_after_steps(q, omega, self._offset_m).reshape(q.shape[:-1] + (14, 3))[..., :2 * NUM_CONTROLLED, :]
             distance = jnp.linalg.norm(reached - target[:, None, :], axis=-1)  # (N, 12)
             return jnp.argmin(jnp.where(self._steps_outside(q), jnp.inf, distance), axis=-1).astype(jnp.int32)
 
@@ -311,7 +375,7 @@ class PandaReach:
         unit = offset / jnp.maximum(length, 1e-6)
         features = [unit, length / self.config.tolerance_m]
         if self.config.observation == "jacobian":
-            jacobian = flange_jacobian(q)  # (..., 3, 7)
+            jacobian = flange_jacobian(q, self._offset_m)  # (..., 3, 7)
             scale = float(np.deg2rad(self.config.omega_deg)) / self.config.tolerance_m
             features.append(-scale * jnp.einsum("...k,...kj->...j", unit, jacobian[..., :NUM_CONTROLLED]))
         return features
@@ -327,7 +391,7 @@ class PandaReach:
         """The flange position (..., 3) m that observations (..., obs size) have reached: the goal
         they would have succeeded at (hindsight relabelling, `jaxrl_robots.hindsight`)."""
         joints, _ = self.decode(obs)
-        return forward_kinematics(_with_joint7(joints))
+        return self.reached(_with_joint7(joints))
 
     def potential(self, obs: Array) -> Array:
         """Minus the distance (m) from the flange to the target of observations (..., obs size) -> (...,):
@@ -340,7 +404,7 @@ class PandaReach:
         (..., 3) m is their `achieved_goal`, computed here when not given."""
         start = 0 if self.config.observation == "joints" else NUM_CONTROLLED
         q = _with_joint7(self.decode(obs)[0])
-        flange = forward_kinematics(q) if flange is None else flange
+        flange = self.reached(q) if flange is None else flange
         parts = [obs[..., :start + NUM_CONTROLLED], target, *self._offset_features(target - flange, q)]
         return jnp.concatenate(parts, axis=-1).astype(obs.dtype)
 
@@ -364,7 +428,7 @@ class PandaReach:
 
     def _start(self, key: Key, q: Array) -> State:
         key_target, key_next = jax.random.split(key)
-        flange = forward_kinematics(q)
+        flange = self.reached(q)
         target = self._draw_target(key_target, q, flange)
         obs = self._observe(q, target, flange)
         zero = jnp.zeros((), jnp.float32)
@@ -373,18 +437,26 @@ class PandaReach:
         return start_state(obs, q, info, metrics, key_next)
 
     def _random_pose(self, key: Key) -> Array:
-        q6 = jax.random.uniform(key, (NUM_CONTROLLED,), minval=-self._limit_rad, maxval=self._limit_rad)
+        low, high = self._box_rad
+        q6 = jax.random.uniform(key, (NUM_CONTROLLED,), minval=low, maxval=high)
         return jnp.concatenate([q6, jnp.zeros((1,))])
 
+    def _home_pose(self) -> Array:
+        """(7,) float32: home_deg in rad, joint 7 at 0."""
+        return jnp.asarray(np.deg2rad(np.asarray(self.config.home_deg + (0.0,))), jnp.float32)
+
     def reset(self, key: Key) -> State:
-        """A random pose in the workspace and a target near it. Per-example."""
+        """The home pose (`home_deg`), or a random pose in the joint box, and a target. Per-example."""
         key_pose, key_start = jax.random.split(key)
-        return self._start(key_start, self._random_pose(key_pose))
+        q = self._home_pose() if self.config.home_deg else self._random_pose(key_pose)
+        return self._start(key_start, q)
 
     def reset_from(self, state: State, key: Key) -> State:
-        """Next episode from the pose the last one ended in, or from a random pose if that one
-        left the workspace (see the module docstring)."""
+        """Next episode: start = "home" from the home pose; "carry" from the pose the last one
+        ended in, or from a random pose if that one left the workspace (see the module docstring)."""
         key_pose, key_start = jax.random.split(key)
+        if self.config.start == "home":
+            return self._start(key_start, self._home_pose())
         left = self._outside(state.physics)
         q = jnp.where(left, self._random_pose(key_pose), state.physics)
         return self._start(key_start, q)
@@ -398,16 +470,22 @@ class PandaReach:
         return omega * sign * jax.nn.one_hot(action // 2, 7, dtype=dtype)
 
     def _outside(self, q: Array) -> Array:
-        """Whether poses q (..., 7) have left the workspace (joints 1-6, float32 slack allowed): (...,) bool."""
-        return jnp.any(jnp.abs(q[..., :NUM_CONTROLLED]) > self._limit_rad + WORKSPACE_SLACK_RAD, axis=-1)
+        """Whether poses q (..., 7) have left the joint box (joints 1-6, float32 slack allowed): (...,) bool."""
+        low, high = self._box_rad
+        q6 = q[..., :NUM_CONTROLLED]
+        return jnp.any((q6 < low - WORKSPACE_SLACK_RAD) | (q6 > high + WORKSPACE_SLACK_RAD), axis=-1)
 
     def step(self, state: State, action: Array) -> State:
         """Apply one joint increment. action: () int32 in [0, 12). Per-example."""
         q = state.physics + self._increment(action, state.physics.dtype)
+        if self.config.leave_box == "block":  # the step is not taken; nothing fails
+            q = jnp.where(self._outside(q), state.physics, q)
+            left = jnp.zeros((), bool)
+        else:
+            left = self._outside(q)
         steps = state.info.steps + 1
-        flange = forward_kinematics(q)
+        flange = self.reached(q)
         distance = jnp.linalg.norm(flange - state.info.target)
-        left = self._outside(q)
         reached = (distance <= self.config.tolerance_m) & ~left  # a pose outside the workspace never counts
         timeout = (steps >= self.config.timeout_steps) & ~(reached | left)
         if self.config.timeout_terminates:
