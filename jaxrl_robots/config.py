@@ -121,6 +121,11 @@ def at_least(value, threshold: float) -> np.ndarray:
     return np.asarray(value, np.float64) >= threshold - 1e-5 * max(1.0, abs(threshold))
 
 
+def at_least_in_run(value, threshold: float):
+    """`at_least` on traced float32 values (...) -> (...) bool, inside a compiled program."""
+    return value >= np.float32(threshold - 1e-5 * max(1.0, abs(threshold)))
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     seed: int = 0  # PRNG seed of the run
@@ -137,17 +142,21 @@ class TrainConfig:
     keep_best: bool = False  # policy.npz: the chunk with the best greedy check (success, then return), not the last
     shard_envs: bool = False  # lay the N envs over all devices (num_envs a multiple of the device count)
     policy_history: bool = False  # also keep every chunk's policy: policies/chunk_K.npz (figures through training)
+    train_window: int = 100  # K: training-window success is the share of the last K training episodes that succeeded
+    stop_train_success: float = 0.0  # ... or stop after a chunk whose training window reached this; 0 never
 
-    def reached_stop(self, eval_success_rate: float, eval_mean_return: float) -> bool:
-        """Whether a chunk's greedy evaluation meets a stop criterion (either, where both are set),
-        compared as `at_least` does."""
+    def reached_stop(self, eval_success_rate: float, eval_mean_return: float,
+                     train_window_peak: float = -math.inf) -> bool:
+        """Whether a chunk meets a stop criterion (any of those set): its greedy evaluation, or
+        the peak of its full training windows; compared as `at_least` does."""
         by_success = self.stop_success > 0 and bool(at_least(eval_success_rate, self.stop_success))
         by_return = self.stop_return > -math.inf and bool(at_least(eval_mean_return, self.stop_return))
-        return by_success or by_return
+        by_window = self.stop_train_success > 0 and bool(at_least(train_window_peak, self.stop_train_success))
+        return by_success or by_return or by_window
 
     @property
     def has_stop(self) -> bool:
-        return self.stop_success > 0 or self.stop_return > -math.inf
+        return self.stop_success > 0 or self.stop_return > -math.inf or self.stop_train_success > 0
 
     @property
     def iterations(self) -> int:
@@ -281,6 +290,8 @@ def _range_errors(cfg: Config) -> list[str]:
         ("train.eval_envs", t.eval_envs >= 1, ">= 1"),
         ("train.eval_episodes", t.eval_episodes >= 1, ">= 1"),
         ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
+        ("train.train_window", t.train_window >= 1, ">= 1"),
+        ("train.stop_train_success", 0 <= t.stop_train_success <= 1, "in [0, 1] (0 = never)"),
         ("train.stop_return", not math.isnan(t.stop_return) and t.stop_return < math.inf, "a number or -inf"),
         ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
         ("agent.obs_features", a.obs_features >= 0, ">= 0 (0 = all of the observation)"),

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from envs_mjx.core import AutoReset, Env, find_hook, pytree_dataclass, step_batch
 from jaxrl_robots import agents, explore, hindsight, imitation, replay
-from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.config import Config, ConfigError, at_least_in_run
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.replay import Transition
 
@@ -32,6 +32,65 @@ class TrainState:
     noise: Any = None  # explore.noise = "ou": the (N, action_dim) Ornstein-Uhlenbeck state; "sinusoid":
     #                    an explore.SinusoidNoise (per-env episode draws); "gaussian": None
     goals: Any = None  # hindsight.GoalWindow when replay.hindsight_horizon > 0, else None
+    episode_window: Any = None  # EpisodeWindow: the outcomes of the last train.train_window training episodes
+
+
+@pytree_dataclass
+class EpisodeWindow:
+    """The outcomes of the last K training episodes (all envs), a ring buffer: the training-window
+    success of seeds/000 Fig. 2 ("a batch of one hundred episodes ... during the training phase")."""
+
+    success: jax.Array  # (K,) float32, 1 for a success; run episode e (0-based) sits in slot e % K
+    episodes: jax.Array  # () int32, training episodes ended so far in the run
+
+
+def init_episode_window(size: int) -> EpisodeWindow:
+    """An empty window of `size` (K) episodes."""
+    return EpisodeWindow(success=jnp.zeros((size,), jnp.float32), episodes=jnp.zeros((), jnp.int32))
+
+
+def push_episodes(window: EpisodeWindow, done: jax.Array, success: jax.Array) -> EpisodeWindow:
+    """Add one iteration's ended episodes, done (N,) bool with success (N,) bool, in env order
+    (env 0's first), so the window is the same however the envs are laid out."""
+    size = window.success.shape[0]
+    ended = done.astype(jnp.int32)
+    count = jnp.sum(ended)
+    rank = jnp.cumsum(ended) - 1  # order among this iteration's ended episodes
+    # Only the last K of an iteration survive; dropping the rest keeps the written slots distinct.
+    keep = done & (rank >= count - size)
+    slot = jnp.where(keep, (window.episodes + rank) % size, size)
+    return EpisodeWindow(success=window.success.at[slot].set(success.astype(jnp.float32), mode="drop"),
+                         episodes=window.episodes + count)
+
+
+def window_success(window: EpisodeWindow) -> jax.Array:
+    """() float32: the share of the last K training episodes that succeeded (of those so far, before K)."""
+    filled = jnp.minimum(window.episodes, window.success.shape[0])
+    return jnp.sum(window.success) / jnp.maximum(filled, 1).astype(jnp.float32)
+
+
+def window_full(window: EpisodeWindow) -> jax.Array:
+    """() bool: K episodes have ended, so the window is the paper's full batch."""
+    return window.episodes >= window.success.shape[0]
+
+
+def window_statistics(window: dict, first_iteration: jax.Array, num_envs: int, threshold: float) -> dict:
+    """A chunk's training-window statistics from its per-iteration values (`Trainer.train_step`'s
+    "window": success (T,) float32, full (T,) bool, episodes (T,) int32) and the run's iteration
+    count before the chunk (() int32): the window at the chunk's end, its peak over full windows (-1
+    if none was full), and the run's episodes and env steps after the first iteration whose full
+    window reached `threshold` (-1 if none did, or threshold = 0, off); all () float32."""
+    peak = jnp.max(jnp.where(window["full"], window["success"], -1.0))
+    crossed = window["full"] & at_least_in_run(window["success"], threshold) & (threshold > 0)
+    first = jnp.argmax(crossed)
+    any_crossed = jnp.any(crossed)
+    env_steps = ((first_iteration + first + 1) * num_envs).astype(jnp.float32)
+    return {
+        "window_success": window["success"][-1],
+        "window_peak": peak,
+        "window_reached_episodes": jnp.where(any_crossed, window["episodes"][first].astype(jnp.float32), -1.0),
+        "window_reached_env_steps": jnp.where(any_crossed, env_steps, -1.0),
+    }
 
 
 # Per-iteration sums, accumulated over a chunk.
@@ -84,7 +143,8 @@ class Trainer:
             key_run, key_noise = jax.random.split(key_run)
             noise = explore.init_sinusoid(key_noise, self.cfg.train.num_envs, example.action.shape[0])
         return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
-                          iteration=jnp.zeros((), jnp.int32), window=window, noise=noise, goals=goals)
+                          iteration=jnp.zeros((), jnp.int32), window=window, noise=noise, goals=goals,
+                          episode_window=init_episode_window(self.cfg.train.train_window))
 
     def visible(self, hparams: Any) -> jax.Array:
         """() float32: the leading observation features the learner reads (agent.obs_features)."""
@@ -224,9 +284,12 @@ class Trainer:
         state, batch, done = self.act_and_step(state, hparams)
         state = self.insert(state, batch, done, hparams)
         state, loss_sum, learned = self.maybe_learn(state, hparams)
-        state = dataclasses.replace(state, iteration=state.iteration + 1)
         m = state.env_state.metrics
+        episode_window = push_episodes(state.episode_window, m["done"] > 0, m["done_success"] > 0)
+        state = dataclasses.replace(state, iteration=state.iteration + 1, episode_window=episode_window)
         return state, {
+            "window": {"success": window_success(episode_window), "full": window_full(episode_window),
+                       "episodes": episode_window.episodes},
             "episodes": jnp.sum(m["done"]),
             "successes": jnp.sum(m["done_success"]),
             "return_sum": jnp.sum(m["done_return"]),
@@ -251,8 +314,12 @@ class Trainer:
         def body(s, _):
             return self.train_step(s, hparams)
 
+        first_iteration = state.iteration
         state, per_step = jax.lax.scan(body, state, None, length=self.cfg.train.chunk_iterations)
+        window = per_step.pop("window")
         sums = {k: jnp.sum(v) for k, v in per_step.items()}
+        sums.update(window_statistics(window, first_iteration, self.cfg.train.num_envs,
+                                      self.cfg.train.stop_train_success))
         key, key_eval = jax.random.split(state.key)
         return dataclasses.replace(state, key=key), sums, key_eval
 
@@ -267,6 +334,10 @@ class Trainer:
             "train_success_rate": sums["successes"] / episodes,
             "train_mean_return": sums["return_sum"] / episodes,
             "train_mean_length": sums["length_sum"] / episodes,
+            "train_window_success": sums["window_success"],
+            "train_window_peak": sums["window_peak"],
+            "train_window_reached_episodes": sums["window_reached_episodes"],
+            "train_window_reached_env_steps": sums["window_reached_env_steps"],
             "updates": sums["updates"],
             "loss": sums["loss_sum"] / jnp.maximum(sums["updates"], 1.0),
             **{f"eval_{k}": v for k, v in result.as_dict().items()},

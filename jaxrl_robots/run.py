@@ -345,8 +345,11 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     first_chunk = int(state.iteration) // t.chunk_iterations
     rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
     (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
-    reached_rows = [r for r in rows if t.reached_stop(r["eval_success_rate"], r["eval_mean_return"])]
+    reached_rows = [r for r in rows if t.reached_stop(r["eval_success_rate"], r["eval_mean_return"],
+                                                      r.get("train_window_peak", -math.inf))]
     time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
+    window_rows = [r for r in rows if r.get("train_window_reached_episodes", -1.0) >= 0]
+    window_reached = window_rows[0] if window_rows else None
     best = best_chunk(rows) if t.keep_best else (rows[-1] if rows else None)
 
     bar = None
@@ -387,10 +390,14 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
                 bar.update(t.chunk_env_steps)
                 bar.set_postfix(steps_per_s=f"{t.chunk_env_steps / chunk_s:.3g}",
                                 success=f"{metrics['train_success_rate']:.2f}",
+                                window=f"{metrics['train_window_success']:.2f}",
                                 greedy=f"{metrics['eval_success_rate']:.2f}")
-            reached = t.reached_stop(metrics["eval_success_rate"], metrics["eval_mean_return"])
+            reached = t.reached_stop(metrics["eval_success_rate"], metrics["eval_mean_return"],
+                                     metrics["train_window_peak"])
             if reached and time_to_target is None:
                 time_to_target = wall
+            if window_reached is None and metrics["train_window_reached_episodes"] >= 0:
+                window_reached = row
             if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
                 writer.wait()
                 raise Interrupted(130 if flag.signum == signal.SIGINT else 143, run_dir)
@@ -420,6 +427,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         "episodes": sum(r["episodes"] for r in rows),
         "final_eval_success_rate": last.get("eval_success_rate"),
         "final_train_success_rate": last.get("train_success_rate"),
+        "final_train_window_success": last.get("train_window_success"),
         "policy_chunk": best["chunk"] if best else None,  # the chunk policy.npz holds
         "policy_eval_success_rate": best["eval_success_rate"] if best else None,
         "policy_eval_mean_return": best["eval_mean_return"] if best else None,
@@ -427,6 +435,13 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         "stop_return": t.stop_return if t.stop_return > -math.inf else None,
         "stopped_early": stopped_early,
         "time_to_stop_success_s": time_to_target,
+        "stop_train_success": t.stop_train_success,
+        # The first iteration whose last train.train_window training episodes reached stop_train_success;
+        # wall_s is its chunk's end
+        "train_window_reached": None if window_reached is None else {
+            "episodes": window_reached["train_window_reached_episodes"],
+            "env_steps": window_reached["train_window_reached_env_steps"],
+            "wall_s": window_reached["wall_s"]},
         "wall_s": wall_before + time.perf_counter() - start,
     }
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
