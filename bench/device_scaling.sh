@@ -2,7 +2,7 @@
 # The multi-GPU measurements (issue 9) in one device call on a host of 2 or more GPUs (kind
 # nvidia-h100-x2), after `source .whl/prelude.sh`; each command compares all GPUs with the first:
 #   OUT=DIR bash bench/device_scaling.sh
-# 1. the 64-member Panda Double DQN sweep (16 seeds x 4 learning rates, experiments/panda_ddqn.toml),
+# 1. the 64-member Panda Double DQN sweep (16 seeds x 4 learning rates, experiments/panda_ddqn_strict.toml),
 #    member axis over all GPUs vs on one: speed-up and the members' largest differences;
 # 2. one large balancer DDPG run (ENVS_SETS: N = 1024 by default) with its envs sharded over all GPUs
 #    vs on one: env steps/s and time to the flag criterion.

@@ -1,6 +1,6 @@
 """One program on all D devices against the same program on one device, both in one process.
 
-    python -m bench scaling sweep [--config experiments/panda_ddqn.toml] [--seeds 16]
+    python -m bench scaling sweep [--config experiments/panda_ddqn_strict.toml] [--seeds 16]
         [--grid agent.lr=2.5e-4,5e-4,1e-3,2e-3] [--set section.field=value ...] [--out FILE]
     python -m bench scaling envs [--config experiments/balancer_ddpg.toml] [--set ...] [--out FILE]
 
@@ -43,7 +43,7 @@ from jaxrl_robots import config, run, sweep
 from jaxrl_robots.config import Config, ConfigError
 
 SECTION = "scaling"
-SWEEP_CONFIG = "experiments/panda_ddqn.toml"
+SWEEP_CONFIG = "experiments/panda_ddqn_strict.toml"
 SWEEP_GRID = "agent.lr=2.5e-4,5e-4,1e-3,2e-3"
 ENVS_CONFIG = "experiments/balancer_ddpg.toml"
 CHECK_KEYS = ("eval_success_rate", "eval_mean_return")

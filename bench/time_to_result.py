@@ -1,7 +1,7 @@
 """Wall time from the command to an experiment's stop criterion, compile included, per seed.
 
     python -m bench.time_to_result CONFIG --out DIR [--seeds 0,1,2,3,4] [--set section.field=value ...]
-    python -m bench.time_to_result experiments/panda_ddqn.toml --out DIR --set train.stop_success=0.98
+    python -m bench.time_to_result experiments/panda_ddqn_strict.toml --out DIR --set train.stop_success=0.98
 
 For each seed, runs `jaxrl-robots train CONFIG --set train.seed=S` as a fresh process (imports,
 compilation and all) and records the process's wall time, whether the config's stop criterion

@@ -27,15 +27,20 @@ def _finish(fig, ax, path: str | Path, title: str, xlabel: str, ylabel: str, leg
 
 
 def plot_learning_curve(rows: Sequence[dict], path: str | Path, title: str) -> None:
-    """Success rate vs training episodes, from the per-chunk rows of metrics.jsonl."""
+    """Success rate vs training episodes, from the per-chunk rows of metrics.jsonl: the chunk's
+    training episodes, its training window (the last train.train_window episodes at the chunk's
+    end, seeds/000 Fig. 2's metric; rows from before that metric have none) and the greedy check."""
     episodes = np.cumsum([r["episodes"] for r in rows])
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(episodes, [r["train_success_rate"] for r in rows], label="training (exploring)")
+    ax.plot(episodes, [r["train_success_rate"] for r in rows], label="training (exploring), chunk")
+    if all("train_window_success" in r for r in rows):
+        ax.plot(episodes, [r["train_window_success"] for r in rows], label="training window (last K episodes)")
     ax.plot(episodes, [r["eval_success_rate"] for r in rows], label="greedy evaluation")
     _finish(fig, ax, path, title, "training episodes", "success rate")
 
 
-def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, title: str, key: str) -> None:
+def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, title: str, key: str,
+                 ylabel: str | None = None) -> None:
     """Mean and min-max spread over seeds of `key` vs training episodes, one line per group.
 
     groups: name -> list (one per seed) of per-chunk metric rows. Seeds are put on a common
@@ -49,7 +54,7 @@ def plot_compare(groups: dict[str, Sequence[Sequence[dict]]], path: str | Path, 
         ys = np.stack([np.interp(grid, x, y) for x, y in curves])
         line = ax.plot(grid, ys.mean(0), label=f"{name} (mean of {len(runs)} seeds)")[0]
         ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
-    _finish(fig, ax, path, title, "training episodes", key.replace("_", " "))
+    _finish(fig, ax, path, title, "training episodes", ylabel or key.replace("_", " "))
 
 
 def plot_sweep(env_steps: np.ndarray, curves: dict[str, np.ndarray], path: str | Path, title: str,

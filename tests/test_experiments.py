@@ -14,7 +14,7 @@ EXPERIMENTS = sorted((Path(__file__).resolve().parent.parent / "experiments").gl
 
 def test_the_issue_experiments_exist():
     names = {p.stem for p in EXPERIMENTS}
-    assert {"panda_ddqn", "acrobot_dqn", "balancer_ddpg", "balancer_d4pg", "balancer_td3", "balancer_dqn",
+    assert {"panda_ddqn_paper", "panda_dqn_paper", "panda_reach", "panda_ddqn_strict", "acrobot_dqn", "balancer_ddpg", "balancer_d4pg", "balancer_td3", "balancer_dqn",
             "balancer_per_dqn", "balancer_c51"} <= names
 
 

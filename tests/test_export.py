@@ -36,7 +36,7 @@ from jaxrl_robots.policy_runtime import Policy, PolicyFileError
 from helpers import assert_one_line_error, call
 
 REPO = Path(__file__).resolve().parent.parent
-RESULTS_DIR = REPO / "experiments" / "results" / "panda_ddqn"
+RESULTS_DIR = REPO / "experiments" / "results" / "panda_ddqn_strict"
 NUM_OBS = 10_000
 Q_ATOL = 1e-5
 # Acrobot observation spread: cos/sin of uniform angles have std 1/sqrt(2); the angular velocities

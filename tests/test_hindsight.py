@@ -89,7 +89,7 @@ SHORT_PANDA = ["train.num_envs=16", "train.total_env_steps=1600", "train.chunk_e
 
 def test_loop_stores_the_relabelled_copies_and_their_successes():
     horizon = 10
-    cfg = config.load("experiments/panda_ddqn.toml", SHORT_PANDA + [f"replay.hindsight_horizon={horizon}"])
+    cfg = config.load("experiments/panda_ddqn_strict.toml", SHORT_PANDA + [f"replay.hindsight_horizon={horizon}"])
     trainer, hparams = build(cfg)
     state = jax.jit(trainer.init)(jax.random.key(0), hparams)
     state, _ = jax.jit(trainer.run_chunk)(state, hparams)
@@ -108,16 +108,16 @@ def test_loop_stores_the_relabelled_copies_and_their_successes():
 
 def test_hindsight_refuses_what_it_cannot_relabel():
     with pytest.raises(ConfigError, match="replay.hindsight_horizon"):
-        config.load("experiments/panda_ddqn.toml", ["replay.hindsight_horizon=4", "replay.n_step=3"])
+        config.load("experiments/panda_ddqn_strict.toml", ["replay.hindsight_horizon=4", "replay.n_step=3"])
     with pytest.raises(ConfigError, match="replay.hindsight_horizon"):
-        config.load("experiments/panda_ddqn.toml", ["replay.hindsight_horizon=-1"])
+        config.load("experiments/panda_ddqn_strict.toml", ["replay.hindsight_horizon=-1"])
     cfg = config.load("experiments/cartpole_dqn.toml", ["replay.hindsight_horizon=4"])
     with pytest.raises(ConfigError, match="no goal to relabel"):
         build(cfg)
 
 
 def test_hindsight_off_leaves_the_replay_as_before():
-    cfg = config.load("experiments/panda_ddqn.toml", SHORT_PANDA)
+    cfg = config.load("experiments/panda_ddqn_strict.toml", SHORT_PANDA)
     trainer, hparams = build(cfg)
     state = jax.jit(trainer.init)(jax.random.key(0), hparams)
     assert state.goals is None

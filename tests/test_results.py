@@ -15,7 +15,7 @@ COMMITTED = sorted(p.parent.name for p in RESULTS.glob("*/eval.json"))
 
 
 def test_there_are_committed_results():
-    assert {"panda_ddqn", "cartpole_dqn", "cartpole_per", "cartpole_c51", "acrobot_dqn", "balancer_ddpg",
+    assert {"panda_ddqn_paper", "panda_reach", "panda_ddqn_strict", "cartpole_dqn", "cartpole_per", "cartpole_c51", "acrobot_dqn", "balancer_ddpg",
             "balancer_d4pg", "balancer_dqn"} <= set(COMMITTED)
 
 

@@ -20,7 +20,7 @@ from jaxrl_robots.config import ConfigError
 from helpers import forced_devices_env
 
 REPO = Path(__file__).resolve().parent.parent
-PANDA = REPO / "experiments" / "panda_ddqn.toml"
+PANDA = REPO / "experiments" / "panda_ddqn_strict.toml"
 TINY_TOML = """
 [env]
 name = "cartpole"
@@ -122,4 +122,4 @@ def test_envs_records_compare_the_chunks_both_runs_ran(monkeypatch, tmp_path):
     assert one["env_steps_per_s"] == chunk / 2 and two["env_steps_per_s"] == chunk and entry["speedup"] == 2.0
     assert entry["chunks_compared"] == 2 and entry["max_abs_check_difference"] == 0.5
     assert (one["time_to_stop_success_s"], two["time_to_stop_success_s"]) == (None, 25.0)
-    assert json.loads(out.read_text())["scaling"]["envs_panda_ddqn_2"]["records"] == [one, two]
+    assert json.loads(out.read_text())["scaling"]["envs_panda_ddqn_strict_2"]["records"] == [one, two]

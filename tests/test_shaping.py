@@ -77,9 +77,9 @@ def test_shaped_return_of_an_episode_is_its_return_minus_the_first_potential():
 
 def test_shaping_refuses_what_it_cannot_shape():
     with pytest.raises(ConfigError, match="agent.shaping"):
-        config.load("experiments/panda_ddqn.toml", ["agent.shaping=-1"])
+        config.load("experiments/panda_ddqn_strict.toml", ["agent.shaping=-1"])
     with pytest.raises(ConfigError, match="agent.shaping"):
-        config.load("experiments/panda_ddqn.toml", ["agent.shaping=1", "replay.n_step=3"])
+        config.load("experiments/panda_ddqn_strict.toml", ["agent.shaping=1", "replay.n_step=3"])
     with pytest.raises(ConfigError, match="no potential"):
         build(config.load("experiments/cartpole_dqn.toml", ["agent.shaping=1"]))
 
