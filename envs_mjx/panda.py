@@ -14,8 +14,18 @@ The task (paper section II and eq. 2):
     Action, Discrete(12):       a = 2 i + s moves joint i (0-based, i < 6) by +omega (s = 0)
                                 or -omega (s = 1); joint 7 is held at 0
     Reward (eq. 2):             +1 when the flange is within `tolerance_m` of the target (terminated),
-                                -1 when a joint leaves the +-120 deg workspace (terminated),
+                                -1 when a joint leaves the +-120 deg workspace (terminated; with
+                                `leave_box = "block"` such a step is not taken instead),
                                 -1 on timeout after `timeout_steps` steps (terminated, see below), else 0
+
+The co-author's setting (docs/envs.md; every value from the co-author's code, github
+d-corsi/Franka-DDQN; the paper gives none): 5 deg steps, 6 cm, 500 steps; joints 1-5 in a box
+(`joint_low_deg`, `joint_high_deg`) and joint 6 held at 90 deg (low = high); out-of-box steps
+blocked (`leave_box = "block"`: q unchanged, no failure); targets the reached point of a joint
+vector on the 5 deg lattice of the box (`targets = "lattice"`); the first episode at the home pose
+(`home_deg`), then the pose carried over (`start = "carry"`, the paper's text) or home again
+(`"home"`, the code); the reached point the flange or, as in the code, frame 7's origin
+(`reached_point = "frame7"`). The defaults below are the project's reading of the paper's text.
 
 Modelling choices the paper leaves open (docs/envs.md):
   * omega = 1 deg per step: the flange then moves at most about 1.5 cm per step, so the 2 cm
