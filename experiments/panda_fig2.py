@@ -61,9 +61,9 @@ def main() -> None:
     record = json.loads((out / "fig2_metrics.json").read_text())
     groups = {name: algo["runs"] for name, algo in record["algos"].items()}
     Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
-    plot_compare(groups, args.figure, "Panda reaching (co-author's setting): success of the last 100 training episodes",
+    plot_compare(groups, args.figure, "Panda, co-author's setting: success of the last 100 training episodes",
                  "train_window_success", ylabel="training-window success (last 100 episodes)")
-    plot_compare(groups, out / "fig2_greedy.png", "Panda reaching (co-author's setting): greedy check after each chunk",
+    plot_compare(groups, out / "fig2_greedy.png", "Panda, co-author's setting: greedy check after each chunk",
                  "eval_success_rate")
 
 

@@ -62,3 +62,37 @@ def test_short_panda_run_trained(before_and_after):
     _, _, metrics = before_and_after
     assert float(metrics["updates"]) > 2000
     assert float(metrics["episodes"]) > 1000
+
+
+# The co-author's setting (experiments/panda_ddqn_paper.toml) with every episode from the home pose
+# (his code's start; the experiment carries the pose over, the paper's text), and a shorter,
+# faster-deciding learner: 32 envs, 320 k env steps, epsilon down over 64 k.
+PAPER_SHORT = [
+    'env.params.start="home"',
+    "train.num_envs=32",
+    "train.total_env_steps=320000",
+    "train.chunk_env_steps=64000",
+    "train.learning_starts=2000",
+    "train.eval_envs=2",
+    "train.stop_train_success=0",
+    "explore.eps_decay_steps=64000",
+    "agent.target_period=100",
+    "agent.lr=2e-3",
+    "agent.gamma=0.95",
+    "replay.capacity=100000",
+    "replay.win_capacity=20000",
+    "replay.batch_size=128",
+]
+
+
+def test_short_run_in_the_authors_setting_raises_training_window_success():
+    from jaxrl_robots.sweep import train_seeds
+
+    runs, _ = train_seeds(config.load("experiments/panda_ddqn_paper.toml", PAPER_SHORT), [0, 1, 2])
+    first = [rows[0]["train_window_success"] for rows in runs]
+    last = [rows[-1]["train_window_success"] for rows in runs]
+    # Measured (2-core CPU): first chunk 0.19 / 0.27 / 0.10, last 0.34 / 0.92 / 0.62; a random
+    # policy's window is 0.16 here (docs/envs.md). The mean over three seeds, so that one slow
+    # seed does not decide it.
+    assert sum(last) / 3 >= 0.4
+    assert sum(last) / 3 >= sum(first) / 3 + 0.25
