@@ -59,6 +59,7 @@ CHUNK_FIELDS = {
     "chunk", "env_steps", "episodes", "train_success_rate", "train_mean_return", "train_mean_length", "updates",
     "loss", "eval_episodes", "eval_success_rate", "eval_mean_return", "eval_mean_length", "eval_steps", "chunk_s",
     "iterations_s", "wall_s", "eval_final_distance_m",  # the Panda's own metric at each greedy episode's last step
+    "train_window_success", "train_window_peak", "train_window_reached_episodes", "train_window_reached_env_steps",
 }
 TIMING_FIELDS = {"chunk_s", "iterations_s", "wall_s"}
 
