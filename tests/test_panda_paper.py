@@ -4,6 +4,7 @@ starts, and frame 7's origin as the reached point. References: a search over 5-d
 each lattice target, the product-of-exponentials model of tests/test_panda.py for frame 7."""
 
 import dataclasses
+import heapq
 
 import jax
 import jax.numpy as jnp
@@ -53,22 +54,23 @@ def test_lattice_candidates_lie_on_the_five_degree_lattice_of_the_box():
 
 
 def _search_actions(start_deg, goal_deg) -> list[int]:
-    """Breadth-first search over 5-degree steps of joints 1-5 inside the box, from start to goal pose."""
+    """A* search over 5-degree steps of joints 1-5 inside the box, from the start to the goal pose
+    (lattice units; the heuristic, the L1 distance, is admissible): the env's action indices."""
     start, goal = tuple(round(v / 5) for v in start_deg[:5]), tuple(round(v / 5) for v in goal_deg[:5])
     low, high = [round(v / 5) for v in LOW[:5]], [round(v / 5) for v in HIGH[:5]]
-    parent, frontier = {start: None}, [start]
-    while goal not in parent:
-        nxt = []
-        for node in frontier:
-            for action in range(10):
-                joint, sign = action // 2, 1 - 2 * (action % 2)
-                child = list(node)
-                child[joint] += sign
-                child = tuple(child)
-                if low[joint] <= child[joint] <= high[joint] and child not in parent:
-                    parent[child] = (node, action)
-                    nxt.append(child)
-        frontier = nxt
+    distance = lambda node: sum(abs(n - g) for n, g in zip(node, goal, strict=True))  # noqa: E731
+    parent, cost, frontier = {start: None}, {start: 0}, [(distance(start), start)]
+    while frontier:
+        _, node = heapq.heappop(frontier)
+        if node == goal:
+            break
+        for action in range(10):
+            joint, sign = action // 2, 1 - 2 * (action % 2)
+            child = tuple(v + sign if j == joint else v for j, v in enumerate(node))
+            if low[joint] <= child[joint] <= high[joint] and cost[node] + 1 < cost.get(child, np.inf):
+                parent[child], cost[child] = (node, action), cost[node] + 1
+                heapq.heappush(frontier, (cost[child] + distance(child), child))
+    assert goal in parent, "no path"
     actions, node = [], goal
     while parent[node] is not None:
         node, action = parent[node]
@@ -88,15 +90,17 @@ def test_reset_targets_are_reached_exactly_by_five_degree_steps(seed):
     np.testing.assert_array_equal(reached[index], state.info.target)
     goal_deg = np.rad2deg(candidates[index].astype(np.float64))
     actions = _search_actions(np.asarray(HOME), goal_deg)
-    step = jax.jit(ENV.step)
-    successes = 0
-    for action in actions:
-        before = np.asarray(state.physics)
-        state = step(state, jnp.int32(action))
-        assert np.isclose(np.abs(np.asarray(state.physics) - before).sum(), OMEGA_RAD, atol=1e-6)  # not blocked
-        successes += int(float(state.reward) == 1.0)
+
+    def body(s, action):
+        s = ENV.step(s, action)
+        return s, (s.physics, s.reward)
+
+    start_q = np.asarray(state.physics)
+    state, (poses, rewards) = jax.jit(lambda s, a: jax.lax.scan(body, s, a))(state, jnp.asarray(actions, jnp.int32))
+    moved = np.abs(np.diff(np.concatenate([start_q[None], np.asarray(poses)]), axis=0)).sum(axis=-1)
+    np.testing.assert_allclose(moved, OMEGA_RAD, atol=1e-6)  # no step was blocked
     assert float(state.metrics["distance_m"]) <= 1e-5  # the goal pose's reached point, to float32
-    assert successes >= 1  # the env said so on the way
+    assert np.any(np.asarray(rewards) == 1.0)  # the env said so on the way
 
 
 def test_reset_target_is_at_least_one_tolerance_from_the_start():
