@@ -58,6 +58,8 @@ def time_seed(config_path: str, overrides: list[str], seed: int, run_dir: Path) 
     return {"seed": seed, "command_wall_s": wall, "reached": summary["time_to_stop_success_s"] is not None,
             "in_run_time_to_target_s": summary["time_to_stop_success_s"], "env_steps": summary["env_steps"],
             "episodes": summary["episodes"], "first_check_wall_s": rows[0]["wall_s"], "eval": evaluation,
+            # the training window's first crossing of train.stop_train_success, where the config has one
+            "train_window_reached": summary.get("train_window_reached"),
             "chunks": [{k: r.get(k) for k in CHUNK_KEYS} for r in rows], "device": summary["device"]}
 
 
