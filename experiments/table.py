@@ -23,7 +23,8 @@ A result.toml reads:
     [[ours]]                                 # one or more measures, joined by "; "
     label = "flag reached, 100 held-out episodes"
     format = "{:.0%}"                        # Python format of one value
-    file = "eval.json"                       # relative to the directory; may be ../<other>/...
+    file = "eval.json"                       # relative to the directory; may be ../<other>/... or
+                                             # ../../../bench/results/<record>.json
     key = ["success_rate"]                   # a path into the JSON; "{seed}" / "{i}" in a part
                                              # become each seed / its position in `seeds`
     # or, one source per seed:  sources = [{file = "...", key = [...]}, ...]
@@ -53,6 +54,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
+# Where a row's numbers may come from: the committed runs, and the bench records (a time to result
+# measured by `bench.time_to_result`, one file per study and device class).
+SOURCE_ROOTS = (RESULTS, ROOT / "bench" / "results")
 TARGETS = (ROOT / "README.md", ROOT / "docs" / "results.md")
 MARKERS = re.compile(r"(<!-- results:begin(?: (?P<group>[\w-]+))? -->\n)(.*?)(<!-- results:end -->)", re.S)
 COLUMNS = ("system", "paper", "paper's figure", "ours", "seeds", "device", "time to result", "command")
@@ -97,8 +101,8 @@ def _values(measure: dict, directory: Path, seeds: list) -> list:
     values = []
     for index, (seed, source) in enumerate(zip(seeds, sources)):
         path = (directory / str(source["file"]).format(seed=seed, i=index)).resolve()
-        if RESULTS.resolve() not in path.parents:
-            raise ValueError(f"{directory.name}: {source['file']} is outside experiments/results")
+        if not any(root.resolve() in path.parents for root in SOURCE_ROOTS):
+            raise ValueError(f"{directory.name}: {source['file']} is outside experiments/results and bench/results")
         where = str(path.relative_to(ROOT))
         values.append(_lookup(json.loads(path.read_text()), source["key"], seed, index, where))
     return values
