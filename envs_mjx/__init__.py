@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import importlib
 
+from envs_mjx.core import check_settings
+
 # name -> (module, env class, config class); modules are imported on first use.
 _REGISTRY = {
     "panda_reach": ("envs_mjx.panda", "PandaReach", "PandaReachConfig"),
@@ -52,4 +54,5 @@ def make(name: str, **overrides):
             if isinstance(default, int) and not isinstance(value, int):
                 raise UnknownEnvError(f"env.params.{key} = {value!r}: must be an integer")
     config = config_type(**overrides)
+    check_settings(config)
     return getattr(module, env_cls)(config)

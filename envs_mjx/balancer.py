@@ -80,7 +80,18 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
+from envs_mjx.core import (
+    Array,
+    Box,
+    Discrete,
+    EnvSpec,
+    Key,
+    Range,
+    State,
+    pytree_dataclass,
+    setting_ranges,
+    start_state,
+)
 
 ASSET_PATH = Path(__file__).parent / "assets" / "balancer.xml"
 # Course segments (length along the surface m, slope deg, > 0 uphill) from x = COURSE_START_X_M.
@@ -135,6 +146,12 @@ def flag_x_m(flag_distance_m: float = 9.0) -> float:
 @dataclasses.dataclass(frozen=True)
 class BalancerConfig:
     """Static settings of the balancer task (changing one recompiles)."""
+
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="timestep_s substeps solver_iterations ls_iterations accel_limit servo_kv "
+                                     "torque_limit_nm max_wheel_speed_rad_s flag_distance_m max_steps",
+                            non_negative="reset_pitch_rad fall_penalty flag_bonus", finite="back_limit_m",
+                            fall_angle_deg=Range(0.0, 180.0, low_open=True))
 
     timestep_s: float = 0.005  # physics step, s
     substeps: int = 4  # physics steps per action (50 Hz control)

@@ -84,7 +84,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
+from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass, setting_ranges, start_state
 
 
 @pytree_dataclass
@@ -141,6 +141,11 @@ def _episode_state(obs: Array, physics: Array, key: Key) -> State:
 @dataclasses.dataclass(frozen=True)
 class AcrobotConfig:
     """Static settings of Acrobot-v1, gymnasium's values (changing one recompiles)."""
+
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="dt_s link_length_1_m link_mass_1_kg link_mass_2_kg link_com_1_m link_com_2_m "
+                                     "link_moi max_vel_1 max_vel_2 max_steps",
+                            non_negative="gravity torque_noise_max reset_bound")
 
     dt_s: float = 0.2  # integration step per action, s
     link_length_1_m: float = 1.0  # length of link 1, m
@@ -257,6 +262,10 @@ class Acrobot:
 class CartPoleConfig:
     """Static settings of CartPole-v1, gymnasium's values (changing one recompiles)."""
 
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="mass_cart_kg mass_pole_kg half_length_m force_n tau_s theta_threshold_rad "
+                                     "x_threshold_m max_steps", non_negative="gravity reset_bound")
+
     gravity: float = 9.8  # m/s^2
     mass_cart_kg: float = 1.0  # kg
     mass_pole_kg: float = 0.1  # kg
@@ -353,6 +362,11 @@ def angle_normalize(x: Array) -> Array:
 @dataclasses.dataclass(frozen=True)
 class PendulumConfig:
     """Static settings of Pendulum-v1, gymnasium's values (changing one recompiles)."""
+
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="max_speed max_torque dt_s mass_kg length_m success_angle_rad "
+                                     "success_speed_rad_s max_steps",
+                            non_negative="gravity reset_bound_rad reset_bound_rad_s")
 
     max_speed: float = 8.0  # |thdot| bound, rad/s
     max_torque: float = 2.0  # |torque| bound, N m; the action box and the clip

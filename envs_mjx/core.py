@@ -19,6 +19,7 @@ what a learner must bootstrap from; it also keeps episode statistics in `State.m
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Protocol
 
 import jax
@@ -75,6 +76,66 @@ class EnvSpec:
     obs_shape: tuple[int, ...]
     action: ActionSpace
     max_steps: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The values a numeric env setting allows: [low, high], either end open when flagged."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def allows(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    @property
+    def text(self) -> str:
+        if self.low == -math.inf and self.high == math.inf:
+            return "a finite number"
+        if self.high == math.inf:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        if self.low == -math.inf:
+            return f"{'<' if self.high_open else '<='} {self.high:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+POSITIVE = Range(0.0, low_open=True)
+NON_NEGATIVE = Range(0.0)
+UNIT = Range(0.0, 1.0)
+FINITE = Range()
+
+
+def setting_ranges(positive: str = "", non_negative: str = "", unit: str = "", finite: str = "",
+                   **specific: Range) -> dict[str, Range]:
+    """An env settings dataclass's `RANGES` table: space-separated field names per common range,
+    plus `name=Range(...)` for the others. `check_settings` reads it."""
+    table = {}
+    for names, allowed in ((positive, POSITIVE), (non_negative, NON_NEGATIVE), (unit, UNIT), (finite, FINITE)):
+        table.update(dict.fromkeys(names.split(), allowed))
+    return {**table, **specific}
+
+
+def numeric_fields(settings: Any) -> list[str]:
+    """The names of a settings dataclass's int and float fields (bools excluded)."""
+    return [f.name for f in dataclasses.fields(settings)
+            if isinstance(getattr(settings, f.name), (int, float)) and not isinstance(getattr(settings, f.name), bool)]
+
+
+def check_settings(settings: Any) -> None:
+    """Raise ValueError naming `env.params.NAME` for the first numeric setting outside the range its
+    dataclass declares in `RANGES`; a setting it does not declare must still be finite."""
+    declared = getattr(type(settings), "RANGES", {})
+    for name in numeric_fields(settings):
+        allowed = declared.get(name, FINITE)
+        value = getattr(settings, name)
+        if not allowed.allows(value):
+            raise ValueError(f"env.params.{name} = {value!r}: must be {allowed.text}")
 
 
 @pytree_dataclass

@@ -126,7 +126,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs_mjx.core import Array, Box, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
+from envs_mjx.core import (
+    Array,
+    Box,
+    Discrete,
+    EnvSpec,
+    Key,
+    Range,
+    State,
+    pytree_dataclass,
+    setting_ranges,
+    start_state,
+)
 
 NUM_SENSORS = 4
 FRAME_SIZE = 2 + NUM_SENSORS  # motor speeds, then ToF readings
@@ -157,6 +168,14 @@ _TINY = 1e-9
 @dataclasses.dataclass(frozen=True)
 class ExplorerConfig:
     """Static settings of ExplorerBot (changing one recompiles); see the module docstring."""
+
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="room_size_m obstacle_min_m obstacle_max_m obstacle_candidates robot_radius_m "
+                                     "wheel_base_m max_wheel_speed_m_s sensor_range_m speed_delta history control_hz "
+                                     "physics_dt_s episode_s",
+                            non_negative="num_obstacles start_clearance_m sensor_noise_std contact_release_m "
+                                         "collision_penalty", unit="dusty_episode_prob dusty_step_prob alpha",
+                            action_space=Range(0, 3))
 
     room_size_m: float = 2.0  # side of the square walled room, m
     num_obstacles: int = 4  # axis-aligned boxes per episode

@@ -70,7 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
+from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass, setting_ranges, start_state
 
 # Modified DH rows (a_{i-1} m, d_i m, alpha_{i-1} rad) for joints 1..7, Franka FCI documentation.
 PANDA_MDH = (
@@ -194,6 +194,10 @@ def forward_kinematics(q: Array) -> Array:
 @dataclasses.dataclass(frozen=True)
 class PandaReachConfig:
     """Static settings of the reaching task (changing one recompiles)."""
+
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="omega_deg tolerance_m timeout_steps workspace_deg target_span_deg",
+                            non_negative="min_target_distance_m")
 
     omega_deg: float = 1.0  # joint increment per action, degrees
     tolerance_m: float = 0.02  # success radius around the target, metres

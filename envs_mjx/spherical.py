@@ -68,7 +68,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs_mjx import trajectories
-from envs_mjx.core import Array, Box, EnvSpec, Key, State, pytree_dataclass, start_state
+from envs_mjx.core import Array, Box, EnvSpec, Key, State, pytree_dataclass, setting_ranges, start_state
 
 ASSET_PATH = Path(__file__).parent / "assets" / "spherical_robot.xml"
 SHELL_RADIUS_M = 0.15
@@ -91,6 +91,12 @@ def obs_features(num_points: int) -> int:
 @dataclasses.dataclass(frozen=True)
 class SphericalConfig:
     """Static settings of the spherical-robot task (changing one recompiles)."""
+
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="timestep_s substeps solver_iterations ls_iterations fork_torque_nm "
+                                     "wheel_torque_nm fork_slew num_points curve_points lose_distance_m band_m "
+                                     "speed_scale track_window max_steps",
+                            non_negative="fork_damping wheel_damping curve_bank curve_seed min_speed")
 
     timestep_s: float = 0.005  # physics step, s
     substeps: int = 10  # physics steps per action (20 Hz control)
