@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
+import sys
 
 from envs_mjx.core import check_settings
 
@@ -32,16 +34,23 @@ def names() -> tuple[str, ...]:
     return tuple(sorted(_REGISTRY))
 
 
+def _import(module_name: str):
+    """Import an env module with stdout sent to stderr: mujoco-mjx prints "Failed to import warp"
+    to stdout at import, and stdout carries the command line's JSON."""
+    with contextlib.redirect_stdout(sys.stderr):
+        return importlib.import_module(module_name)
+
+
 def make(name: str, **overrides):
     """The env registered as `name`, with settings of its config dataclass replaced by `overrides`;
     "brax:NAME" is brax's env NAME (`envs_mjx.brax_compat.make`: brax's settings, and `max_steps`)."""
     if name.startswith(BRAX_PREFIX):
-        return importlib.import_module("envs_mjx.brax_compat").make(name[len(BRAX_PREFIX):], **overrides)
+        return _import("envs_mjx.brax_compat").make(name[len(BRAX_PREFIX):], **overrides)
     if name not in _REGISTRY:
         raise UnknownEnvError(f"env.name = {name!r}: unknown env; known envs are {', '.join(names())}, "
                               f"and brax's as {BRAX_PREFIX}NAME")
     module_name, env_cls, config_cls = _REGISTRY[name]
-    module = importlib.import_module(module_name)
+    module = _import(module_name)
     config_type = getattr(module, config_cls)
     fields = {f.name: f for f in dataclasses.fields(config_type)}
     for key, value in overrides.items():

@@ -2,8 +2,9 @@
 
 A checkpoint is one `.npz` file: every leaf as an array, plus a JSON header with the format
 version, the tree structure and each leaf's shape and dtype. Writes go to a temporary file in the
-same folder, are flushed to disk and then renamed over the old file, so a kill mid-write leaves
-the previous checkpoint intact. Loading checks the file against a template tree (from
+same folder, are flushed to disk and then renamed over the old file (and the folder flushed), so a
+kill mid-write leaves the previous checkpoint intact, and a failed write (no space left) leaves no
+temporary file. Loading checks the file against a template tree (from
 `jax.eval_shape` of the init) and refuses, with `CheckpointError`, anything that does not match.
 """
 
@@ -51,11 +52,24 @@ def save(path: str | Path, tree: Any, meta: dict | None = None) -> None:
     header = {"format": FORMAT, "structure": structure, "leaves": specs, "meta": meta or {}}
     arrays[_HEADER] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed write (no space, say) leaves no partial file
+    fsync_dir(path.parent)
+
+
+def fsync_dir(path: str | Path) -> None:
+    """Flush a directory's entries to disk, so that a rename into it survives a power cut."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def read_meta(path: str | Path) -> dict:

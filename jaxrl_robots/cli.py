@@ -7,31 +7,78 @@
                        [--coordinator HOST:PORT --num-processes P --process-id I [--timeout S]]
     jaxrl-robots export RUN_DIR --out POLICY.npz
 
-Bad input (unknown field, wrong type, value out of range, a corrupt checkpoint) prints one line
-naming the problem and exits with status 2, leaving no run directory behind.
+    jaxrl-robots --version
+
+CONFIG is a path, or the name of a file in ./experiments (`train cartpole_dqn` reads
+experiments/cartpole_dqn.toml); without one, experiments/panda_ddqn.toml of the current directory.
+stdout carries exactly one JSON document per command (`train --eval`: one object with `run_dir`,
+`summary` and `eval`; `sweep`: its table); everything else (progress, notes, errors) goes to stderr.
+Every failure is one line on stderr, no traceback, and its exit status says what kind:
+    0    done
+    2    bad input: unknown field, wrong type, value out of range, too large for the device's
+         memory, a corrupt checkpoint, a run directory in use by another process; nothing written
+    3    non-finite: the run diverged (NaN or inf in its loss, params or optimiser state; the last
+         finite checkpoint and policy are kept and summary.json says where), or a policy holds NaN
+    4    I/O: the run directory or output cannot be written (no such folder, read-only, no space
+         left); no temporary file is left and the previous checkpoint is intact
+    130  SIGINT, 143 SIGTERM: after the chunk in progress and its checkpoint, or at once (leaving no
+         run directory) before the first chunk
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
+import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 from jaxrl_robots.checkpoint import CheckpointError
 from jaxrl_robots.config import ConfigError
 
-DEFAULT_EXPERIMENT = Path(__file__).resolve().parent.parent / "experiments" / "panda_ddqn.toml"
+# Relative to the current directory: an installed package's own folder is no place for experiments.
+EXPERIMENTS_DIR = Path("experiments")
+DEFAULT_EXPERIMENT = EXPERIMENTS_DIR / "panda_ddqn.toml"
+
+
+def version() -> str:
+    try:
+        return importlib.metadata.version("jaxrl-robots")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def resolve_config(name: str | None) -> Path:
+    """The experiment TOML that CONFIG names: a path as given, else experiments/NAME(.toml) of the
+    current directory; ConfigError listing the experiments there when neither exists."""
+    if name is None:
+        path = DEFAULT_EXPERIMENT
+    else:
+        path = Path(name)
+        for candidate in (path, EXPERIMENTS_DIR / path, EXPERIMENTS_DIR / f"{name}.toml"):
+            if candidate.is_file():
+                return candidate
+    if path.is_file():
+        return path
+    known = sorted(p.stem for p in EXPERIMENTS_DIR.glob("*.toml")) if EXPERIMENTS_DIR.is_dir() else []
+    listing = (f"{EXPERIMENTS_DIR}/ has {', '.join(known)}" if known
+               else f"there is no {EXPERIMENTS_DIR}/ folder in {os.getcwd()}")
+    raise ConfigError(f"config {str(name if name is not None else path)!r} not found; {listing}")
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxrl-robots", description="Train robot controllers with RL in JAX.")
+    parser.add_argument("--version", action="version", version=f"jaxrl-robots {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     train = sub.add_parser("train", help="train a run from an experiment TOML, or resume one")
-    train.add_argument("config", nargs="?", help="experiment TOML (default: experiments/panda_ddqn.toml)")
+    train.add_argument("config", nargs="?", help="experiment TOML, or a name in ./experiments "
+                       "(default: experiments/panda_ddqn.toml)")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                        help="override a config field; repeatable")
     train.add_argument("--out", help="run directory (default: runs/<experiment>-<time>)")
@@ -46,7 +93,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, help="evaluation seed (default: train.seed + eval.seed_offset)")
 
     sw = sub.add_parser("sweep", help="seeds x hyper-parameter grid as one compiled program over all devices")
-    sw.add_argument("config", nargs="?", help="experiment TOML (default: experiments/panda_ddqn.toml)")
+    sw.add_argument("config", nargs="?", help="experiment TOML, or a name in ./experiments "
+                    "(default: experiments/panda_ddqn.toml)")
     sw.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1 per grid point (default 1)")
     sw.add_argument("--grid", action="append", default=[], metavar="SECTION.FIELD=V1,V2,...",
                     help="values of a traced hyper-parameter; repeatable (cartesian product)")
@@ -74,14 +122,24 @@ def _train(args) -> int:
         summary = run.train(None, args.resume, resume=True, progress=not args.no_progress)
         run_dir = Path(args.resume)
     else:
-        path = Path(args.config) if args.config else DEFAULT_EXPERIMENT
+        path = resolve_config(args.config)
         cfg = config.load(path, args.overrides)
         run_dir = Path(args.out) if args.out else Path("runs") / f"{path.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
         summary = run.train(cfg, run_dir, progress=not args.no_progress)
-    print(json.dumps(summary, indent=2))
-    if args.eval:
-        print(json.dumps(run.evaluate(run_dir), indent=2))
+    if not args.eval:
+        print(json.dumps(summary, indent=2))
+        return 0
+    result = run.evaluate(run_dir)
+    print(json.dumps({"run_dir": str(run_dir), "summary": summary, "eval": result}, indent=2))
+    print(f"jaxrl-robots: {eval_sentence(result, run_dir)}", file=sys.stderr)
     return 0
+
+
+def eval_sentence(result: dict, run_dir: str | Path) -> str:
+    """One plain line for a newcomer from `run.evaluate`'s result."""
+    episodes = int(result["episodes"])
+    return (f"{result['env']}: greedy success {round(result['success_rate'] * episodes)}/{episodes} on held-out "
+            f"episodes (mean return {result['mean_return']:.1f}); run in {run_dir}")
 
 
 def _eval(args) -> int:
@@ -120,7 +178,7 @@ def _sweep(args) -> int:
     multihost = _multihost(args)
     if args.seeds < 1:
         raise ConfigError(f"--seeds = {args.seeds}: must be >= 1")
-    path = Path(args.config) if args.config else DEFAULT_EXPERIMENT
+    path = resolve_config(args.config)
     cfg = config.load(path, args.overrides)
     grid = {}
     for text in args.grid:
@@ -150,9 +208,9 @@ def _sweep(args) -> int:
         raise
     if writer:
         print(sweep.format_table(points, cfg.train.stop_success))
-        print(f"{len(members)} members on {summary['num_devices']} {summary['device']} device(s), "
+        print(f"jaxrl-robots: {len(members)} members on {summary['num_devices']} {summary['device']} device(s), "
               f"{summary['num_processes']} process(es): compile {summary['compile_s']:.1f} s, "
-              f"run {summary['run_s']:.1f} s, wall {summary['wall_s']:.1f} s; results in {out_dir}")
+              f"run {summary['run_s']:.1f} s, wall {summary['wall_s']:.1f} s; results in {out_dir}", file=sys.stderr)
     return 0
 
 
@@ -164,23 +222,58 @@ def _export(args) -> int:
     except export.ExportError as err:
         raise ConfigError(str(err)) from None
     network = meta["network"]
+    # The parity figure: Q-values for a Q-network, actions for an actor (export.check_against_agent).
+    (error_name, error), = ((k, v) for k, v in meta["check"].items() if k.startswith("max_abs_"))
     print(json.dumps({"out": str(args.out), "env": meta["env"]["name"], "sizes": network["sizes"],
                       "layer_norm": network["layer_norm"], "head": network["head"]["type"],
-                      "max_abs_q_error": meta["check"]["max_abs_q_error"]}, indent=2))
+                      error_name: error}, indent=2))
     return 0
 
 
+def _io_message(err: OSError) -> str:
+    where = f"{err.filename}: " if err.filename else ""
+    return f"cannot write: {where}{err.strerror or err}"
+
+
+def _exit_at_once(signum, frame) -> None:
+    """SIGINT/SIGTERM while the modules load: nothing to keep or clean up yet."""
+    del frame
+    print("jaxrl-robots: interrupted", file=sys.stderr, flush=True)
+    os._exit(130 if signum == signal.SIGINT else 143)
+
+
 def main(argv: list[str] | None = None) -> int:
+    old = {s: signal.signal(s, _exit_at_once) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _main(argv)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
-    from jaxrl_robots.run import Interrupted
+    from jaxrl_robots.run import Interrupted, NonFiniteError, signals_raise
 
     try:
-        return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export}[args.command](args)
+        with signals_raise():
+            return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export}[args.command](args)
     except (ConfigError, CheckpointError) as err:
         print(f"jaxrl-robots: error: {err}", file=sys.stderr)
         return 2
+    except NonFiniteError as err:
+        print(f"jaxrl-robots: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except OSError as err:
+        print(f"jaxrl-robots: error: {_io_message(err)}", file=sys.stderr)
+        return 4
     except Interrupted as stop:
         print(f"jaxrl-robots: {stop}", file=sys.stderr)
+        if stop.early and threading.active_count() > 1:
+            # A compile still running on a worker thread would hold the exit until it finished.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(stop.exit_code)
         return stop.exit_code
 
 

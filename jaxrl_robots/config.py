@@ -271,9 +271,11 @@ def _range_errors(cfg: Config) -> list[str]:
         ("replay.hindsight_horizon", r.hindsight_horizon == 0 or a.obs_features == 0,
          "0 when agent.obs_features is set (the goal may sit in the hidden features)"),
         ("train.num_envs", t.num_envs >= 1, ">= 1"),
-        ("train.chunk_env_steps", t.chunk_env_steps >= t.num_envs and t.chunk_env_steps % t.num_envs == 0,
+        ("train.chunk_env_steps", t.num_envs >= 1 and t.chunk_env_steps >= t.num_envs
+         and t.chunk_env_steps % t.num_envs == 0,
          f"a positive multiple of train.num_envs ({t.num_envs})"),
-        ("train.total_env_steps", t.total_env_steps >= t.chunk_env_steps and t.total_env_steps % t.chunk_env_steps == 0,
+        ("train.total_env_steps", t.chunk_env_steps >= 1 and t.total_env_steps >= t.chunk_env_steps
+         and t.total_env_steps % t.chunk_env_steps == 0,
          f"a positive multiple of train.chunk_env_steps ({t.chunk_env_steps})"),
         ("train.learning_starts", t.learning_starts >= 0, ">= 0"),
         ("train.train_every", t.train_every >= 1, ">= 1"),
@@ -301,6 +303,7 @@ def _range_errors(cfg: Config) -> list[str]:
         ("eval.envs", cfg.eval.envs >= 1 and cfg.eval.episodes % cfg.eval.envs == 0,
          f"a divisor of eval.episodes ({cfg.eval.episodes})"),
     ]
+    checks += [(name, abs(_value_of(cfg, name)) <= limit, allowed) for name, limit, allowed in _int_limits(cfg)]
     errors = [f"{name} = {_toml_text(_value_of(cfg, name))}: must be {allowed}"
               for name, ok, allowed in checks if not ok]
     for name, allowed in CHOICES.items():
@@ -308,6 +311,30 @@ def _range_errors(cfg: Config) -> list[str]:
         if value not in allowed:
             errors.append(f"{name} = {value!r}: must be one of {', '.join(map(repr, allowed))}")
     return errors
+
+
+# Counts meet int32 counters and shapes in the programs; seeds are 64-bit (`jax.random.key`).
+INT32_MAX = 2**31 - 1
+SEED_MAX = 2**63 - 1
+
+
+def _int_limits(cfg: Config) -> list[tuple[str, int, str]]:
+    """(field, largest magnitude, allowed text) for every integer field of the config."""
+    out = []
+    for section in dataclasses.fields(cfg):
+        hints = typing.get_type_hints(type(getattr(cfg, section.name)))
+        for field in dataclasses.fields(getattr(cfg, section.name)):
+            if hints[field.name] is not int:
+                continue
+            name = f"{section.name}.{field.name}"
+            if name == "train.seed":
+                out.append((name, SEED_MAX - cfg.eval.seed_offset if cfg.eval.seed_offset > 0 else SEED_MAX,
+                            f"at most {SEED_MAX} with eval.seed_offset added"))
+            elif name == "eval.seed_offset":
+                out.append((name, SEED_MAX, f"at most {SEED_MAX} in magnitude"))
+            else:
+                out.append((name, INT32_MAX, f"at most {INT32_MAX} (an int32 count)"))
+    return out
 
 
 def _value_of(cfg: Config, dotted: str) -> Any:

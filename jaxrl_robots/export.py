@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs_mjx.core import find_hook
-from jaxrl_robots import config, nets, policy_runtime, run
+from jaxrl_robots import checkpoint, config, nets, policy_runtime, run
 from jaxrl_robots.agents.ddpg import DDPG
 from jaxrl_robots.agents.dqn import DQN
 from jaxrl_robots.config import Config
@@ -219,6 +219,7 @@ def write_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    checkpoint.fsync_dir(path.parent)
 
 
 def export_policy(path: str | Path, cfg: Config, env: Any, agent: Any, params: nets.Params) -> dict:

@@ -129,6 +129,7 @@ class Policy:
         self._buffers = self._new_buffers(())
         self._branch_buffers = self._new_branch_buffers(())
         self._q = np.empty(self.num_actions or 0, np.float32)
+        self._finite = np.empty(self.obs_dim, bool)
         if self.head == "c51":
             num_atoms = support.shape[0]
             self._logits = self._buffers[-1].reshape(self.num_actions, num_atoms)  # a view, action-major
@@ -186,6 +187,11 @@ class Policy:
         extra = sorted(set(arrays) - expected)
         if extra:
             raise PolicyFileError(f"policy file {source!r} has arrays this runtime does not use: {', '.join(extra)}")
+        named = {**layer_arrays(layers, branches), **({"head/support": support} if support is not None else {})}
+        bad = sorted(name for name, x in named.items() if not np.all(np.isfinite(x)))
+        if bad:
+            raise PolicyFileError(f"policy file {source!r} holds non-finite weights (NaN or inf) in "
+                                  f"{', '.join(bad)}: the run it came from diverged")
         return cls(layers, meta, support, branches)
 
     def _output_into(self, x: np.ndarray, buffers: list[np.ndarray], branch_buffers: list[list[np.ndarray]]
@@ -249,6 +255,11 @@ class Policy:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
             raise ValueError(f"obs has shape {obs.shape}; this policy takes ({self.obs_dim},) or (B, {self.obs_dim})")
+        # A NaN sensor reading would otherwise come out as action 0 (discrete) or NaN (box).
+        finite = np.isfinite(obs, out=self._finite) if obs.ndim == 1 else np.isfinite(obs)
+        if not finite.all():
+            where = np.argwhere(~finite)[0].tolist()
+            raise ValueError(f"obs holds a non-finite value (NaN or inf) at index {where}; refusing to act on it")
         return obs
 
     def q_values(self, obs) -> np.ndarray:

@@ -11,11 +11,21 @@ A run directory holds:
     policies/           with `train.policy_history`: chunk_K.npz, the greedy policy after chunk K (each chunk)
     learning_curve.png  success rate vs training episodes
     summary.json        final numbers, wall times, time to the stop criterion
+    .lock               held (fcntl, exclusive) by the process training in the directory
 The host touches the compiled program only between chunks. A chunk's files are written on a
 background thread while the next chunk computes (`BackgroundWriter`); metrics.jsonl may then hold
-one row more than the checkpoint after a crash, and `--resume` drops rows past the checkpoint.
-SIGINT and SIGTERM set a flag; the runner finishes the chunk, waits for its checkpoint, and exits
-with 130 or 143.
+one row more than the checkpoint after a crash (or a torn last line after a kill mid-append), and
+`--resume` drops rows past the checkpoint. SIGINT and SIGTERM set a flag once the chunk loop runs;
+the runner finishes the chunk, waits for its checkpoint, and exits with 130 or 143. Before that
+(building, compiling, the first chunk's init) they stop at once (`signals_raise`).
+
+Faults never cost a good file. After each chunk one small program (`finite_flags`) checks that the
+chunk's loss, the agent's params and its optimiser state are finite; if not, the run stops with
+`NonFiniteError` (exit 3) before writing anything of that chunk, and summary.json says why. A run
+stopped by a signal or an error before any checkpoint was written leaves no directory behind; a
+directory without a checkpoint and without a finished chunk (a SIGKILL during the first chunk)
+`--resume`s from the beginning. A run refuses up front (`check_memory`) a train state larger than
+the memory of the device it would live on.
 
 With `train.shard_envs`, one run's N envs are laid over all devices (`env_shardings`): the env
 states are split on their leading axis, everything else (params, optimiser, replay, key) is
@@ -28,18 +38,23 @@ first step), and the run diverges from the unsharded one as another seed would.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
+import fcntl
 import functools
 import json
 import math
 import os
+import shutil
 import signal
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
@@ -47,6 +62,7 @@ from jax.sharding import PartitionSpec as P
 import envs_mjx
 from jaxrl_robots import checkpoint, config
 from jaxrl_robots.agents import make_agent
+from jaxrl_robots.checkpoint import CheckpointError
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.loop import Trainer, make_train
@@ -58,6 +74,7 @@ HISTORY_DIR = "policies"
 METRICS_FILE = "metrics.jsonl"
 SUMMARY_FILE = "summary.json"
 CURVE_FILE = "learning_curve.png"
+LOCK_FILE = ".lock"
 ENV_AXIS = "envs"
 # Host CPUs from which `warm_up` compiles the two chunk programs side by side. On a 2-core CPU
 # XLA's compile already takes both cores: side by side took 9.9 s against 9.1-9.5 s one after the
@@ -67,12 +84,141 @@ PARALLEL_COMPILE_CPUS = 4
 
 
 class Interrupted(Exception):
-    """Training stopped on a signal after writing a checkpoint; `exit_code` is 130 or 143."""
+    """Training stopped on a signal; `exit_code` is 130 (SIGINT) or 143 (SIGTERM). `early`: before
+    the chunk loop (nothing to keep; what is still compiling in the background may be abandoned)."""
 
-    def __init__(self, exit_code: int, run_dir: Path):
-        super().__init__(f"interrupted; checkpoint written to {run_dir}")
+    def __init__(self, exit_code: int, run_dir: Path | None, message: str | None = None, early: bool = False):
+        super().__init__(message or f"interrupted; checkpoint written to {run_dir}")
         self.exit_code = exit_code
         self.run_dir = run_dir
+        self.early = early
+
+
+class NonFiniteError(RuntimeError):
+    """A chunk's loss, params or optimiser state went NaN or inf, or a policy file holds them (exit 3)."""
+
+    exit_code = 3
+
+
+def _exit_code(signum: int) -> int:
+    return 130 if signum == signal.SIGINT else 143
+
+
+@contextlib.contextmanager
+def signals_raise():
+    """SIGINT and SIGTERM raise `Interrupted` (early) at once inside the block, instead of a
+    KeyboardInterrupt traceback or a silent kill; the previous handlers are put back after."""
+
+    def handle(signum, frame):
+        del frame
+        raise Interrupted(_exit_code(signum), None, "interrupted", early=True)
+
+    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+FINITE_QUANTITIES = ("loss", "params", "optimiser state")
+
+
+def finite_flags(agent_state: Any, loss_sum: jax.Array) -> jax.Array:
+    """(3,) bool, as FINITE_QUANTITIES: whether the chunk's summed loss (), every float leaf of the
+    agent's networks and every float leaf of its optimiser state are finite (one fused reduction)."""
+    groups: dict[bool, list] = {False: [jnp.ones((), bool)], True: [jnp.ones((), bool)]}
+    for path, x in jax.tree_util.tree_flatten_with_path(agent_state)[0]:
+        if jnp.issubdtype(x.dtype, jnp.inexact):
+            groups["opt" in jax.tree_util.keystr(path)].append(jnp.all(jnp.isfinite(x)))
+    return jnp.stack([jnp.isfinite(loss_sum), jnp.all(jnp.stack(groups[False])), jnp.all(jnp.stack(groups[True]))])
+
+
+_finite_flags = jax.jit(finite_flags)
+
+
+def non_finite(flags: Any) -> list[str]:
+    """The names of the quantities `finite_flags` found non-finite ([] when all are finite)."""
+    return [name for name, ok in zip(FINITE_QUANTITIES, np.asarray(flags), strict=True) if not ok]
+
+
+def all_finite(tree: Any) -> bool:
+    """Whether every float leaf of `tree` is finite (host check, for files read back)."""
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree)
+               if jnp.issubdtype(x.dtype, jnp.inexact))
+
+
+def tree_bytes(tree: Any) -> int:
+    """Bytes of a pytree of arrays or `ShapeDtypeStruct`s (a PRNG key: its two uint32 words)."""
+    total = 0
+    for x in jax.tree.leaves(tree):
+        itemsize = 8 if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else np.dtype(x.dtype).itemsize
+        total += math.prod(x.shape) * itemsize
+    return total
+
+
+def available_memory(device: jax.Device | None = None) -> tuple[int | None, str]:
+    """(bytes free, what they are) on `device` (default the first): device memory from its
+    `memory_stats` on an accelerator, else the host's MemAvailable; None when unknown."""
+    device = device or jax.devices()[0]
+    if device.platform != "cpu":
+        stats = device.memory_stats() or {}
+        if "bytes_limit" in stats:
+            return stats["bytes_limit"] - stats.get("bytes_in_use", 0), f"{device.device_kind} memory"
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024, "host memory available"
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "host memory available"
+    except (ValueError, OSError):
+        return None, "host memory"
+
+
+# A chunk's program reads one train state and writes the next (nothing is donated), so at least
+# two live at once.
+STATE_COPIES = 2
+
+
+def check_memory(cfg: Config, template: Any, members: int = 1, available: tuple[int | None, str] | None = None
+                 ) -> None:
+    """ConfigError, naming the field that sizes most of it, when `members` runs' train states
+    (`template`, STATE_COPIES each) exceed the memory of the device they would live on."""
+    free, where = available or available_memory()
+    state = tree_bytes(template)
+    need = STATE_COPIES * members * state
+    if free is None or need <= free:
+        return
+    replay_bytes, env_bytes = tree_bytes(template.replay), tree_bytes(template.env_state)
+    if replay_bytes >= env_bytes:
+        r = cfg.replay
+        wins = r.kind == "two_bucket" and r.win_capacity > r.capacity
+        field, value = ("replay.win_capacity", r.win_capacity) if wins else ("replay.capacity", r.capacity)
+    else:
+        field, value = "train.num_envs", cfg.train.num_envs
+    def gb(n: int) -> str:
+        return next(f"{n / scale:.3g} {unit}" for scale, unit in ((1e9, "GB"), (1e6, "MB"), (1, "bytes"))
+                    if n >= scale or unit == "bytes")
+
+    who = f"{members} members' " if members > 1 else ""
+    raise ConfigError(f"{field} = {value}: {who}{STATE_COPIES} copies of the train state need about {gb(need)} "
+                      f"(replay {gb(replay_bytes)}, envs {gb(env_bytes)} each), more than the {gb(free)} of {where}")
+
+
+def lock_run_dir(run_dir: Path):
+    """An exclusive lock on run_dir/.lock, held until the returned file is closed; ConfigError at
+    once if another process holds it."""
+    f = open(run_dir / LOCK_FILE, "a")  # noqa: SIM115 (held for the run)
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise ConfigError(f"run directory {str(run_dir)!r} is in use by another jaxrl-robots process "
+                          f"(it holds {LOCK_FILE}); wait for it or stop it") from None
+    return f
 
 
 def build(cfg: Config) -> tuple[Trainer, Any]:
@@ -258,9 +404,23 @@ class _SignalFlag:
 
 
 def _read_metrics(path: Path, upto_chunk: float) -> list[dict]:
+    """The rows of metrics.jsonl before `upto_chunk`. A torn last line (a kill mid-append) is
+    dropped; a bad line before it is a `CheckpointError`."""
     if not path.is_file():
         return []
-    rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    lines = [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if line.strip()]
+    rows = []
+    for i, line in enumerate(lines):
+        try:
+            row = json.loads(line)
+            rows.append(row if isinstance(row, dict) and "chunk" in row else None)
+        except json.JSONDecodeError:
+            rows.append(None)
+        if rows[-1] is None:
+            if i == len(lines) - 1:
+                rows.pop()
+            else:
+                raise CheckpointError(f"{str(path)!r} is corrupt: line {i + 1} is not a metrics row")
     return [r for r in rows if r["chunk"] < upto_chunk]
 
 
@@ -315,25 +475,57 @@ def load_history(run_dir: str | Path) -> list[tuple[int, Any]]:
 def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progress: bool = True) -> dict:
     """Train (or resume) a run in `run_dir`; returns the summary dict also written to summary.json.
 
-    With `resume`, the config is read from the run directory and `cfg` must be None.
+    With `resume`, the config is read from the run directory and `cfg` must be None. Raises
+    `NonFiniteError` when a chunk goes non-finite (its files unwritten), `Interrupted` on a signal.
     """
     start = time.perf_counter()
     run_dir = Path(run_dir)
+    lock = created = None
     if resume:
         cfg = load_run_config(run_dir)
-    trainer, hparams = build(cfg)
-    template = state_template(trainer, hparams)
-    programs = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
-    if resume:
+        lock = lock_run_dir(run_dir)
+    try:
+        trainer, hparams = build(cfg)
+        template = state_template(trainer, hparams)
+        check_memory(cfg, template)
+        programs = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
+        if not resume:
+            if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+                raise ConfigError(f"run directory {str(run_dir)!r} exists and is not empty; "
+                                  "use --resume or another --out")
+            created = not run_dir.exists()
+            run_dir.mkdir(parents=True, exist_ok=True)
+            lock = lock_run_dir(run_dir)
+            (run_dir / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
+        print(f"jaxrl-robots: training {cfg.env.name} in {run_dir}", file=sys.stderr, flush=True)
+        return _train_in(cfg, run_dir, trainer, hparams, template, programs, start, progress)
+    except BaseException as err:
+        if created and not (run_dir / CHECKPOINT_FILE).exists() and not isinstance(err, NonFiniteError):
+            # Nothing finished: leave nothing (a later `--out` of the same name starts afresh).
+            shutil.rmtree(run_dir, ignore_errors=True)
+            if isinstance(err, Interrupted):
+                raise Interrupted(err.exit_code, None, f"interrupted before the first chunk finished; removed "
+                                  f"{run_dir}", early=True) from None
+        raise
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def _starts_afresh(run_dir: Path) -> bool:
+    """A run directory that no chunk ever finished in (killed during its first chunk): no
+    checkpoint and no metrics rows. `--resume` starts it from the beginning."""
+    return not (run_dir / CHECKPOINT_FILE).exists() and not _read_metrics(run_dir / METRICS_FILE, math.inf)
+
+
+def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, template: Any, programs: Programs,
+              start: float, progress: bool) -> dict:
+    """`train`'s chunk loop in a run directory holding its config.toml (and lock)."""
+    if _starts_afresh(run_dir):
+        state, wall_before = None, 0.0
+    else:
         state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
         wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
-    else:
-        if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-            raise ConfigError(f"run directory {str(run_dir)!r} exists and is not empty; use --resume or another --out")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
-        state = None
-        wall_before = 0.0
 
     t = cfg.train
     compiled = None
@@ -360,6 +552,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     flag = _SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
+    failure = None
     try:
         for chunk in range(first_chunk, t.num_chunks):
             chunk_start = time.perf_counter()
@@ -368,6 +561,9 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
             # the check's roll-out) returned only after both programs had run, hiding the split.
             jax.block_until_ready(sums)
             iterations_s = time.perf_counter() - chunk_start
+            failure = check_chunk_finite(state.agent, sums, chunk, t.chunk_env_steps, rows)
+            if failure is not None:
+                break
             metrics = programs.report(state.agent, state.iteration, sums, key_eval)
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             chunk_s = time.perf_counter() - chunk_start
@@ -393,7 +589,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
                 time_to_target = wall
             if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
                 writer.wait()
-                raise Interrupted(130 if flag.signum == signal.SIGINT else 143, run_dir)
+                raise Interrupted(_exit_code(flag.signum), run_dir)
             if reached:
                 stopped_early = chunk < t.num_chunks - 1
                 break
@@ -429,8 +625,26 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         "time_to_stop_success_s": time_to_target,
         "wall_s": wall_before + time.perf_counter() - start,
     }
+    if failure is not None:
+        summary["error"] = str(failure)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    if failure is not None:
+        raise failure
     return summary
+
+
+def check_chunk_finite(agent_state: Any, sums: dict, chunk: int, chunk_env_steps: int,
+                       rows: list[dict]) -> NonFiniteError | None:
+    """The error to stop with when chunk `chunk`'s loss, params or optimiser state are not all
+    finite (`finite_flags`), else None; `rows` are the finished chunks' metrics."""
+    bad = non_finite(jax.device_get(_finite_flags(agent_state, sums["loss_sum"])))
+    if not bad:
+        return None
+    kept = (f"kept {CHECKPOINT_FILE} and {POLICY_FILE} of chunk {rows[-1]['chunk']}" if rows
+            else "no chunk finished, nothing kept")
+    return NonFiniteError(f"non-finite {' and '.join(bad)} in chunk {chunk} (env steps {chunk * chunk_env_steps}-"
+                          f"{(chunk + 1) * chunk_env_steps}): the run diverged; {kept}. Lower agent.lr or "
+                          f"set agent.max_grad_norm")
 
 
 def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
@@ -438,6 +652,9 @@ def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
     cfg = load_run_config(run_dir)
     trainer, _ = build(cfg)
     params = checkpoint.load(Path(run_dir) / POLICY_FILE, policy_template(trainer))
+    if not all_finite(params):
+        raise NonFiniteError(f"{str(Path(run_dir) / POLICY_FILE)!r} holds non-finite params (NaN or inf): the run "
+                             "diverged; nothing to evaluate or export")
     agent_state = trainer.agent.init(jax.random.key(0))
     return cfg, trainer, dataclasses.replace(agent_state, **{trainer.agent.policy_field: params})
 
@@ -445,11 +662,17 @@ def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
 def evaluate(run_dir: str | Path, episodes: int | None = None, seed: int | None = None) -> dict:
     """Greedy success over `episodes` episodes, consecutive in each of the config's `eval.envs` envs
     (state carried over), at a seed other than training's."""
+    if seed is not None and abs(seed) > config.SEED_MAX:
+        raise ConfigError(f"--seed = {seed}: must be at most {config.SEED_MAX} in magnitude (a 64-bit seed)")
     cfg, trainer, agent_state = load_policy(run_dir)
     episodes = cfg.eval.episodes if episodes is None else episodes
     envs = cfg.eval.envs
     if episodes % envs:
         raise ConfigError(f"episodes = {episodes}: must be a multiple of eval.envs ({envs})")
+    most = config.INT32_MAX // trainer.env.spec.max_steps * envs
+    if episodes > most:
+        raise ConfigError(f"episodes = {episodes}: must be at most {most} (the roll-out counts its "
+                          f"{trainer.env.spec.max_steps}-step episodes in int32)")
     seed = cfg.train.seed + cfg.eval.seed_offset if seed is None else seed
     if seed == cfg.train.seed:
         raise ConfigError(f"eval seed {seed} equals the training seed; pick another")
