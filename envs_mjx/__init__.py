@@ -62,6 +62,6 @@ def make(name: str, **overrides):
                 raise UnknownEnvError(f"env.params.{key} = {value!r}: must be a number")
             if isinstance(default, int) and not isinstance(value, int):
                 raise UnknownEnvError(f"env.params.{key} = {value!r}: must be an integer")
+    check_settings(config_type, overrides)
     config = config_type(**overrides)
-    check_settings(config)
     return getattr(module, env_cls)(config)

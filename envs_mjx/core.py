@@ -121,21 +121,24 @@ def setting_ranges(positive: str = "", non_negative: str = "", unit: str = "", f
     return {**table, **specific}
 
 
-def numeric_fields(settings: Any) -> list[str]:
-    """The names of a settings dataclass's int and float fields (bools excluded)."""
-    return [f.name for f in dataclasses.fields(settings)
-            if isinstance(getattr(settings, f.name), (int, float)) and not isinstance(getattr(settings, f.name), bool)]
+def numeric_fields(settings_type: type) -> list[str]:
+    """The names of a settings dataclass's int and float fields (bools excluded), by their defaults."""
+    defaults = settings_type()
+    return [f.name for f in dataclasses.fields(settings_type)
+            if isinstance(getattr(defaults, f.name), (int, float)) and not isinstance(getattr(defaults, f.name), bool)]
 
 
-def check_settings(settings: Any) -> None:
-    """Raise ValueError naming `env.params.NAME` for the first numeric setting outside the range its
-    dataclass declares in `RANGES`; a setting it does not declare must still be finite."""
-    declared = getattr(type(settings), "RANGES", {})
-    for name in numeric_fields(settings):
-        allowed = declared.get(name, FINITE)
-        value = getattr(settings, name)
-        if not allowed.allows(value):
-            raise ValueError(f"env.params.{name} = {value!r}: must be {allowed.text}")
+def check_settings(settings_type: type, values: dict) -> None:
+    """Raise ValueError naming `env.params.NAME` for the first numeric value in `values` (setting
+    name -> value) outside the range `settings_type.RANGES` declares; one it does not declare must
+    still be finite. Run before the dataclass is built, so this message comes before its own checks."""
+    declared = getattr(settings_type, "RANGES", {})
+    numeric = set(numeric_fields(settings_type))
+    for name, value in values.items():
+        if name in numeric and not isinstance(value, bool) and isinstance(value, (int, float)):
+            allowed = declared.get(name, FINITE)
+            if not allowed.allows(value):
+                raise ValueError(f"env.params.{name} = {value!r}: must be {allowed.text}")
 
 
 @pytree_dataclass

@@ -38,7 +38,7 @@ import threading
 import time
 from pathlib import Path
 
-from jaxrl_robots.checkpoint import CheckpointError
+# Nothing here imports jax at module level: `main` installs its signal handlers first.
 from jaxrl_robots.config import ConfigError
 
 # Relative to the current directory: an installed package's own folder is no place for experiments.
@@ -253,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
+    from jaxrl_robots.checkpoint import CheckpointError
     from jaxrl_robots.run import Interrupted, NonFiniteError, signals_raise
 
     try:

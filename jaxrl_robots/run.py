@@ -11,13 +11,13 @@ A run directory holds:
     policies/           with `train.policy_history`: chunk_K.npz, the greedy policy after chunk K (each chunk)
     learning_curve.png  success rate vs training episodes
     summary.json        final numbers, wall times, time to the stop criterion
-    .lock               held (fcntl, exclusive) by the process training in the directory
 The host touches the compiled program only between chunks. A chunk's files are written on a
 background thread while the next chunk computes (`BackgroundWriter`); metrics.jsonl may then hold
 one row more than the checkpoint after a crash (or a torn last line after a kill mid-append), and
-`--resume` drops rows past the checkpoint. SIGINT and SIGTERM set a flag once the chunk loop runs;
-the runner finishes the chunk, waits for its checkpoint, and exits with 130 or 143. Before that
-(building, compiling, the first chunk's init) they stop at once (`signals_raise`).
+`--resume` drops rows past the checkpoint. The process training in a directory holds an exclusive
+`flock` on it (`RunLock`): a second one exits at once. Once the chunk loop runs, SIGINT and
+SIGTERM set a flag: the runner finishes the chunk, waits for its checkpoint, and exits with 130 or
+143. Before that (building, compiling, the first init) they stop at once (`signals_raise`).
 
 Faults never cost a good file. After each chunk one small program (`finite_flags`) checks that the
 chunk's loss, the agent's params and its optimiser state are finite; if not, the run stops with
@@ -74,7 +74,6 @@ HISTORY_DIR = "policies"
 METRICS_FILE = "metrics.jsonl"
 SUMMARY_FILE = "summary.json"
 CURVE_FILE = "learning_curve.png"
-LOCK_FILE = ".lock"
 ENV_AXIS = "envs"
 # Host CPUs from which `warm_up` compiles the two chunk programs side by side. On a 2-core CPU
 # XLA's compile already takes both cores: side by side took 9.9 s against 9.1-9.5 s one after the
@@ -208,17 +207,21 @@ def check_memory(cfg: Config, template: Any, members: int = 1, available: tuple[
                       f"(replay {gb(replay_bytes)}, envs {gb(env_bytes)} each), more than the {gb(free)} of {where}")
 
 
-def lock_run_dir(run_dir: Path):
-    """An exclusive lock on run_dir/.lock, held until the returned file is closed; ConfigError at
-    once if another process holds it."""
-    f = open(run_dir / LOCK_FILE, "a")  # noqa: SIM115 (held for the run)
-    try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        raise ConfigError(f"run directory {str(run_dir)!r} is in use by another jaxrl-robots process "
-                          f"(it holds {LOCK_FILE}); wait for it or stop it") from None
-    return f
+class RunLock:
+    """An exclusive `flock` on the run directory itself (no lock file to leave behind), held until
+    `close`; ConfigError at once if another process holds it."""
+
+    def __init__(self, run_dir: Path):
+        self._fd = os.open(run_dir, os.O_RDONLY)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._fd)
+            raise ConfigError(f"run directory {str(run_dir)!r} is in use by another jaxrl-robots process; "
+                              "wait for it to finish or stop it") from None
+
+    def close(self) -> None:
+        os.close(self._fd)  # releases the lock
 
 
 def build(cfg: Config) -> tuple[Trainer, Any]:
@@ -483,7 +486,7 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     lock = created = None
     if resume:
         cfg = load_run_config(run_dir)
-        lock = lock_run_dir(run_dir)
+        lock = RunLock(run_dir)
     try:
         trainer, hparams = build(cfg)
         template = state_template(trainer, hparams)
@@ -495,9 +498,9 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
                                   "use --resume or another --out")
             created = not run_dir.exists()
             run_dir.mkdir(parents=True, exist_ok=True)
-            lock = lock_run_dir(run_dir)
-            (run_dir / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
-        print(f"jaxrl-robots: training {cfg.env.name} in {run_dir}", file=sys.stderr, flush=True)
+            # config.toml before the lock: a kill in between leaves an empty folder or one that resumes.
+            write_text(run_dir / CONFIG_FILE, dump_toml(cfg))
+            lock = RunLock(run_dir)
         return _train_in(cfg, run_dir, trainer, hparams, template, programs, start, progress)
     except BaseException as err:
         if created and not (run_dir / CHECKPOINT_FILE).exists() and not isinstance(err, NonFiniteError):
@@ -513,9 +516,20 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
 
 
 def _starts_afresh(run_dir: Path) -> bool:
-    """A run directory that no chunk ever finished in (killed during its first chunk): no
-    checkpoint and no metrics rows. `--resume` starts it from the beginning."""
-    return not (run_dir / CHECKPOINT_FILE).exists() and not _read_metrics(run_dir / METRICS_FILE, math.inf)
+    """A run directory that no chunk's checkpoint ever reached (killed during its first chunk): no
+    checkpoint, and no metrics row past chunk 0's (which may land before its checkpoint).
+    `--resume` starts it from the beginning."""
+    return not (run_dir / CHECKPOINT_FILE).exists() and not _read_metrics(run_dir / METRICS_FILE, math.inf)[1:]
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a small text file atomically (a temporary file, then a rename): a kill leaves the old or the new."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, template: Any, programs: Programs,
@@ -526,6 +540,8 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
     else:
         state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
         wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
+    # After every check of the input: a refused run prints only its error.
+    print(f"jaxrl-robots: training {cfg.env.name} in {run_dir}", file=sys.stderr, flush=True)
 
     t = cfg.train
     compiled = None
@@ -536,7 +552,7 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
         state = jax.device_put(state, programs.shardings)
     first_chunk = int(state.iteration) // t.chunk_iterations
     rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
-    (run_dir / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows), encoding="utf-8")
+    write_text(run_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
     reached_rows = [r for r in rows if t.reached_stop(r["eval_success_rate"], r["eval_mean_return"])]
     time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
     best = best_chunk(rows) if t.keep_best else (rows[-1] if rows else None)
@@ -627,7 +643,7 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
     }
     if failure is not None:
         summary["error"] = str(failure)
-    (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    write_text(run_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
     if failure is not None:
         raise failure
     return summary
