@@ -493,7 +493,9 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         check_memory(cfg, template)
         programs = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
         if not resume:
-            if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+            # A folder holding only a temporary file is one a kill left before its config.toml landed.
+            if run_dir.exists() and (not run_dir.is_dir() or any(not p.name.endswith(".tmp")
+                                                                 for p in run_dir.iterdir())):
                 raise ConfigError(f"run directory {str(run_dir)!r} exists and is not empty; "
                                   "use --resume or another --out")
             created = not run_dir.exists()
@@ -610,10 +612,12 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
                 stopped_early = chunk < t.num_chunks - 1
                 break
     finally:
-        writer.close()  # the last chunk's files are on disk before anything returns or raises
-        flag.restore()
-        if bar is not None:
-            bar.close()
+        try:
+            writer.close()  # the last chunk's files are on disk before anything returns or raises
+        finally:
+            flag.restore()
+            if bar is not None:
+                bar.close()
         if rows:
             from jaxrl_robots.plots import plot_learning_curve  # matplotlib only where a figure is drawn
 

@@ -1,0 +1,607 @@
+"""Faults and bad input (issue 43): every failure is one line and an exit code, and no fault costs a
+good file. Tables of cases, each asserting the exit code, the single message line (no traceback),
+and the files left; subprocesses where a real process is needed (signals, SIGKILL, the lock,
+stdout of an import), the CLI in-process elsewhere.
+
+Exit codes: 2 bad input, 3 non-finite, 4 I/O, 130 / 143 signals (jaxrl_robots/cli.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+
+import envs_mjx
+from envs_mjx import core
+from jaxrl_robots import checkpoint, cli, config, run
+from jaxrl_robots.policy_runtime import Policy, PolicyFileError
+
+from helpers import TINY_CARTPOLE_TOML, call
+
+REPO = Path(__file__).resolve().parent.parent
+START_LINE = "jaxrl-robots: training "  # the run directory, printed on stderr once a run starts
+TIMING_FIELDS = {"chunk_s", "iterations_s", "wall_s"}
+# The kill chain's run: 8 envs, chunks of 25 iterations, long enough that 20 kills cannot finish it.
+KILL_SETS = ("--set", "train.total_env_steps=32000", "--set", "train.chunk_env_steps=200")
+NUM_KILLS = 20
+
+
+def message_lines(stderr: str) -> list[str]:
+    """stderr's lines but the run's start line."""
+    return [line for line in stderr.splitlines() if line.strip() and not line.startswith(START_LINE)]
+
+
+def assert_one_line(result, rc: int, *words: str) -> str:
+    """Exit code `rc`, nothing on stdout, no traceback, one message line holding `words`."""
+    assert result.rc == rc, result
+    assert result.stdout == "", result.stdout
+    assert "Traceback" not in result.stderr, result.stderr
+    lines = message_lines(result.stderr)
+    assert len(lines) == 1, result.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+def leftover_tmp(path: Path) -> list[Path]:
+    return sorted(path.rglob("*.tmp")) if path.exists() else []
+
+
+@pytest.fixture(scope="module")
+def tiny_toml(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("exp") / "tiny.toml"
+    path.write_text(TINY_CARTPOLE_TOML)
+    return path
+
+
+@pytest.fixture(scope="module")
+def proc_env(jax_cache_dir) -> dict:
+    """Subprocesses on the CPU sharing this module's compilation cache, small programs included."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+                JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(jax_cache_dir),
+                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+
+
+def cli_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "jaxrl_robots.cli", *args]
+
+
+def run_cli(proc_env, *args: str, cwd: Path = REPO, timeout: float = 300) -> SimpleNamespace:
+    start = time.monotonic()
+    done = subprocess.run(cli_argv(*args), cwd=cwd, env=proc_env, capture_output=True, text=True, timeout=timeout)
+    return SimpleNamespace(rc=done.returncode, stdout=done.stdout, stderr=done.stderr, wall_s=time.monotonic() - start)
+
+
+@pytest.fixture(scope="module")
+def good_run(tmp_path_factory, tiny_toml, jax_cache_dir) -> Path:
+    """A finished two-chunk tiny cartpole run (in-process)."""
+    run_dir = tmp_path_factory.mktemp("good") / "run"
+    result = call("train", str(tiny_toml), "--out", str(run_dir), "--no-progress")
+    assert result.rc == 0, result.stderr
+    return run_dir
+
+
+def half_done_copy(good_run: Path, dest: Path, **train: object) -> Path:
+    """A copy of the good run whose config asks for twice the env steps: two of four chunks done."""
+    shutil.copytree(good_run, dest)
+    cfg = run.load_run_config(dest)
+    cfg = config.replace(cfg, train={"total_env_steps": 2 * cfg.train.total_env_steps, **train})
+    (dest / run.CONFIG_FILE).write_text(run.dump_toml(cfg))
+    return dest
+
+
+# ---- bad input: one line, exit 2, nothing written --------------------------------------------
+
+BAD_TRAIN_INPUT = [
+    ("train.num_envs=0", "train.num_envs"),
+    ("train.chunk_env_steps=0", "train.chunk_env_steps"),
+    ("train.eval_episodes=0", "train.eval_episodes"),
+    ("replay.capacity=100000000000", "replay.capacity"),
+    ("replay.capacity=1e9", "replay.capacity"),
+    ("replay.capacity=1000000000", "replay.capacity"),  # fits an int32, not the host: the memory check
+    ("train.seed=99999999999999999999", "train.seed"),
+    ("train.total_env_steps=4294967296", "train.total_env_steps"),
+    ("env.params.x_threshold_m=-1", "env.params.x_threshold_m"),
+    ("env.params.gravity=nan", "env.params.gravity"),
+    ("env.params.max_steps=0", "env.params.max_steps"),
+]
+
+
+@pytest.mark.parametrize(("override", "field"), BAD_TRAIN_INPUT, ids=[o for o, _ in BAD_TRAIN_INPUT])
+def test_bad_train_input_is_one_line_exit_2_and_no_run_dir(tmp_path, tiny_toml, override, field):
+    run_dir = tmp_path / "run"
+    start = time.monotonic()
+    assert_one_line(call("train", str(tiny_toml), "--set", override, "--out", str(run_dir), "--no-progress"), 2,
+                    "jaxrl-robots: error: ", field)
+    assert time.monotonic() - start < 10  # refused before anything is allocated or compiled
+    assert not run_dir.exists()
+
+
+def test_the_memory_check_names_the_estimate_and_fails_fast_in_a_process(tmp_path, tiny_toml, proc_env):
+    result = run_cli(proc_env, "train", str(tiny_toml), "--set", "replay.capacity=1000000000",
+                     "--out", str(tmp_path / "run"), "--no-progress", timeout=60)
+    line = assert_one_line(result, 2, "replay.capacity = 1000000000", "GB", "host memory")
+    assert result.wall_s < 30, line  # the process's start-up included; no allocation of 44 GB
+    assert not (tmp_path / "run").exists()
+
+
+def test_memory_check_against_a_device_of_given_size(tiny_toml):
+    cfg = config.load(tiny_toml)
+    trainer, hparams = run.build(cfg)
+    template = run.state_template(trainer, hparams)
+    need = run.STATE_COPIES * run.tree_bytes(template)
+    run.check_memory(cfg, template, available=(need, "test memory"))
+    with pytest.raises(config.ConfigError, match=r"^replay.win_capacity = 50000: .* test memory$"):
+        run.check_memory(cfg, template, available=(need - 1, "test memory"))
+    with pytest.raises(config.ConfigError, match="16 members'"):
+        run.check_memory(cfg, template, members=16, available=(need * 8, "test memory"))
+
+
+def out_range_values(allowed: core.Range, integer: bool) -> list:
+    """Values just outside a declared range (and NaN for float settings)."""
+    values = [] if integer else [float("nan")]
+    for end, is_open, step in ((allowed.low, allowed.low_open, -1), (allowed.high, allowed.high_open, 1)):
+        if np.isfinite(end):
+            values.append(int(end) if is_open else int(end) + step if integer else end if is_open else end + step)
+    return values
+
+
+ENV_SETTINGS = [(name, field) for name in envs_mjx.names()
+                for field in core.numeric_fields(getattr(__import__(envs_mjx._REGISTRY[name][0], fromlist=["_"]),
+                                                         envs_mjx._REGISTRY[name][2]))]
+
+
+@pytest.mark.parametrize(("env_name", "field"), ENV_SETTINGS, ids=[f"{n}.{f}" for n, f in ENV_SETTINGS])
+def test_every_env_setting_declares_its_range_and_refuses_values_outside(env_name, field):
+    module_name, _, config_name = envs_mjx._REGISTRY[env_name]
+    settings_type = getattr(__import__(module_name, fromlist=["_"]), config_name)
+    assert field in settings_type.RANGES, f"{config_name}.{field} declares no range"
+    allowed = settings_type.RANGES[field]
+    default = getattr(settings_type(), field)
+    assert allowed.allows(default), (field, default, allowed.text)
+    for value in out_range_values(allowed, isinstance(default, int)):
+        with pytest.raises(ValueError, match=rf"^env.params.{field} = .*: must be "):
+            envs_mjx.make(env_name, **{field: value})
+
+
+def test_env_setting_errors_reach_the_cli_as_one_line(tmp_path):
+    result = call("train", "experiments/panda_ddqn.toml", "--set", "env.params.tolerance_m=-1",
+                  "--out", str(tmp_path / "run"), "--no-progress")
+    assert_one_line(result, 2, "env.params.tolerance_m = -1: must be > 0")
+    assert not (tmp_path / "run").exists()
+
+
+BAD_EVAL_ARGS = [
+    (("--seed", "99999999999999999999"), "--seed"),
+    (("--episodes", "100000000"), "episodes = 100000000"),
+    (("--episodes", "0"), "--episodes"),
+]
+
+
+@pytest.mark.parametrize(("args", "word"), BAD_EVAL_ARGS, ids=[" ".join(a) for a, _ in BAD_EVAL_ARGS])
+def test_bad_eval_arguments_are_one_line_exit_2(good_run, args, word):
+    assert_one_line(call("eval", str(good_run), *args), 2, word)
+
+
+# ---- configs by name, --version --------------------------------------------------------------
+
+
+def test_a_config_is_found_by_name_in_experiments(monkeypatch, tmp_path):
+    monkeypatch.chdir(REPO)
+    # cartpole_dqn resolves to experiments/cartpole_dqn.toml: its own error is the range, not the path.
+    assert_one_line(call("train", "cartpole_dqn", "--set", "train.num_envs=0", "--out", str(tmp_path / "r")), 2,
+                    "train.num_envs = 0")
+    line = assert_one_line(call("train", "no_such_experiment", "--out", str(tmp_path / "r")), 2,
+                           "'no_such_experiment' not found", "cartpole_dqn", "panda_ddqn")
+    assert "site-packages" not in line
+
+
+def test_the_default_config_is_relative_to_the_current_directory(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    assert cli.DEFAULT_EXPERIMENT == Path("experiments/panda_ddqn.toml")
+    assert_one_line(call("train", "--out", str(tmp_path / "r")), 2, "not found", "no experiments/ folder")
+    assert not (tmp_path / "r").exists()
+
+
+def test_version_prints_one_line_and_exits_0(proc_env):
+    result = run_cli(proc_env, "--version", timeout=60)
+    assert result.rc == 0 and result.stdout.startswith("jaxrl-robots ") and len(result.stdout.splitlines()) == 1
+
+
+# ---- export for every agent kind; non-finite policies refused --------------------------------
+
+EXPORT_KINDS = {
+    "dqn": ("cartpole", {"hidden": [16]}),
+    "ddpg": ("pendulum", {"algo": "ddpg", "hidden": [16, 16]}),
+    "td3": ("pendulum", {"algo": "td3", "hidden": [16, 16]}),
+    "d4pg": ("pendulum", {"algo": "d4pg", "hidden": [16, 16]}),
+    "branched": ("pendulum", {"algo": "ddpg", "hidden": [16, 16], "actor_branch_layer": 1}),
+    "layer-norm-actor": ("pendulum", {"algo": "td3", "hidden": [16, 16], "actor_layer_norm": True}),
+}
+
+
+def policy_dir(path: Path, env_name: str, agent: dict, poison: bool = False) -> Path:
+    """A run directory as `run.train` leaves it for export and eval (config.toml, policy.npz), with
+    initial params (or, with `poison`, a NaN in them)."""
+    cfg = config.replace(config.load(), env={"name": env_name}, agent=agent)
+    path.mkdir(parents=True)
+    (path / run.CONFIG_FILE).write_text(run.dump_toml(cfg))
+    trainer, _ = run.build(cfg)
+    params = getattr(trainer.agent.init(jax.random.key(3)), trainer.agent.policy_field)
+    if poison:
+        leaves, treedef = jax.tree.flatten(params)
+        leaves[0] = leaves[0].at[(0,) * leaves[0].ndim].set(np.nan)
+        params = jax.tree.unflatten(treedef, leaves)
+    checkpoint.save(path / run.POLICY_FILE, params, meta={"env": env_name, "algo": cfg.agent.algo})
+    return path
+
+
+@pytest.mark.parametrize("kind", list(EXPORT_KINDS))
+def test_export_works_for_every_agent_kind_and_prints_its_parity(tmp_path, kind):
+    env_name, agent = EXPORT_KINDS[kind]
+    out = tmp_path / "policy.npz"
+    result = call("export", str(policy_dir(tmp_path / "run", env_name, agent)), "--out", str(out))
+    assert result.rc == 0, result.stderr
+    printed = json.loads(result.stdout)
+    error_name = "max_abs_q_error" if kind == "dqn" else "max_abs_action_error"
+    assert 0 <= printed[error_name] < 1e-4, printed
+    policy = Policy.load(out)
+    obs = np.zeros(policy.obs_dim, np.float32)
+    assert np.all(np.isfinite(policy.act(obs)))
+    obs[0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        policy.act(obs)
+    with pytest.raises(ValueError, match="non-finite"):
+        policy.act(np.stack([np.zeros(policy.obs_dim, np.float32), obs]))
+
+
+@pytest.mark.parametrize("command", ["eval", "export"])
+def test_eval_and_export_refuse_non_finite_params_with_exit_3(tmp_path, command):
+    run_dir = policy_dir(tmp_path / "run", "pendulum", {"algo": "ddpg", "hidden": [16]}, poison=True)
+    args = ("--out", str(tmp_path / "p.npz")) if command == "export" else ()
+    assert_one_line(call(command, str(run_dir), *args), 3, "non-finite params")
+    assert not (tmp_path / "p.npz").exists()
+
+
+def test_the_runtime_refuses_a_file_with_non_finite_weights(tmp_path):
+    out = tmp_path / "policy.npz"
+    assert call("export", str(policy_dir(tmp_path / "run", "cartpole", {"hidden": [8]})), "--out", str(out)).rc == 0
+    with np.load(out) as data:
+        arrays = {name: data[name] for name in data.files}
+    arrays["layer0/w"] = arrays["layer0/w"].copy()
+    arrays["layer0/w"][0, 0] = np.inf
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(PolicyFileError, match="non-finite weights .* layer0/w"):
+        Policy.load(bad)
+
+
+# ---- the non-finite guard ----------------------------------------------------------------------
+
+
+def test_nan_injected_into_params_stops_with_exit_3_and_keeps_the_good_files(tmp_path, tiny_toml, monkeypatch):
+    compile_steps = run.compile_steps
+
+    def poisoned(trainer, template, shard_envs):
+        programs = compile_steps(trainer, template, shard_envs)
+        calls = []
+
+        def run_iterations(state, hparams):
+            state, sums, key_eval = programs.run_iterations(state, hparams)
+            calls.append(1)
+            if len(calls) == 2:  # the second chunk's params go NaN
+                params = jax.tree.map(lambda x: x * np.nan, state.agent.params)
+                state = dataclasses.replace(state, agent=dataclasses.replace(state.agent, params=params))
+            return state, sums, key_eval
+
+        run_iterations.lower = programs.run_iterations.lower  # what `run.warm_up` compiles
+        return dataclasses.replace(programs, run_iterations=run_iterations)
+
+    monkeypatch.setattr(run, "compile_steps", poisoned)
+    run_dir = tmp_path / "run"
+    result = call("train", str(tiny_toml), "--out", str(run_dir), "--no-progress")
+    line = assert_one_line(result, 3, "non-finite params", "chunk 1", "env steps 400-800", "of chunk 0")
+    assert checkpoint.read_meta(run_dir / run.CHECKPOINT_FILE)["chunk"] == 0
+    assert checkpoint.read_meta(run_dir / run.POLICY_FILE)["chunk"] == 0
+    cfg, trainer, agent_state = run.load_policy(run_dir)  # refuses non-finite params: these are finite
+    assert [r["chunk"] for r in run.read_metrics(run_dir)] == [0]
+    assert json.loads((run_dir / run.SUMMARY_FILE).read_text())["error"] in line
+    assert leftover_tmp(run_dir) == []
+
+
+DIVERGING = ("agent.lr=1e30", 'agent.loss="mse"', "agent.max_grad_norm=0")
+
+
+def test_a_good_run_resumed_with_a_diverging_lr_keeps_its_checkpoint_and_policy_bytes(tmp_path, good_run):
+    run_dir = half_done_copy(good_run, tmp_path / "run")
+    cfg = run.load_run_config(run_dir)
+    cfg = config.replace(cfg, agent={"lr": 1e30, "loss": "mse", "max_grad_norm": 0.0})
+    (run_dir / run.CONFIG_FILE).write_text(run.dump_toml(cfg))
+    before = {name: (run_dir / name).read_bytes() for name in (run.CHECKPOINT_FILE, run.POLICY_FILE)}
+    assert_one_line(call("train", "--resume", str(run_dir), "--no-progress"), 3, "non-finite", "chunk 2",
+                    "kept checkpoint.npz and policy.npz of chunk 1")
+    assert {name: (run_dir / name).read_bytes() for name in before} == before
+    assert "non-finite" in json.loads((run_dir / run.SUMMARY_FILE).read_text())["error"]
+
+
+def test_the_issue_divergence_command_exits_3_in_a_process(tmp_path, tiny_toml, proc_env):
+    run_dir = tmp_path / "run"
+    sets = [a for o in DIVERGING for a in ("--set", o)]
+    result = run_cli(proc_env, "train", str(tiny_toml), *sets, "--out", str(run_dir), "--no-progress", "--eval")
+    assert_one_line(result, 3, "non-finite", "chunk 0", "nothing kept")
+    assert not (run_dir / run.CHECKPOINT_FILE).exists() and not (run_dir / run.POLICY_FILE).exists()
+    assert "non-finite" in json.loads((run_dir / run.SUMMARY_FILE).read_text())["error"]
+
+
+# ---- I/O faults: exit 4, no .tmp, the previous checkpoint intact --------------------------------
+
+def _under_a_file(tmp_path: Path) -> Path:
+    (tmp_path / "a_file").write_text("")
+    return tmp_path / "a_file" / "run"
+
+
+UNUSABLE_OUT = {
+    "under-a-file": (_under_a_file, "Not a directory"),
+    "proc": (lambda tmp_path: Path("/proc/jaxrl-robots-test/run"), "No such file or directory"),
+    "read-only-sysfs": (lambda tmp_path: Path("/sys/jaxrl-robots-test"), "/sys/jaxrl-robots-test"),  # root too
+}
+
+
+@pytest.mark.parametrize("case", list(UNUSABLE_OUT))
+def test_an_unusable_out_is_one_line_exit_4(tmp_path, tiny_toml, case):
+    make_path, word = UNUSABLE_OUT[case]
+    out = make_path(tmp_path)
+    assert_one_line(call("train", str(tiny_toml), "--out", str(out), "--no-progress"), 4, "cannot write", word)
+    assert not out.exists()
+    assert leftover_tmp(tmp_path) == []
+
+
+def test_a_failing_checkpoint_write_exits_4_and_keeps_the_previous_checkpoint(tmp_path, tiny_toml, monkeypatch):
+    savez = np.savez
+    calls = []
+
+    def full_disk(file, **arrays):
+        calls.append(getattr(file, "name", file))
+        if len(calls) == 3:  # chunk 1's checkpoint.npz (each chunk: checkpoint, then policy)
+            file.write(b"partial")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(file.name))
+        return savez(file, **arrays)
+
+    monkeypatch.setattr(np, "savez", full_disk)
+    run_dir = tmp_path / "run"
+    assert_one_line(call("train", str(tiny_toml), "--out", str(run_dir), "--no-progress"), 4, "No space left",
+                    "checkpoint.npz.tmp")
+    assert str(calls[2]).endswith("checkpoint.npz.tmp")
+    assert leftover_tmp(run_dir) == []
+    assert checkpoint.read_meta(run_dir / run.CHECKPOINT_FILE)["chunk"] == 0
+    cfg = run.load_run_config(run_dir)
+    trainer, hparams = run.build(cfg)
+    state = checkpoint.load(run_dir / run.CHECKPOINT_FILE, run.state_template(trainer, hparams))
+    assert int(state.iteration) == cfg.train.chunk_iterations
+
+
+def test_checkpoint_save_fsyncs_the_directory_after_the_rename(tmp_path, monkeypatch):
+    synced = []
+    fsync = os.fsync
+
+    def record(fd):
+        synced.append(os.path.isdir(f"/proc/self/fd/{fd}"))
+        fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", record)
+    checkpoint.save(tmp_path / "c.npz", {"x": np.zeros(3)})
+    assert synced == [False, True]  # the file's data, then the folder's entry
+
+
+# ---- resume: torn metrics line, a folder with no finished chunk --------------------------------
+
+
+def test_resume_tolerates_a_torn_last_metrics_line(tmp_path, good_run):
+    run_dir = half_done_copy(good_run, tmp_path / "run")
+    with open(run_dir / run.METRICS_FILE, "a") as f:
+        f.write('{"chunk": 2, "env_st')  # a kill mid-append
+    result = call("train", "--resume", str(run_dir), "--no-progress")
+    assert result.rc == 0, result.stderr
+    assert [r["chunk"] for r in run.read_metrics(run_dir)] == [0, 1, 2, 3]
+
+
+def test_a_corrupt_metrics_line_before_the_last_is_refused(tmp_path, good_run):
+    run_dir = half_done_copy(good_run, tmp_path / "run")
+    rows = (run_dir / run.METRICS_FILE).read_text().splitlines()
+    (run_dir / run.METRICS_FILE).write_text("{broken\n" + "\n".join(rows[1:]) + "\n")
+    assert_one_line(call("train", "--resume", str(run_dir), "--no-progress"), 2, "metrics.jsonl", "line 1")
+
+
+def test_a_folder_without_a_finished_chunk_resumes_from_the_beginning(tmp_path, tiny_toml, good_run):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    shutil.copy(good_run / run.CONFIG_FILE, run_dir / run.CONFIG_FILE)  # as a SIGKILL in chunk 0 leaves it
+    result = call("train", "--resume", str(run_dir), "--no-progress")
+    assert result.rc == 0, result.stderr
+    assert_bitwise_equal(final_files(run_dir), final_files(good_run))
+
+
+# ---- output contract -------------------------------------------------------------------------
+
+
+def test_train_eval_prints_one_json_document_and_a_plain_line(tmp_path, tiny_toml, proc_env):
+    run_dir = tmp_path / "run"
+    result = run_cli(proc_env, "train", str(tiny_toml), "--out", str(run_dir), "--no-progress", "--eval")
+    assert result.rc == 0, result.stderr
+    document = json.loads(result.stdout)  # exactly one document: json.loads refuses two
+    assert set(document) == {"run_dir", "summary", "eval"} and document["run_dir"] == str(run_dir)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines[0] == f"{START_LINE}cartpole in {run_dir}"
+    episodes = int(document["eval"]["episodes"])
+    assert lines[-1].startswith("jaxrl-robots: cartpole: greedy success ") and f"/{episodes} on held-out" in lines[-1]
+    assert lines[-1].endswith(f"run in {run_dir}")
+
+
+def test_an_mjx_env_prints_nothing_on_stdout(proc_env):
+    code = "import envs_mjx; envs_mjx.make('balancer'); envs_mjx.make('spherical')"
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=proc_env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == ""
+
+
+# ---- signals and kills -------------------------------------------------------------------------
+
+
+def spawn(proc_env, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(cli_argv(*args), cwd=REPO, env=proc_env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_start_line(proc: subprocess.Popen, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if line.startswith(START_LINE):
+            return
+        assert line or proc.poll() is None, proc.communicate()
+    raise AssertionError("no start line")
+
+
+@pytest.mark.parametrize(("signum", "rc"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_during_compile_and_init_is_one_line_and_leaves_no_folder(tmp_path, tiny_toml, proc_env,
+                                                                           signum, rc):
+    run_dir = tmp_path / "run"
+    # A run config not compiled before in this module, so the signal lands in its compile or init.
+    proc = spawn(proc_env, "train", str(tiny_toml), "--out", str(run_dir), "--no-progress", "--set",
+                 f"agent.hidden=[{7 + rc % 5}]")
+    try:
+        wait_for_start_line(proc)
+        proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    result = SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr)
+    assert_one_line(result, rc, "interrupted before the first chunk finished; removed")
+    assert not run_dir.exists()
+
+
+def test_sigint_while_the_modules_load_is_one_line(tmp_path, tiny_toml, proc_env):
+    proc = spawn(proc_env, "train", str(tiny_toml), "--out", str(tmp_path / "run"), "--no-progress")
+    time.sleep(0.5)  # python is up (the handlers are in), jax is still importing
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert_one_line(SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr), 130, "interrupted")
+    assert not (tmp_path / "run").exists()
+
+
+def final_files(run_dir: Path) -> tuple[object, object]:
+    trainer, hparams = run.build(run.load_run_config(run_dir))
+    state = checkpoint.load(run_dir / run.CHECKPOINT_FILE, run.state_template(trainer, hparams))
+    policy = checkpoint.load(run_dir / run.POLICY_FILE, run.policy_template(trainer))
+    return state, policy
+
+
+def assert_bitwise_equal(a, b):
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        if jax.numpy.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def rows_without_timing(run_dir: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in run.read_metrics(run_dir)]
+
+
+def kill_at(proc: subprocess.Popen, run_dir: Path, moment: tuple[str, float, int]) -> None:
+    """SIGKILL `proc` at `moment`: ("start", delay) after spawning, or ("row", delay, k) after the k-th
+    metrics row appears (a chunk boundary, its checkpoint still in writing)."""
+    kind, delay, rows = moment
+    if kind == "row":
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            path = run_dir / run.METRICS_FILE
+            if path.is_file() and path.read_text().count("\n") >= rows:
+                break
+            time.sleep(0.002)
+    time.sleep(delay)
+    proc.kill()
+    proc.wait()
+
+
+def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(tmp_path, tiny_toml, proc_env):
+    reference = tmp_path / "reference"
+    result = run_cli(proc_env, "train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")
+    assert result.rc == 0, result.stderr
+    num_chunks = len(run.read_metrics(reference))
+    probe = tmp_path / "probe"  # how long a process takes to its first checkpoint, its programs cached
+    proc = spawn(proc_env, "train", str(tiny_toml), *KILL_SETS, "--out", str(probe), "--no-progress")
+    spawned = time.monotonic()
+    while not (probe / run.CHECKPOINT_FILE).exists() and proc.poll() is None:
+        time.sleep(0.002)
+    startup_s = time.monotonic() - spawned  # imports, build, compile from the cache, init, chunk 0
+    proc.kill()
+    proc.wait()
+
+    run_dir = tmp_path / "killed"
+    fresh = ("train", str(tiny_toml), *KILL_SETS, "--out", str(run_dir), "--no-progress")
+    rng = random.Random(43)
+    seen = {"empty or absent": 0, "config only": 0, "checkpoint": 0}
+    for i in range(NUM_KILLS):
+        resumable = (run_dir / run.CONFIG_FILE).is_file()
+        proc = spawn(proc_env, *(("train", "--resume", str(run_dir), "--no-progress") if resumable else fresh))
+        done_rows = len(run.read_metrics(run_dir)) if resumable else 0
+        if rng.random() < 0.3:
+            moment = ("start", rng.uniform(0.0, startup_s), 0)  # imports, build, compile, init or chunk 0
+        else:
+            moment = ("row", rng.choice([0.0, 0.0, 0.001, 0.005, 0.02, 0.05]), done_rows + rng.choice([1, 1, 2]))
+        kill_at(proc, run_dir, moment)
+        assert proc.returncode == -signal.SIGKILL, ("the run ended before its kill", i, moment, proc.communicate())
+        if not run_dir.exists() or all(p.name.endswith(".tmp") for p in run_dir.iterdir()):
+            seen["empty or absent"] += 1
+        elif not (run_dir / run.CHECKPOINT_FILE).exists():
+            seen["config only"] += 1
+        else:
+            seen["checkpoint"] += 1
+    assert seen["checkpoint"] >= NUM_KILLS // 2, seen
+    assert len(run.read_metrics(run_dir)) < num_chunks, "the kills came too late to land inside the run"
+    last = ("train", "--resume", str(run_dir), "--no-progress") if (run_dir / run.CONFIG_FILE).is_file() else fresh
+    result = run_cli(proc_env, *last)
+    assert result.rc == 0, result.stderr
+    assert_bitwise_equal(final_files(run_dir), final_files(reference))
+    assert rows_without_timing(run_dir) == rows_without_timing(reference)  # nothing lost, nothing twice
+    assert len(rows_without_timing(run_dir)) == num_chunks
+    assert leftover_tmp(run_dir) == []
+
+
+def test_a_second_process_on_a_run_directory_exits_at_once(tmp_path, tiny_toml, proc_env):
+    run_dir = tmp_path / "run"
+    # Long enough to still be running while the second process starts and stops.
+    first = spawn(proc_env, "train", str(tiny_toml), "--set", "train.total_env_steps=400000", "--out", str(run_dir),
+                  "--no-progress")
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_dir / run.CHECKPOINT_FILE).exists():
+            assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+            time.sleep(0.01)
+        second = run_cli(proc_env, "train", "--resume", str(run_dir), "--no-progress", timeout=60)
+        assert first.poll() is None, "the first run ended before the second tried"
+        first.send_signal(signal.SIGTERM)
+        _, stderr = first.communicate(timeout=60)
+    finally:
+        first.kill()
+    assert_one_line(second, 2, "in use by another jaxrl-robots process")
+    assert first.returncode == 143 and message_lines(stderr) == [f"jaxrl-robots: interrupted; checkpoint written "
+                                                                  f"to {run_dir}"], stderr
+    rows = [r["chunk"] for r in run.read_metrics(run_dir)]
+    assert rows == list(range(len(rows)))  # no row twice: the second process wrote none
+    assert checkpoint.read_meta(run_dir / run.CHECKPOINT_FILE)["chunk"] == rows[-1]
