@@ -5,6 +5,7 @@
     jaxrl-robots eval RUN_DIR [--episodes N] [--seed S]
     jaxrl-robots sweep CONFIG --seeds K [--grid section.field=v1,v2,... ...] [--set ...] [--out DIR]
                        [--coordinator HOST:PORT --num-processes P --process-id I [--timeout S]]
+    jaxrl-robots sweep --resume DIR
     jaxrl-robots export RUN_DIR --out POLICY.npz
 
     jaxrl-robots --version
@@ -101,6 +102,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="override a field of the base config; repeatable")
     sw.add_argument("--out", help="sweep directory (default: runs/<experiment>-sweep-<time>)")
+    sw.add_argument("--resume", metavar="SWEEP_DIR", help="continue the sweep in SWEEP_DIR from its last chunk")
     sw.add_argument("--coordinator", metavar="HOST:PORT", help="multi-host: address of process 0's coordinator")
     sw.add_argument("--num-processes", type=int, metavar="P", help="multi-host: processes in the sweep")
     sw.add_argument("--process-id", type=int, metavar="I", help="multi-host: this process, 0..P-1")
@@ -174,24 +176,33 @@ def _multihost(args) -> bool:
 
 def _sweep(args) -> int:
     from jaxrl_robots import config, sweep
+    from jaxrl_robots.run import Interrupted
 
     multihost = _multihost(args)
     if args.seeds < 1:
         raise ConfigError(f"--seeds = {args.seeds}: must be >= 1")
-    path = resolve_config(args.config)
-    cfg = config.load(path, args.overrides)
-    grid = {}
-    for text in args.grid:
-        name, values = sweep.parse_grid(text)
-        if name in grid:
-            raise ConfigError(f"--grid {name}: given twice; list all its values in one --grid")
-        grid[name] = values
-    members = sweep.members(cfg, range(args.seeds), grid)
-    out_dir = Path(args.out) if args.out else Path("runs") / f"{path.stem}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
+    if args.resume:
+        if args.config or args.overrides or args.grid or args.out or args.seeds != 1 or multihost:
+            raise ConfigError("--resume takes the sweep from its directory; drop CONFIG, --seeds, --grid, --set, "
+                              "--out and the multi-host flags")
+        out_dir = Path(args.resume)
+        cfg, members = sweep.load_dir(out_dir)
+    else:
+        path = resolve_config(args.config)
+        cfg = config.load(path, args.overrides)
+        grid = {}
+        for text in args.grid:
+            name, values = sweep.parse_grid(text)
+            if name in grid:
+                raise ConfigError(f"--grid {name}: given twice; list all its values in one --grid")
+            grid[name] = values
+        members = sweep.members(cfg, range(args.seeds), grid)
+        out_dir = (Path(args.out) if args.out
+                   else Path("runs") / f"{path.stem}-sweep-{time.strftime('%Y%m%d-%H%M%S')}")
     writer = not multihost or args.process_id == 0
     # Nothing above touches a device: the runtime must start after jax.distributed joins the hosts.
-    if writer:
-        sweep.prepare_dir(out_dir, cfg)
+    if writer and not args.resume:
+        sweep.prepare_dir(out_dir, cfg, members)
     try:
         if multihost:
             sweep.init_distributed(args.coordinator, args.num_processes, args.process_id, args.timeout)
@@ -203,9 +214,16 @@ def _sweep(args) -> int:
                   f"{padded} copies of the last member, whose results are dropped", file=sys.stderr)
         summary, points = sweep.train_sweep(cfg, members, out_dir if writer else None)
     except ConfigError:
-        if writer:  # bad input (an env setting, say) leaves no sweep directory behind
+        if writer and not args.resume:  # bad input (an env setting, say) leaves no sweep directory behind
             shutil.rmtree(out_dir, ignore_errors=True)
         raise
+    except Interrupted as stop:
+        if writer and not (out_dir / sweep.CHECKPOINT_FILE).is_file() and not args.resume:
+            shutil.rmtree(out_dir, ignore_errors=True)
+            raise Interrupted(stop.exit_code, None, f"interrupted before the first chunk finished; removed {out_dir}",
+                              early=True) from None
+        raise Interrupted(stop.exit_code, out_dir, f"interrupted; continue with jaxrl-robots sweep --resume {out_dir}",
+                          early=True) from None
     if writer:
         print(sweep.format_table(points, cfg.train.stop_success))
         print(f"jaxrl-robots: {len(members)} members on {summary['num_devices']} {summary['device']} device(s), "

@@ -295,27 +295,34 @@ class Trainer:
         Returns the final state, the kept policy params, its () int32 chunk index, the metrics
         (leaves (num_chunks,)) and, with `train.policy_history`, every chunk's policy params (leaves
         (num_chunks, ...)), else None. Costs one more copy of the policy's params in the carry.
+        `init_kept`, then `chunk_kept` per chunk: a sweep runs those as separate programs.
         """
-        state = self.init(key, hparams)
-        field = self.agent.policy_field
-        minus_inf = jnp.asarray(-jnp.inf, jnp.float32)
-        kept = (getattr(state.agent, field), jnp.asarray(-1, jnp.int32), minus_inf, minus_inf)
-
-        def body(carry, chunk):
-            state, (params, kept_chunk, kept_success, kept_return) = carry
-            state, metrics = self.run_chunk(state, hparams)
-            success, mean_return = metrics["eval_success_rate"], metrics["eval_mean_return"]
-            better = (success > kept_success) | ((success == kept_success) & (mean_return > kept_return))
-            take = better if self.cfg.train.keep_best else jnp.asarray(True)
-            new = (getattr(state.agent, field), chunk, success, mean_return)
-            kept = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, (params, kept_chunk, kept_success,
-                                                                          kept_return))
-            history = new[0] if self.cfg.train.policy_history else None
-            return (state, kept), (metrics, history)
-
         chunks = jnp.arange(self.cfg.train.num_chunks, dtype=jnp.int32)
-        (state, (params, kept_chunk, _, _)), (metrics, history) = jax.lax.scan(body, (state, kept), chunks)
+        carry = self.init_kept(key, hparams)
+        (state, (params, kept_chunk, _, _)), (metrics, history) = jax.lax.scan(
+            lambda c, chunk: self.chunk_kept(c, hparams, chunk), carry, chunks)
         return state, params, kept_chunk, metrics, history
+
+    def init_kept(self, key: jax.Array, hparams: Any) -> tuple[TrainState, tuple]:
+        """`train_kept`'s carry before its first chunk: the initial state and the kept policy
+        (params, () int32 chunk -1, () float32 success and return -inf)."""
+        state = self.init(key, hparams)
+        minus_inf = jnp.asarray(-jnp.inf, jnp.float32)
+        return state, (getattr(state.agent, self.agent.policy_field), jnp.asarray(-1, jnp.int32), minus_inf, minus_inf)
+
+    def chunk_kept(self, carry: tuple[TrainState, tuple], hparams: Any, chunk: jax.Array
+                   ) -> tuple[tuple[TrainState, tuple], tuple[dict, Any]]:
+        """One chunk of `train_kept` at () int32 index `chunk`: the carry after it, and its metrics
+        and (with `train.policy_history`) its policy params, else None."""
+        state, (params, kept_chunk, kept_success, kept_return) = carry
+        state, metrics = self.run_chunk(state, hparams)
+        success, mean_return = metrics["eval_success_rate"], metrics["eval_mean_return"]
+        better = (success > kept_success) | ((success == kept_success) & (mean_return > kept_return))
+        take = better if self.cfg.train.keep_best else jnp.asarray(True)
+        new = (getattr(state.agent, self.agent.policy_field), chunk, success, mean_return)
+        kept = jax.tree.map(lambda a, b: jnp.where(take, a, b), new, (params, kept_chunk, kept_success, kept_return))
+        history = new[0] if self.cfg.train.policy_history else None
+        return (state, kept), (metrics, history)
 
 
 def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:

@@ -1,4 +1,4 @@
-"""Sweeps: seeds x array-valued hyper-parameters as `vmap(train)` in one compiled program.
+"""Sweeps: seeds x array-valued hyper-parameters as `vmap(train)`: an init program, then one per chunk.
 
 Only fields that the agent reads as traced arrays (its hparams) may be swept; fields that set a
 shape or pick a code path need a separate run. Member i uses `jax.random.key(seed_i)`, so it
@@ -20,6 +20,10 @@ dropped. A sweep directory holds:
                     policy, or with `train.keep_best` its best chunk's, chosen inside the program as
                     a single run chooses it) and metrics.jsonl; with `train.policy_history`
                     also policies/chunk_K.npz, every chunk's policy
+Until the sweep finishes it also holds sweep_members.json (the members) and, on one process,
+sweep_checkpoint.npz: every member's carry after the last finished chunk, saved atomically at each
+chunk boundary, from which `jaxrl-robots sweep --resume DIR` continues bit for bit; both are removed
+once the results are written.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from jax.sharding import PartitionSpec as P
 from jaxrl_robots import checkpoint, config
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
-from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, dump_toml, save_history
+from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, check_memory, dump_toml, save_history
 from jaxrl_robots.run import METRICS_FILE as RUN_METRICS_FILE
 
 MEMBERS_FILE = "members.json"
@@ -52,6 +56,8 @@ SUMMARY_FILE = "summary.json"
 FIGURE_FILE = "sweep.png"
 SENSITIVITY_FILE = "sensitivity.png"
 MEMBERS_DIR = "members"
+SPEC_FILE = "sweep_members.json"  # until the sweep finishes: its members, for --resume
+CHECKPOINT_FILE = "sweep_checkpoint.npz"  # until it finishes: every member's carry after the last chunk
 SENSITIVITY_METRICS = (("final_eval_success_rate", "final greedy success", 1.0),
                        ("final_eval_mean_return", "final greedy return", None))
 MESH_AXIS = "members"
@@ -209,12 +215,17 @@ def to_host(tree: Any) -> Any:
     return jax.tree.map(np.asarray, jax.device_get(tree))
 
 
-def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None = None) -> SweepResult:
-    """`vmap(trainer.train)` over the members as one program, the member axis sharded over `mesh`.
+def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None = None,
+              checkpoint_path: Path | None = None) -> SweepResult:
+    """`vmap(trainer.train_kept)` over the members, the member axis sharded over `mesh`: an init
+    program (`Trainer.init_kept`), then one program per chunk (`Trainer.chunk_kept`).
 
     keys: (K,) typed PRNG keys; hparams: leaves (K,), as `stack_inputs` returns them (the same on
-    every process of a multi-host sweep). The program returns only the final params and the
-    metrics, so the members' replay buffers never leave the devices.
+    every process of a multi-host sweep). Only the kept params and the metrics come back to the
+    host, so the members' replay buffers never leave the devices, except with `checkpoint_path`
+    (one process only): there the whole carry and the metrics so far are saved after every chunk,
+    and a sweep whose file is there continues from it (`sweep --resume`), bit for bit as if it had
+    not stopped.
     """
     mesh = member_mesh() if mesh is None else mesh
     num_members = keys.shape[0]
@@ -224,24 +235,69 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     # takes only plain host arrays there), so the raw key data travels and is wrapped in the program.
     impl = jax.random.key_impl(keys)
     host_inputs = jax.tree.map(np.asarray, pad_members((jax.random.key_data(keys), hparams), padded))
-    sharded_inputs = jax.device_put(host_inputs, members_sharding)
+    key_data, member_hparams = jax.device_put(host_inputs, members_sharding)
 
-    def train_members(key_data: jax.Array, member_hparams: Any) -> tuple[Any, jax.Array, dict, Any]:
-        member_keys = jax.random.wrap_key_data(key_data, impl=impl)
-        _, params, policy_chunk, metrics, history = jax.vmap(trainer.train_kept)(member_keys, member_hparams)
-        return params, policy_chunk, metrics, history
+    def init_members(key_data: jax.Array, member_hparams: Any) -> tuple:
+        return jax.vmap(trainer.init_kept)(jax.random.wrap_key_data(key_data, impl=impl), member_hparams)
+
+    def chunk_members(carry: tuple, member_hparams: Any, chunk: jax.Array) -> tuple:
+        return jax.vmap(trainer.chunk_kept, in_axes=(0, 0, None))(carry, member_hparams, chunk)
 
     start = time.perf_counter()
-    # The inputs' sharding propagates through the program: each device trains its own members, with
-    # no collectives in the compiled program (checked on CPU with 4 devices).
-    program = jax.jit(train_members).lower(*sharded_inputs).compile()
+    # The inputs' sharding propagates through the programs: each device trains its own members, with
+    # no collectives in the compiled programs (checked on CPU with 4 devices). Compiled ahead here
+    # (what compile_s times); the calls below find them in jit's cache.
+    init, step = jax.jit(init_members), jax.jit(chunk_members)
+    init_lowered = init.lower(key_data, member_hparams)
+    init_lowered.compile()
+    per_chunk, history = [], []
+    resume = checkpoint_path is not None and checkpoint_path.is_file()
+    init_s = time.perf_counter() - start
+    carry = None if resume else init(key_data, member_hparams)
+    compile_start = time.perf_counter()
+    # Lowered for the carry as it is (its layout included), or jit would compile the chunk again.
+    step_lowered = step.lower(init_lowered.out_info if resume else carry, member_hparams, jnp.zeros((), jnp.int32))
+    step_lowered.compile()
     compiled_at = time.perf_counter()
-    outputs = to_host(jax.block_until_ready(program(*sharded_inputs)))
+    if resume:
+        carry, per_chunk, history = load_sweep_checkpoint(checkpoint_path, init_lowered.out_info,
+                                                          step_lowered.out_info[1], members_sharding)
+    for chunk in range(len(per_chunk), trainer.cfg.train.num_chunks):
+        carry, (metrics, chunk_history) = step(carry, member_hparams, jnp.asarray(chunk, jnp.int32))
+        per_chunk.append(to_host(metrics))
+        if chunk_history is not None:
+            history.append(to_host(chunk_history))
+        if checkpoint_path is not None:
+            save_sweep_checkpoint(checkpoint_path, carry, per_chunk, history)
+    _, (params, policy_chunk, _, _) = carry
+    params, policy_chunk = to_host((params, policy_chunk))
+    metrics = {k: np.stack([m[k] for m in per_chunk], axis=1) for k in per_chunk[0]}
+    history = jax.tree.map(lambda *xs: np.stack(xs, axis=1), *history) if history else None
     done_at = time.perf_counter()
-    params, policy_chunk, metrics, history = jax.tree.map(lambda x: x[:num_members], outputs)
+    params, policy_chunk, metrics, history = jax.tree.map(lambda x: x[:num_members],
+                                                          (params, policy_chunk, metrics, history))
     return SweepResult(params=params, policy_chunk=policy_chunk, history=history, metrics=metrics, num_padded=padded,
                        num_devices=mesh.size,
-                       compile_s=compiled_at - start, run_s=done_at - compiled_at)
+                       compile_s=init_s + compiled_at - compile_start, run_s=done_at - compiled_at)
+
+
+def save_sweep_checkpoint(path: Path, carry: Any, per_chunk: list[dict], history: list) -> None:
+    """The members' whole carry after the last chunk in `per_chunk`, with every chunk's metrics
+    ({name: (K,)} each) and policy history so far, as one atomic checkpoint."""
+    tree = {"carry": carry, "metrics": per_chunk, "history": history}  # the carry's keys stay typed keys
+    checkpoint.save(path, tree, meta={"chunks_done": len(per_chunk)})
+
+
+def load_sweep_checkpoint(path: Path, carry_info: Any, chunk_out_info: Any, sharding: Any) -> tuple:
+    """`save_sweep_checkpoint`'s (carry on the members' devices, per-chunk metrics, history)."""
+    done = int(checkpoint.read_meta(path)["chunks_done"])
+    metrics_info, history_info = chunk_out_info
+    template = {"carry": carry_info, "metrics": [metrics_info] * done,
+                "history": [history_info] * done if history_info is not None else []}
+    tree = checkpoint.load(path, template)
+    carry = jax.device_put(tree["carry"], sharding)
+    as_numpy = lambda t: jax.tree.map(np.asarray, t)  # noqa: E731
+    return carry, [as_numpy(m) for m in tree["metrics"]], [as_numpy(h) for h in tree["history"]]
 
 
 # ---- results: per member, per grid point --------------------------------------------------------
@@ -388,12 +444,30 @@ def train_seeds(cfg: Config, seeds: Sequence[int]) -> tuple[list[list[dict]], fl
 # ---- the sweep directory ------------------------------------------------------------------------
 
 
-def prepare_dir(out_dir: Path, cfg: Config) -> None:
-    """Create an empty sweep directory holding the base config; refuses a non-empty one."""
+def prepare_dir(out_dir: Path, cfg: Config, sweep: Sequence[Member] = ()) -> None:
+    """Create an empty sweep directory holding the base config and the members (what `--resume`
+    rebuilds the sweep from); refuses a non-empty one."""
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise ConfigError(f"sweep directory {str(out_dir)!r} exists and is not empty; pick another --out")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / CONFIG_FILE).write_text(dump_toml(cfg), encoding="utf-8")
+    spec = [{"seed": m.seed, "values": [list(v) for v in m.values]} for m in sweep]
+    (out_dir / SPEC_FILE).write_text(json.dumps({"members": spec}) + "\n", encoding="utf-8")
+
+
+def load_dir(out_dir: Path) -> tuple[Config, list[Member]]:
+    """The base config and members of a sweep directory that `--resume` continues."""
+    if not (out_dir / CONFIG_FILE).is_file() or not (out_dir / SPEC_FILE).is_file():
+        done = (out_dir / SUMMARY_FILE).is_file()
+        raise ConfigError(f"{str(out_dir)!r} is " + ("a finished sweep; nothing to resume" if done else
+                          f"not a sweep directory to resume (no {CONFIG_FILE} and {SPEC_FILE})"))
+    cfg = config.load(out_dir / CONFIG_FILE)
+    try:
+        spec = json.loads((out_dir / SPEC_FILE).read_text(encoding="utf-8"))["members"]
+        sweep = [Member(seed=int(m["seed"]), values=tuple((str(n), float(v)) for n, v in m["values"])) for m in spec]
+    except (ValueError, KeyError, TypeError) as err:
+        raise ConfigError(f"{str(out_dir / SPEC_FILE)!r} is corrupt ({err})") from None
+    return cfg, sweep
 
 
 def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> tuple[dict, list[dict]]:
@@ -406,7 +480,11 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     program = program_config(cfg, sweep)
     trainer, hparams = build(program)
     keys, stacked = stack_inputs(program, hparams, sweep)
-    result = run_sweep(trainer, keys, stacked)
+    template = jax.eval_shape(trainer.init, jax.random.key(0), hparams)
+    check_memory(program, template, members=len(sweep) + num_padding(len(sweep), jax.device_count()))
+    # Checkpoints at chunk boundaries where one process holds every member.
+    saved = out_dir / CHECKPOINT_FILE if out_dir is not None and jax.process_count() == 1 else None
+    result = run_sweep(trainer, keys, stacked, checkpoint_path=saved)
     wall_s = time.perf_counter() - start
     rows = member_rows(sweep, result.metrics, cfg.train.stop_success)
     for row, chunk in zip(rows, result.policy_chunk, strict=True):
@@ -434,6 +512,8 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     }
     if out_dir is not None:
         write_results(out_dir, cfg, sweep, result, rows, points, summary)
+        for name in (CHECKPOINT_FILE, SPEC_FILE):  # a finished sweep has nothing to resume
+            (out_dir / name).unlink(missing_ok=True)
     return summary, points
 
 
