@@ -605,3 +605,47 @@ def test_a_second_process_on_a_run_directory_exits_at_once(tmp_path, tiny_toml, 
     rows = [r["chunk"] for r in run.read_metrics(run_dir)]
     assert rows == list(range(len(rows)))  # no row twice: the second process wrote none
     assert checkpoint.read_meta(run_dir / run.CHECKPOINT_FILE)["chunk"] == rows[-1]
+
+
+# ---- sweeps resume ---------------------------------------------------------------------------
+
+SWEEP_ARGS = ("--seeds", "2", "--grid", "agent.lr=0.001,0.003", "--set", "train.total_env_steps=8000")
+
+
+def sweep_outputs(out: Path) -> tuple[dict, list]:
+    """metrics.json's per-chunk metrics and every member's policy params."""
+    metrics = json.loads((out / "metrics.json").read_text())
+    params = []
+    for member_dir in sorted((out / "members").iterdir(), key=lambda p: int(p.name)):
+        trainer, _ = run.build(run.load_run_config(member_dir))
+        params.append(checkpoint.load(member_dir / run.POLICY_FILE, run.policy_template(trainer)))
+    return metrics, params
+
+
+def test_a_sweep_stopped_by_sigterm_resumes_to_the_uninterrupted_sweep_bitwise(tmp_path, tiny_toml, proc_env):
+    whole = tmp_path / "whole"
+    result = run_cli(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(whole))
+    assert result.rc == 0, result.stderr
+    stopped = tmp_path / "stopped"
+    proc = spawn(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(stopped))
+    try:
+        deadline = time.monotonic() + 120
+        while not (stopped / "sweep_checkpoint.npz").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.005)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert_one_line(SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr), 143,
+                    f"jaxrl-robots sweep --resume {stopped}")
+    done = checkpoint.read_meta(stopped / "sweep_checkpoint.npz")["chunks_done"]
+    assert 1 <= done < 20
+    assert_one_line(call("sweep", "--resume", str(stopped), "--seeds", "3"), 2, "--resume")
+    resumed = run_cli(proc_env, "sweep", "--resume", str(stopped))
+    assert resumed.rc == 0, resumed.stderr
+    assert {p.name for p in stopped.iterdir()} == {p.name for p in whole.iterdir()}  # checkpoint and spec gone
+    (want_metrics, want_params), (got_metrics, got_params) = sweep_outputs(whole), sweep_outputs(stopped)
+    assert got_metrics == want_metrics
+    assert_bitwise_equal(got_params, want_params)
+    assert_one_line(call("sweep", "--resume", str(stopped)), 2, "a finished sweep")
