@@ -29,6 +29,10 @@ Head "q": the outputs are the Q-values. Head "c51": the num_actions * num_atoms 
 laid out action-major, (num_actions, num_atoms); p = softmax over atoms, Q(a) = sum_k p[a, k] z_k.
 Head "actor" (action type "box", a DDPG-family actor): the action_dim outputs x are squashed onto
 the bounds, a = (high + low) / 2 + (high - low) / 2 * tanh(x).
+
+A robot must never act on garbage: `load` refuses a file with a non-finite weight
+(`PolicyFileError`), and `act` / `q_values` raise ValueError on an observation holding NaN or inf
+(which would otherwise come out as action 0, or NaN).
 """
 
 from __future__ import annotations
