@@ -253,15 +253,16 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     per_chunk, history = [], []
     resume = checkpoint_path is not None and checkpoint_path.is_file()
     init_s = time.perf_counter() - start
-    carry = None if resume else init(key_data, member_hparams)
+    if resume:
+        chunk_info = jax.eval_shape(chunk_members, init_lowered.out_info, member_hparams, jnp.zeros((), jnp.int32))
+        carry, per_chunk, history = load_sweep_checkpoint(checkpoint_path, init_lowered.out_info, chunk_info[1],
+                                                          members_sharding)
+    else:
+        carry = init(key_data, member_hparams)
     compile_start = time.perf_counter()
     # Lowered for the carry as it is (its layout included), or jit would compile the chunk again.
-    step_lowered = step.lower(init_lowered.out_info if resume else carry, member_hparams, jnp.zeros((), jnp.int32))
-    step_lowered.compile()
+    step.lower(carry, member_hparams, jnp.zeros((), jnp.int32)).compile()
     compiled_at = time.perf_counter()
-    if resume:
-        carry, per_chunk, history = load_sweep_checkpoint(checkpoint_path, init_lowered.out_info,
-                                                          step_lowered.out_info[1], members_sharding)
     for chunk in range(len(per_chunk), trainer.cfg.train.num_chunks):
         carry, (metrics, chunk_history) = step(carry, member_hparams, jnp.asarray(chunk, jnp.int32))
         per_chunk.append(to_host(metrics))
