@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parent.parent
 START_LINE = "jaxrl-robots: training "  # the run directory, printed on stderr once a run starts
 TIMING_FIELDS = {"chunk_s", "iterations_s", "wall_s"}
 # The kill chain's run: 8 envs, chunks of 25 iterations, long enough that 20 kills cannot finish it.
-KILL_SETS = ("--set", "train.total_env_steps=32000", "--set", "train.chunk_env_steps=200")
+KILL_SETS = ("--set", "train.total_env_steps=64000", "--set", "train.chunk_env_steps=200")
 NUM_KILLS = 20
 
 
@@ -522,18 +522,27 @@ def rows_without_timing(run_dir: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in run.read_metrics(run_dir)]
 
 
+def metrics_rows(run_dir: Path) -> int:
+    path = run_dir / run.METRICS_FILE
+    return path.read_text().count("\n") if path.is_file() else 0
+
+
 def kill_at(proc: subprocess.Popen, run_dir: Path, moment: tuple[str, float, int]) -> None:
-    """SIGKILL `proc` at `moment`: ("start", delay) after spawning, or ("row", delay, k) after the k-th
-    metrics row appears (a chunk boundary, its checkpoint still in writing)."""
+    """SIGKILL `proc` at `moment`: ("start", delay, cap) `delay` s after spawning, or ("row", delay, k)
+    `delay` s after the k-th metrics row appears (a chunk boundary, its checkpoint still in writing).
+    Either way no later than the row after `cap` / k, so that a fast machine cannot run past the kills."""
     kind, delay, rows = moment
-    if kind == "row":
-        deadline = time.monotonic() + 120
-        while proc.poll() is None and time.monotonic() < deadline:
-            path = run_dir / run.METRICS_FILE
-            if path.is_file() and path.read_text().count("\n") >= rows:
-                break
-            time.sleep(0.002)
-    time.sleep(delay)
+    spawned = time.monotonic()
+    reached_at = None
+    deadline = spawned + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        now, done = time.monotonic(), metrics_rows(run_dir)
+        if reached_at is None and done >= rows and kind == "row":
+            reached_at = now
+        if (kind == "start" and (now - spawned >= delay or done > rows)) or (
+                reached_at is not None and (now - reached_at >= delay or done > rows)):
+            break
+        time.sleep(0.001)
     proc.kill()
     proc.wait()
 
@@ -560,8 +569,8 @@ def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(t
         resumable = (run_dir / run.CONFIG_FILE).is_file()
         proc = spawn(proc_env, *(("train", "--resume", str(run_dir), "--no-progress") if resumable else fresh))
         done_rows = len(run.read_metrics(run_dir)) if resumable else 0
-        if rng.random() < 0.3:
-            moment = ("start", rng.uniform(0.0, startup_s), 0)  # imports, build, compile, init or chunk 0
+        if rng.random() < 0.3:  # in the imports, the build, the compile, the init or the first chunk
+            moment = ("start", rng.uniform(0.0, startup_s), done_rows + 2)
         else:
             moment = ("row", rng.choice([0.0, 0.0, 0.001, 0.005, 0.02, 0.05]), done_rows + rng.choice([1, 1, 2]))
         kill_at(proc, run_dir, moment)
