@@ -80,7 +80,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass, start_state
+from envs_mjx.core import Array, Discrete, EnvSpec, Key, State, pytree_dataclass, setting_ranges, start_state
 
 # Modified DH rows (a_{i-1} m, d_i m, alpha_{i-1} rad) for joints 1..7, Franka FCI documentation.
 PANDA_MDH = (
@@ -214,6 +214,10 @@ class PandaReachConfig:
     project's reading of the paper (module docstring); `experiments/panda_ddqn_paper.toml` sets
     the co-author's task (docs/envs.md)."""
 
+    # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
+    RANGES = setting_ranges(positive="omega_deg tolerance_m timeout_steps workspace_deg target_span_deg",
+                            non_negative="min_target_distance_m")
+
     omega_deg: float = 1.0  # joint increment per action, degrees
     tolerance_m: float = 0.02  # success radius around the target, metres
     timeout_steps: int = 200  # steps before a timeout (reward -1)
@@ -252,11 +256,11 @@ class PandaReachConfig:
                 raise ValueError(f"panda_reach.{name} = {list(value)}: must have {NUM_CONTROLLED} values (or none)")
             object.__setattr__(self, name, tuple(float(v) for v in value))
         low, high = self.box_deg
-        if any(lo > hi for lo, hi in zip(low, high)):
+        if any(lo > hi for lo, hi in zip(low, high, strict=True)):
             raise ValueError(f"panda_reach.joint_low_deg = {list(low)}: must be <= joint_high_deg = {list(high)}")
         if self.start == "home" and not self.home_deg:
             raise ValueError('panda_reach.start = "home": needs home_deg (the home pose, joints 1-6, degrees)')
-        if self.home_deg and any(not lo - 1e-9 <= h <= hi + 1e-9 for h, lo, hi in zip(self.home_deg, low, high)):
+        if self.home_deg and any(not lo - 1e-9 <= h <= hi + 1e-9 for h, lo, hi in zip(self.home_deg, low, high, strict=False)):
             raise ValueError(f"panda_reach.home_deg = {list(self.home_deg)}: must lie in the joint box")
 
     @property
@@ -343,7 +347,8 @@ class PandaReach:
             joints, target = self.decode(obs)
             q = _with_joint7(joints)
             omega = float(np.deg2rad(self.config.omega_deg))
-            reached = flange_after_steps(q, omega, self._offset_m).reshape(q.shape[:-1] + (14, 3))[..., :2 * NUM_CONTROLLED, :]
+            reached = flange_after_steps(q, omega, self._offset_m).reshape(q.shape[:-1] + (14, 3))
+            reached = reached[..., :2 * NUM_CONTROLLED, :]
             distance = jnp.linalg.norm(reached - target[:, None, :], axis=-1)  # (N, 12)
             return jnp.argmin(jnp.where(self._steps_outside(q), jnp.inf, distance), axis=-1).astype(jnp.int32)
 

@@ -99,7 +99,7 @@ def _values(measure: dict, directory: Path, seeds: list) -> list:
     else:
         sources = [{"file": measure["file"], "key": measure["key"]}] * len(seeds)
     values = []
-    for index, (seed, source) in enumerate(zip(seeds, sources)):
+    for index, (seed, source) in enumerate(zip(seeds, sources, strict=True)):
         path = (directory / str(source["file"]).format(seed=seed, i=index)).resolve()
         if not any(root.resolve() in path.parents for root in SOURCE_ROOTS):
             raise ValueError(f"{directory.name}: {source['file']} is outside experiments/results and bench/results")
