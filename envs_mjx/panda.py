@@ -260,7 +260,8 @@ class PandaReachConfig:
             raise ValueError(f"panda_reach.joint_low_deg = {list(low)}: must be <= joint_high_deg = {list(high)}")
         if self.start == "home" and not self.home_deg:
             raise ValueError('panda_reach.start = "home": needs home_deg (the home pose, joints 1-6, degrees)')
-        if self.home_deg and any(not lo - 1e-9 <= h <= hi + 1e-9 for h, lo, hi in zip(self.home_deg, low, high, strict=False)):
+        inside = (lo - 1e-9 <= h <= hi + 1e-9 for h, lo, hi in zip(self.home_deg, low, high, strict=False))
+        if self.home_deg and not all(inside):
             raise ValueError(f"panda_reach.home_deg = {list(self.home_deg)}: must lie in the joint box")
 
     @property
@@ -282,6 +283,11 @@ class PandaReach:
     """The paper's reaching task as a pure-JAX env; see the module docstring for the spec."""
 
     config: PandaReachConfig = PandaReachConfig()
+
+    @property
+    def success_criterion(self) -> str:
+        """What a success is, in words for a one-line report (`jaxrl-robots train --eval`)."""
+        return f"at {self.config.tolerance_m * 100:g} cm"
 
     @property
     def spec(self) -> EnvSpec:

@@ -13,7 +13,7 @@
     jaxrl-robots --version
 
 CONFIG is a path, or the name of a file in ./experiments (`train cartpole_dqn` reads
-experiments/cartpole_dqn.toml); without one, experiments/panda_ddqn.toml of the current directory.
+experiments/cartpole_dqn.toml); without one, experiments/panda_reach.toml of the current directory.
 stdout carries exactly one JSON document per command (`train --eval`: one object with `run_dir`,
 `summary` and `eval`; `sweep`: its table); everything else (progress, notes, errors) goes to stderr.
 Every failure is one line on stderr, no traceback, and its exit status says what kind:
@@ -46,7 +46,7 @@ from jaxrl_robots.config import ConfigError
 
 # Relative to the current directory: an installed package's own folder is no place for experiments.
 EXPERIMENTS_DIR = Path("experiments")
-DEFAULT_EXPERIMENT = EXPERIMENTS_DIR / "panda_ddqn.toml"
+DEFAULT_EXPERIMENT = EXPERIMENTS_DIR / "panda_reach.toml"
 
 
 def version() -> str:
@@ -81,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train a run from an experiment TOML, or resume one")
     train.add_argument("config", nargs="?", help="experiment TOML, or a name in ./experiments "
-                       "(default: experiments/panda_ddqn.toml)")
+                       "(default: experiments/panda_reach.toml)")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                        help="override a config field; repeatable")
     train.add_argument("--out", help="run directory (default: runs/<experiment>-<time>)")
@@ -100,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="seeds x hyper-parameter grid as one compiled program over all devices")
     sw.add_argument("config", nargs="?", help="experiment TOML, or a name in ./experiments "
-                    "(default: experiments/panda_ddqn.toml)")
+                    "(default: experiments/panda_reach.toml)")
     sw.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 0..K-1 per grid point (default 1)")
     sw.add_argument("--grid", action="append", default=[], metavar="SECTION.FIELD=V1,V2,...",
                     help="values of a traced hyper-parameter; repeatable (cartesian product)")
@@ -188,8 +188,9 @@ def _train(args) -> int:
 def eval_sentence(result: dict, run_dir: str | Path) -> str:
     """One plain line for a newcomer from `run.evaluate`'s result."""
     episodes = int(result["episodes"])
-    return (f"{result['env']}: greedy success {round(result['success_rate'] * episodes)}/{episodes} on held-out "
-            f"episodes (mean return {result['mean_return']:.1f}); run in {run_dir}")
+    criterion = f" {result['success_criterion']}" if result.get("success_criterion") else ""
+    return (f"{result['env']}: greedy success {round(result['success_rate'] * episodes)}/{episodes}{criterion} on "
+            f"held-out episodes (mean return {result['mean_return']:.1f}); run in {run_dir}")
 
 
 def _eval(args) -> int:

@@ -60,6 +60,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 import envs_mjx
+from envs_mjx.core import find_hook
 from jaxrl_robots import checkpoint, config
 from jaxrl_robots import loggers as loggers_module
 from jaxrl_robots.agents import make_agent
@@ -724,4 +725,7 @@ def evaluate(run_dir: str | Path, episodes: int | None = None, seed: int | None 
     run_eval = jax.jit(make_evaluate(trainer.env, trainer.greedy_policy, envs, episodes // envs))
     result = jax.device_get(run_eval(agent_state, jax.random.key(seed)))
     out = {"env": cfg.env.name, "seed": seed, **{k: float(v) for k, v in result.as_dict().items()}}
+    criterion = find_hook(trainer.env, "success_criterion")  # optional: "at 2 cm"
+    if criterion is not None:
+        out["success_criterion"] = criterion
     return out
