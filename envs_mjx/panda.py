@@ -64,7 +64,7 @@ Modelling choices the paper leaves open (docs/envs.md):
     of that joint makes, in tolerances: -(u . dp/dq_i) omega / tolerance_m, u the unit vector to the
     target and dp/dq_i the flange's positional Jacobian column. It hands the learner the linearised
     kinematics, which the 64-wide network does not learn to 2 cm from sin and cos of the joints
-    (docs/results.md, Panda, session 21); which joint to move, and how far it is to go, it still has
+    (docs/results.md, Panda); which joint to move, and how far it is to go, it still has
     to learn.
   * `action_mask(obs)` says which actions keep the arm in the workspace. With the agent's
     `agent.action_mask` (not the paper's, whose agent may step out and fail, eq. 2) the agent
@@ -153,7 +153,7 @@ def flange_frame(q: Array) -> tuple[tuple[Array, Array, Array], Array]:
     Each link transform Rot_x(alpha) Trans_x(a) Rot_z(theta) Trans_z(d) is applied to the axes
     directly rather than as a 4x4 matrix product: with the constant twists folded in, the chain
     is a few dozen multiply-adds and 14 sines and cosines, all element-wise, so XLA fuses a
-    whole batch of chains into one loop. Batched 4x4 products were 50x slower than numpy on CPU.
+    whole batch of chains into one loop, where batched 4x4 products are not fused on the CPU.
     """
     axes, p, _ = _chain(q)
     return axes, p

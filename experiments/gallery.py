@@ -42,7 +42,7 @@ GALLERY = (
     Entry("balancer", ("balancer_ddpg",), width=200, height=150, every=5),
     Entry("spherical_lemniscate", ("spherical_ddpg_keep_best",), width=240, height=180, every=10,
           overrides=("env.params.curve=lemniscate",), view="overview"),
-    Entry("panda_reach", ("panda_reach", "panda_ddqn_kinematic"), width=360, height=220, episodes=3, every=2),
+    Entry("panda_reach", ("panda_reach",), width=360, height=220, episodes=3, every=2),
     Entry("explorer", ("explorer_dqn",), width=200, height=220, every=3, max_steps=300),
     Entry("cartpole", ("cartpole_dqn",), width=200, height=120, every=4, max_steps=200),
     Entry("acrobot", ("acrobot_dqn",), width=160, height=160, episodes=1),

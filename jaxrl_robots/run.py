@@ -78,9 +78,8 @@ SUMMARY_FILE = "summary.json"
 CURVE_FILE = "learning_curve.png"
 ENV_AXIS = "envs"
 # Host CPUs from which `warm_up` compiles the two chunk programs side by side. On a 2-core CPU
-# XLA's compile already takes both cores: side by side took 9.9 s against 9.1-9.5 s one after the
-# other (panda_ddqn_kinematic, compile of init and both programs); on the H200's 16-core host
-# 11.7 s against 15.1 s.
+# XLA's compile of one program already takes both cores, so side by side gains nothing there; a
+# many-core GPU host compiles the two faster together.
 PARALLEL_COMPILE_CPUS = 4
 
 
@@ -349,7 +348,7 @@ def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futur
 
 class BackgroundWriter:
     """Runs one chunk's file writes (checkpoint, policies) on a background thread while the next
-    chunk computes: on an H100 a Panda chunk's program took 0.24 s and its writes 0.19 s more.
+    chunk computes: on a GPU a short chunk's writes can take about as long as its program.
     `submit` first waits for the previous chunk's writes, so at most one chunk's are in flight and
     they land in order; `wait` and `close` re-raise what a write raised. The arrays written are the
     chunk's own (jax arrays are immutable and the programs donate none), so the next chunk cannot

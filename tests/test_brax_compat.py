@@ -281,7 +281,7 @@ def _random_mean_length(env, num_envs: int = 16, steps: int = 300) -> float:
 
 
 # 32 768 env steps: at half that, seeds 0-3 reached greedy lengths 88 / 330 / 1000 / 1000 on an AMD
-# EPYC CPU (session 23), so the test passed or failed with the machine's floating point; at 32 768
+# EPYC CPU, so the test passed or failed with the machine's floating point; at 32 768
 # seeds 0-5 all balance for the whole 1000 steps, seed 4 the latest, 2 chunks before the end.
 TD3_OVERRIDES = (
     'env.name="brax:inverted_pendulum"', 'agent.algo="td3"', "agent.hidden=[64, 64]", "agent.gamma=0.99",

@@ -334,7 +334,7 @@ def bandit_run(request):
 def test_bandit_actor_picks_the_observed_target_and_critic_learns_the_parabola(bandit_run):
     agent, state, metrics = bandit_run
     obs = jnp.stack([jnp.asarray(X), jnp.ones(7)], axis=1)
-    # Measured over seeds 0-5 of every variant (session 23, 2-core CPU): the actor's largest error at
+    # Measured over seeds 0-5 of every variant (2-core CPU): the actor's largest error at
     # the 7 targets 0.007-0.132 (seed 0 of DDPG 0.093, so 0.1 passed or failed with the CPU), the
     # critic's 0.004-0.085; an untrained actor's largest error is 0.78-1.59 (seeds 0-5).
     np.testing.assert_allclose(np.asarray(agent.greedy(state, obs))[:, 0], X, atol=0.15)

@@ -393,8 +393,8 @@ def test_family_corridor_greedy_reaches_goal_with_closed_form_q(family_corridor_
     if cfg.replay.n_step == 1:
         np.testing.assert_allclose(q[:, RIGHT], CORRIDOR_GAMMA ** (CORRIDOR_LENGTH - 2 - cells), atol=Q_ATOL)
     else:
-        # The replay's last 4 096 transitions all come from epsilon = eps_end. Measured, seeds 0-5
-        # (session 23): 0.016-0.058 below Q* at cells 0-5, within 0.013 of this fixed point
+        # The replay's last 4 096 transitions all come from epsilon = eps_end. Measured, seeds 0-5:
+        # 0.016-0.058 below Q* at cells 0-5, within 0.013 of this fixed point
         # (0.019-0.047 below Q*), so Q* within 0.05 passed or failed with the seed. 0.03 here, which
         # Q* itself would miss at 5 of the 7 cells.
         expected = n_step_fixed_point(CORRIDOR, CORRIDOR_GAMMA, cfg.replay.n_step, cfg.explore.eps_end)

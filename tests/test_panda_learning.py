@@ -4,7 +4,7 @@ The setting is easier than the headline experiment (5 cm tolerance, targets with
 pose, 2 deg steps, 50-step timeout) so that a CPU run of seconds shows learning; the headline
 setting is measured in bench/ and docs/results.md, not here. The observation is the headline's
 "jacobian" one (25 inputs): with the paper's 9 this run's greedy success rose by only 0.00-0.09 over
-seeds 0-5 (session 23, 2-core CPU), the same size as the untrained policies' spread (0.07-0.19), so
+seeds 0-5 (2-core CPU), the same size as the untrained policies' spread (0.07-0.19), so
 a check on it passed or failed with the seed and the CPU's floating point.
 """
 
@@ -53,7 +53,7 @@ def before_and_after():
 def test_short_panda_run_raises_greedy_success(before_and_after):
     before, after, _ = before_and_after
     assert float(after.episodes) == float(before.episodes) == 400.0
-    # Measured, seeds 0-5 (vmapped, session 23): 0.11-0.21 before, 0.83-0.92 after (400 episodes each).
+    # Measured, seeds 0-5 (vmapped): 0.11-0.21 before, 0.83-0.92 after (400 episodes each).
     assert float(after.success_rate) >= 0.6
     assert float(after.success_rate) >= float(before.success_rate) + 0.4
 

@@ -94,7 +94,7 @@ def test_render_mp4_has_the_rollouts_frames_and_the_robot_moves(tmp_path, names,
 
 
 def test_render_panda_gif_several_targets_in_a_row(tmp_path):
-    run_dir = results_dir("panda_reach", "panda_ddqn_kinematic")
+    run_dir = results_dir("panda_reach")
     summary = render_cli(tmp_path, run_dir, "panda.gif", "--episodes", "3", "--seed", "7")
     frames, durations = read_gif(Path(summary["out"]))
     assert summary["episodes"] == 3
