@@ -107,6 +107,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="override a field of the base config; repeatable")
     sw.add_argument("--out", help="sweep directory (default: runs/<experiment>-sweep-<time>)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--resume", metavar="SWEEP_DIR", help="continue the sweep in SWEEP_DIR from its last chunk")
     sw.add_argument("--coordinator", metavar="HOST:PORT", help="multi-host: address of process 0's coordinator")
     sw.add_argument("--num-processes", type=int, metavar="P", help="multi-host: processes in the sweep")
@@ -261,7 +262,8 @@ def _sweep(args) -> int:
         if writer and padded:
             print(f"jaxrl-robots: note: {len(members)} members on {jax.device_count()} devices; padded with "
                   f"{padded} copies of the last member, whose results are dropped", file=sys.stderr)
-        summary, points = sweep.train_sweep(cfg, members, out_dir if writer else None)
+        summary, points = sweep.train_sweep(cfg, members, out_dir if writer else None,
+                                            progress=writer and not args.no_progress)
     except ConfigError:
         if writer and not args.resume:  # bad input (an env setting, say) leaves no sweep directory behind
             shutil.rmtree(out_dir, ignore_errors=True)
@@ -274,7 +276,8 @@ def _sweep(args) -> int:
         raise Interrupted(stop.exit_code, out_dir, f"interrupted; continue with jaxrl-robots sweep --resume {out_dir}",
                           early=True) from None
     if writer:
-        print(sweep.format_table(points, cfg.train.stop_success))
+        print(sweep.format_table(points, cfg.train.stop_success), file=sys.stderr)
+        print(json.dumps({"sweep_dir": str(out_dir), "summary": summary, "points": points}, indent=2))
         print(f"jaxrl-robots: {len(members)} members on {summary['num_devices']} {summary['device']} device(s), "
               f"{summary['num_processes']} process(es): compile {summary['compile_s']:.1f} s, "
               f"run {summary['run_s']:.1f} s, wall {summary['wall_s']:.1f} s; results in {out_dir}", file=sys.stderr)

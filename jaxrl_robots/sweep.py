@@ -215,8 +215,17 @@ def to_host(tree: Any) -> Any:
     return jax.tree.map(np.asarray, jax.device_get(tree))
 
 
+def _sweep_bar(t: Any, num_members: int, chunks_done: int):
+    """A tqdm bar over every member's env steps (`train.total_env_steps` each), on stderr."""
+    from tqdm import tqdm
+
+    per_chunk = num_members * t.chunk_env_steps
+    return tqdm(total=num_members * t.total_env_steps, initial=chunks_done * per_chunk, unit="step",
+                unit_scale=True, desc=f"sweep of {num_members}", dynamic_ncols=True)
+
+
 def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None = None,
-              checkpoint_path: Path | None = None) -> SweepResult:
+              checkpoint_path: Path | None = None, progress: bool = False) -> SweepResult:
     """`vmap(trainer.train_kept)` over the members, the member axis sharded over `mesh`: an init
     program (`Trainer.init_kept`), then one program per chunk (`Trainer.chunk_kept`).
 
@@ -225,7 +234,7 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     host, so the members' replay buffers never leave the devices, except with `checkpoint_path`
     (one process only): there the whole carry and the metrics so far are saved after every chunk,
     and a sweep whose file is there continues from it (`sweep --resume`), bit for bit as if it had
-    not stopped.
+    not stopped. `progress`: one bar for the whole sweep (all members' env steps), between chunks.
     """
     mesh = member_mesh() if mesh is None else mesh
     num_members = keys.shape[0]
@@ -263,13 +272,20 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     # Lowered for the carry as it is (its layout included), or jit would compile the chunk again.
     step.lower(carry, member_hparams, jnp.zeros((), jnp.int32)).compile()
     compiled_at = time.perf_counter()
+    bar = _sweep_bar(trainer.cfg.train, num_members, len(per_chunk)) if progress else None
     for chunk in range(len(per_chunk), trainer.cfg.train.num_chunks):
         carry, (metrics, chunk_history) = step(carry, member_hparams, jnp.asarray(chunk, jnp.int32))
         per_chunk.append(to_host(metrics))
+        if bar is not None:
+            bar.update(num_members * trainer.cfg.train.chunk_env_steps)
+            # The real members only: padding copies of the last one would weigh it twice.
+            bar.set_postfix(greedy_mean=f"{float(np.mean(per_chunk[-1]['eval_success_rate'][:num_members])):.2f}")
         if chunk_history is not None:
             history.append(to_host(chunk_history))
         if checkpoint_path is not None:
             save_sweep_checkpoint(checkpoint_path, carry, per_chunk, history)
+    if bar is not None:
+        bar.close()
     _, (params, policy_chunk, _, _) = carry
     params, policy_chunk = to_host((params, policy_chunk))
     metrics = {k: np.stack([m[k] for m in per_chunk], axis=1) for k in per_chunk[0]}
@@ -471,11 +487,12 @@ def load_dir(out_dir: Path) -> tuple[Config, list[Member]]:
     return cfg, sweep
 
 
-def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> tuple[dict, list[dict]]:
+def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None,
+                progress: bool = False) -> tuple[dict, list[dict]]:
     """Run the members of `sweep` as one program; returns the summary and the per-grid-point aggregate.
 
     With `out_dir` (made by `prepare_dir`), also writes the result files there; a multi-host sweep
-    passes it on process 0 only, so every result is written once.
+    passes it on process 0 only, so every result is written once. `progress`: a bar over the chunks.
     """
     start = time.perf_counter()
     program = program_config(cfg, sweep)
@@ -485,7 +502,7 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
     check_memory(program, template, members=len(sweep) + num_padding(len(sweep), jax.device_count()))
     # Checkpoints at chunk boundaries where one process holds every member.
     saved = out_dir / CHECKPOINT_FILE if out_dir is not None and jax.process_count() == 1 else None
-    result = run_sweep(trainer, keys, stacked, checkpoint_path=saved)
+    result = run_sweep(trainer, keys, stacked, checkpoint_path=saved, progress=progress)
     wall_s = time.perf_counter() - start
     rows = member_rows(sweep, result.metrics, cfg.train.stop_success)
     for row, chunk in zip(rows, result.policy_chunk, strict=True):

@@ -321,7 +321,9 @@ def test_cli_aggregate_is_over_the_seeds_of_each_grid_point(cli_sweep):
             assert stats["iqm"] == pytest.approx(np.mean(finals), abs=1e-12)  # 3 seeds: nothing trimmed
             assert stats["ci95"][0] <= stats["mean"] + 1e-12 and stats["mean"] <= stats["ci95"][1] + 1e-12
             assert min(finals) <= stats["ci95"][0] and stats["ci95"][1] <= max(finals)
-    table = cli_sweep.stdout.splitlines()
+    aggregate = json.loads((cli_sweep.dir / "aggregate.json").read_text())
+    assert json.loads(cli_sweep.stdout)["points"] == aggregate["points"]
+    table = cli_sweep.stderr.splitlines()  # the human-readable table; stdout holds one JSON document
     assert any(line.startswith("agent.lr=0.001 ") for line in table)
     assert any(line.startswith("agent.lr=0.003 ") for line in table)
 
@@ -409,7 +411,8 @@ def test_two_processes_give_the_results_of_one(background, cli_sweep):
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert (summary["num_processes"], summary["num_devices"], summary["num_padded"]) == (2, 4, 2)
     assert "padded with 2 copies of the last member" in first.stderr
-    assert "grid point" in first.stdout and "grid point" not in second.stdout
+    assert "grid point" in first.stderr and "grid point" not in second.stderr
+    assert json.loads(first.stdout)["summary"]["num_processes"] == 2 and second.stdout == ""
     rows = json.loads((out / "members.json").read_text(encoding="utf-8"))
     assert len(rows) == len(cli_sweep.members)
     for got, want in zip(rows, cli_sweep.members, strict=True):
