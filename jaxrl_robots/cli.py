@@ -31,6 +31,7 @@ Every failure is one line on stderr, no traceback, and its exit status says what
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.metadata
 import json
 import os
@@ -224,6 +225,20 @@ def _multihost(args) -> bool:
     return True
 
 
+@contextlib.contextmanager
+def _fd1_to_stderr():
+    """Send what native code writes to file descriptor 1 to stderr for the duration."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def _sweep(args) -> int:
     from jaxrl_robots import config, sweep
     from jaxrl_robots.run import Interrupted
@@ -254,16 +269,18 @@ def _sweep(args) -> int:
     if writer and not args.resume:
         sweep.prepare_dir(out_dir, cfg, members)
     try:
-        if multihost:
-            sweep.init_distributed(args.coordinator, args.num_processes, args.process_id, args.timeout)
-        import jax
+        # The collectives' C++ library logs its connections on file descriptor 1: keep stdout for the JSON.
+        with _fd1_to_stderr() if multihost else contextlib.nullcontext():
+            if multihost:
+                sweep.init_distributed(args.coordinator, args.num_processes, args.process_id, args.timeout)
+            import jax
 
-        padded = sweep.num_padding(len(members), jax.device_count())
-        if writer and padded:
-            print(f"jaxrl-robots: note: {len(members)} members on {jax.device_count()} devices; padded with "
-                  f"{padded} copies of the last member, whose results are dropped", file=sys.stderr)
-        summary, points = sweep.train_sweep(cfg, members, out_dir if writer else None,
-                                            progress=writer and not args.no_progress)
+            padded = sweep.num_padding(len(members), jax.device_count())
+            if writer and padded:
+                print(f"jaxrl-robots: note: {len(members)} members on {jax.device_count()} devices; padded with "
+                      f"{padded} copies of the last member, whose results are dropped", file=sys.stderr)
+            summary, points = sweep.train_sweep(cfg, members, out_dir if writer else None,
+                                                progress=writer and not args.no_progress)
     except ConfigError:
         if writer and not args.resume:  # bad input (an env setting, say) leaves no sweep directory behind
             shutil.rmtree(out_dir, ignore_errors=True)

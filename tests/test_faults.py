@@ -178,7 +178,7 @@ def test_every_env_setting_declares_its_range_and_refuses_values_outside(env_nam
 
 
 def test_env_setting_errors_reach_the_cli_as_one_line(tmp_path):
-    result = call("train", "experiments/panda_ddqn.toml", "--set", "env.params.tolerance_m=-1",
+    result = call("train", "experiments/panda_reach.toml", "--set", "env.params.tolerance_m=-1",
                   "--out", str(tmp_path / "run"), "--no-progress")
     assert_one_line(result, 2, "env.params.tolerance_m = -1: must be > 0")
     assert not (tmp_path / "run").exists()
@@ -205,13 +205,13 @@ def test_a_config_is_found_by_name_in_experiments(monkeypatch, tmp_path):
     assert_one_line(call("train", "cartpole_dqn", "--set", "train.num_envs=0", "--out", str(tmp_path / "r")), 2,
                     "train.num_envs = 0")
     line = assert_one_line(call("train", "no_such_experiment", "--out", str(tmp_path / "r")), 2,
-                           "'no_such_experiment' not found", "cartpole_dqn", "panda_ddqn")
+                           "'no_such_experiment' not found", "cartpole_dqn", "panda_reach")
     assert "site-packages" not in line
 
 
 def test_the_default_config_is_relative_to_the_current_directory(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
-    assert cli.DEFAULT_EXPERIMENT == Path("experiments/panda_ddqn.toml")
+    assert cli.DEFAULT_EXPERIMENT == Path("experiments/panda_reach.toml")
     assert_one_line(call("train", "--out", str(tmp_path / "r")), 2, "not found", "no experiments/ folder")
     assert not (tmp_path / "r").exists()
 
@@ -618,7 +618,8 @@ def test_a_second_process_on_a_run_directory_exits_at_once(tmp_path, tiny_toml, 
 
 # ---- sweeps resume ---------------------------------------------------------------------------
 
-SWEEP_ARGS = ("--seeds", "2", "--grid", "agent.lr=0.001,0.003", "--set", "train.total_env_steps=8000")
+SWEEP_ARGS = ("--seeds", "2", "--grid", "agent.lr=0.001,0.003", "--set", "train.total_env_steps=8000",
+              "--no-progress")
 
 
 def sweep_outputs(out: Path) -> tuple[dict, list]:
