@@ -1,4 +1,5 @@
-"""Robot environments as pure JAX functions; `make(name, **overrides)` builds one by name."""
+"""Robot environments as pure JAX functions; `make(name, **overrides)` builds one by name, and
+`register(name, env_cls, config_cls)` adds an env defined outside this package (docs/extending.md)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,9 @@ _REGISTRY = {
 }
 
 
+# name -> (env class, config class) of envs added by `register`, whose modules are already imported.
+_REGISTERED: dict[str, tuple[type, type]] = {}
+
 # "brax:NAME" is brax's registered env NAME as one of ours (envs_mjx.brax_compat, imported only then).
 BRAX_PREFIX = "brax:"
 
@@ -31,7 +35,22 @@ class UnknownEnvError(ValueError):
 
 
 def names() -> tuple[str, ...]:
-    return tuple(sorted(_REGISTRY))
+    return tuple(sorted({*_REGISTRY, *_REGISTERED}))
+
+
+def register(name: str, env_cls: type, config_cls: type) -> None:
+    """Make `make(name, **overrides)` build `env_cls(config_cls(**overrides))`: an env of a fork's
+    own module or of a test, checked as the built-in ones (setting names, numbers, `RANGES`).
+
+    `config_cls` is a frozen dataclass whose every field has a default. Raises ValueError on a
+    name already taken (built-in, registered, or brax's prefix) or a config that is not a dataclass.
+    """
+    if name in _REGISTRY or name in _REGISTERED or name.startswith(BRAX_PREFIX):
+        raise ValueError(f"env {name!r}: the name is taken (a built-in or registered env, or {BRAX_PREFIX}NAME); "
+                         "pick another")
+    if not (isinstance(config_cls, type) and dataclasses.is_dataclass(config_cls)):
+        raise ValueError(f"env {name!r}: config_cls must be a dataclass of the env's settings, got {config_cls!r}")
+    _REGISTERED[name] = (env_cls, config_cls)
 
 
 def _import(module_name: str):
@@ -46,12 +65,15 @@ def make(name: str, **overrides):
     "brax:NAME" is brax's env NAME (`envs_mjx.brax_compat.make`: brax's settings, and `max_steps`)."""
     if name.startswith(BRAX_PREFIX):
         return _import("envs_mjx.brax_compat").make(name[len(BRAX_PREFIX):], **overrides)
-    if name not in _REGISTRY:
+    if name in _REGISTERED:
+        env_type, config_type = _REGISTERED[name]
+    elif name in _REGISTRY:
+        module_name, env_cls, config_cls = _REGISTRY[name]
+        module = _import(module_name)
+        env_type, config_type = getattr(module, env_cls), getattr(module, config_cls)
+    else:
         raise UnknownEnvError(f"env.name = {name!r}: unknown env; known envs are {', '.join(names())}, "
                               f"and brax's as {BRAX_PREFIX}NAME")
-    module_name, env_cls, config_cls = _REGISTRY[name]
-    module = _import(module_name)
-    config_type = getattr(module, config_cls)
     fields = {f.name: f for f in dataclasses.fields(config_type)}
     for key, value in overrides.items():
         if key not in fields:
@@ -63,5 +85,4 @@ def make(name: str, **overrides):
             if isinstance(default, int) and not isinstance(value, int):
                 raise UnknownEnvError(f"env.params.{key} = {value!r}: must be an integer")
     check_settings(config_type, overrides)
-    config = config_type(**overrides)
-    return getattr(module, env_cls)(config)
+    return env_type(config_type(**overrides))
