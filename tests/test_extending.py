@@ -1,5 +1,5 @@
 """docs/extending.md's worked examples, run: the toy env (tests/toy_env.py) registered, stepped
-against a hand-worked sequence and learned by Double DQN through `run.train`; and every code
+against a hand-worked sequence and learned by Double DQN through `run.train` and the command line; and every code
 excerpt the guide shows found, line for line, in the file and definition it names, so the guide
 fails here when the code it describes moves."""
 
@@ -18,7 +18,7 @@ import pytest
 from toy_env import PointInfo, PointLine, PointLineConfig
 
 import envs_mjx
-from envs_mjx.core import AutoReset, Discrete, EnvSpec, step_batch
+from envs_mjx.core import AutoReset, Discrete, EnvSpec
 from jaxrl_robots import config, run, sweep
 from jaxrl_robots.agents.dqn import dqn_hparams, make_dqn
 from jaxrl_robots.config import ConfigError
@@ -138,26 +138,27 @@ def test_autoreset_keeps_the_goal_observation_in_final_obs_and_counts_the_succes
 # ---- learning it ----------------------------------------------------------------------------
 
 
-def random_success_rate(env: PointLine, key: jax.Array, num_envs: int = 256, iterations: int = 200) -> float:
-    """The share of episodes a uniformly random policy ends at the goal, in `num_envs` auto-resetting
-    envs over `iterations` steps each."""
-    wrapped = AutoReset(env)
-    key_reset, key_act = jax.random.split(key)
-
-    def body(state, key_t):
-        state = step_batch(wrapped, state, jax.random.randint(key_t, (num_envs,), 0, 3))
-        return state, (state.metrics["done"], state.metrics["done_success"])
-
-    state = jax.vmap(wrapped.reset)(jax.random.split(key_reset, num_envs))
-    _, (done, success) = jax.jit(lambda s, k: jax.lax.scan(body, s, k))(state, jax.random.split(key_act, iterations))
-    return float(jnp.sum(success) / jnp.sum(done))
+def random_success_rate(cells: int, max_steps: int) -> float:
+    """The exact share of episodes that uniformly random actions end at the goal within `max_steps`,
+    over the reset's equally likely (start, goal) pairs: a Markov chain on the cells, the goal absorbing."""
+    reached = 0.0
+    for goal in range(cells):
+        mass = np.where(np.arange(cells) == goal, 0.0, 1.0 / (cells - 1))  # starts, the goal excluded
+        for _ in range(max_steps):
+            moved = np.zeros(cells)
+            for shift in (-1, 0, 1):
+                np.add.at(moved, np.clip(np.arange(cells) + shift, 0, cells - 1), mass / 3)
+            reached += moved[goal] / cells
+            mass = np.where(np.arange(cells) == goal, 0.0, moved)
+    return reached
 
 
 def test_double_dqn_learns_point_line_far_above_a_random_policy(point_line, jax_cache_dir, tmp_path):
     # Seed 0 through the Python API, seed 1 through the command line, as the guide shows both.
-    random_rate = random_success_rate(envs_mjx.make(point_line), jax.random.key(0))
-    assert random_rate < 0.5
     cfg = config.load(TOY_TOML)
+    assert random_success_rate(2, 1) == pytest.approx(1 / 3)  # by hand: one of three actions reaches it
+    random_rate = random_success_rate(PointLineConfig().cells, cfg.env_params["max_steps"])
+    assert random_rate < 0.5
     run.train(cfg, tmp_path / "seed0", progress=False)
     api = run.evaluate(tmp_path / "seed0")  # eval.episodes greedy episodes at a seed other than training's
     cli = helpers.call("train", str(TOY_TOML), "--out", str(tmp_path / "seed1"), "--set", "train.seed=1",
