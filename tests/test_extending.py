@@ -1,7 +1,7 @@
 """docs/extending.md's worked examples, run: the toy env (tests/toy_env.py) registered, stepped
-against a hand-worked sequence and learned by Double DQN through `run.train` and the command line; and every code
-excerpt the guide shows found, line for line, in the file and definition it names, so the guide
-fails here when the code it describes moves."""
+against a hand-worked sequence, and learned by Double DQN through `run.train` and the command
+line; and every code excerpt the guide shows found, line for line, in the file and definition it
+names, so the guide fails here when the code it describes moves."""
 
 from __future__ import annotations
 
