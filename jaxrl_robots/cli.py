@@ -26,11 +26,23 @@ Every failure is one line on stderr, no traceback, and its exit status says what
          left); no temporary file is left and the previous checkpoint is intact
     130  SIGINT, 143 SIGTERM: after the chunk in progress and its checkpoint, or at once (leaving no
          run directory) before the first chunk
+
+`train`, `sweep` and `eval` keep every program they compile in a persistent compilation cache and
+load it from there when the same program compiles again (another run of the same config, a
+`--resume`, a sweep of other seeds). The cache is, first that applies: none with `--no-cache`;
+`--cache-dir DIR`; the environment variable JAXRL_ROBOTS_CACHE_DIR (empty or "off": none); JAX's
+own `jax_compilation_cache_dir` where already set (JAX_COMPILATION_CACHE_DIR); else
+$XDG_CACHE_HOME/jaxrl-robots/xla, by default ~/.cache/jaxrl-robots/xla. JAX's cache key covers the
+program, the jax and XLA versions and the devices, so a changed config or a jax upgrade compiles
+afresh; deleting the folder is always safe. After compiling, a run prints one line on stderr
+(`compiled 4 programs in T s (4 from the cache)`) and summary.json keeps the seconds and the
+cache hit of each program under `compile`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.metadata
 import json
 import os
@@ -44,6 +56,9 @@ from pathlib import Path
 # Nothing here imports jax at module level: `main` installs its signal handlers first.
 from jaxrl_robots.config import ConfigError
 
+# The compilation cache's folder, or empty or "off" for none (`cache_dir`).
+CACHE_ENV = "JAXRL_ROBOTS_CACHE_DIR"
+CACHED_COMMANDS = ("train", "sweep", "eval")
 # Relative to the current directory: an installed package's own folder is no place for experiments.
 EXPERIMENTS_DIR = Path("experiments")
 DEFAULT_EXPERIMENT = EXPERIMENTS_DIR / "panda_reach.toml"
@@ -74,6 +89,33 @@ def resolve_config(name: str | None) -> Path:
     raise ConfigError(f"config {str(name if name is not None else path)!r} not found; {listing}")
 
 
+def cache_dir(args: argparse.Namespace) -> str | None:
+    """The compilation cache's folder for `train`, `sweep` or `eval` (None: no cache), first that
+    applies: --no-cache, --cache-dir, JAXRL_ROBOTS_CACHE_DIR, JAX's own setting, the default."""
+    if args.no_cache:
+        return None
+    if args.cache_dir is not None:
+        if not args.cache_dir.strip():
+            raise ConfigError("--cache-dir: give a folder, or --no-cache for no compilation cache")
+        return args.cache_dir
+    if CACHE_ENV in os.environ:
+        value = os.environ[CACHE_ENV]
+        return None if value.strip().lower() in ("", "off") else value
+    import jax
+
+    from jaxrl_robots import run
+
+    return jax.config.jax_compilation_cache_dir or str(run.default_cache_dir())
+
+
+def _add_cache_flags(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--cache-dir", metavar="DIR",
+                       help=f"keep compiled programs in DIR (default: ${CACHE_ENV}, else "
+                            "$XDG_CACHE_HOME/jaxrl-robots/xla or ~/.cache/jaxrl-robots/xla)")
+    group.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxrl-robots", description="Train robot controllers with RL in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxrl-robots {version()}")
@@ -91,12 +133,14 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--log", action="append", default=[], choices=("jsonl", "tensorboard", "wandb"),
                        help="also log each chunk's row to TensorBoard or W&B (metrics.jsonl is always written); "
                             "repeatable")
+    _add_cache_flags(train)
 
     ev = sub.add_parser("eval", help="greedy evaluation of a run or results directory")
     ev.add_argument("run_dir")
     ev.add_argument("--episodes", type=int,
                     help="greedy episodes (default: the config's eval.episodes; a multiple of its eval.envs)")
     ev.add_argument("--seed", type=int, help="evaluation seed (default: train.seed + eval.seed_offset)")
+    _add_cache_flags(ev)
 
     sw = sub.add_parser("sweep", help="seeds x hyper-parameter grid as one compiled program over all devices")
     sw.add_argument("config", nargs="?", help="experiment TOML, or a name in ./experiments "
@@ -113,6 +157,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--process-id", type=int, metavar="I", help="multi-host: this process, 0..P-1")
     sw.add_argument("--timeout", type=int, default=300, metavar="S",
                     help="multi-host: seconds to wait for all processes to join (default 300)")
+    _add_cache_flags(sw)
 
     ex = sub.add_parser("export", help="the greedy policy of a run or results directory as a numpy-only .npz")
     ex.add_argument("run_dir")
@@ -275,8 +320,11 @@ def _sweep(args) -> int:
                           early=True) from None
     if writer:
         print(sweep.format_table(points, cfg.train.stop_success))
+        report = summary["compile"]
+        cached = (f"{report['cache_hits']} of {len(report['programs'])} programs from the cache"
+                  if report["cache_dir"] is not None else "no compilation cache")
         print(f"jaxrl-robots: {len(members)} members on {summary['num_devices']} {summary['device']} device(s), "
-              f"{summary['num_processes']} process(es): compile {summary['compile_s']:.1f} s, "
+              f"{summary['num_processes']} process(es): compile {summary['compile_s']:.1f} s ({cached}), "
               f"run {summary['run_s']:.1f} s, wall {summary['wall_s']:.1f} s; results in {out_dir}", file=sys.stderr)
     return 0
 
@@ -321,10 +369,11 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     from jaxrl_robots.checkpoint import CheckpointError
-    from jaxrl_robots.run import Interrupted, NonFiniteError, signals_raise
+    from jaxrl_robots.run import Interrupted, NonFiniteError, compilation_cache_at, signals_raise
 
     try:
-        with signals_raise():
+        with signals_raise(), (compilation_cache_at(cache_dir(args)) if args.command in CACHED_COMMANDS
+                               else contextlib.nullcontext()):
             return {"train": _train, "eval": _eval, "sweep": _sweep, "export": _export, "render": _render,
                     "plot": _plot}[args.command](args)
     except (ConfigError, CheckpointError) as err:

@@ -10,7 +10,8 @@ A run directory holds:
                         (success rate, ties broken by mean return; the earlier chunk on a full tie)
     policies/           with `train.policy_history`: chunk_K.npz, the greedy policy after chunk K (each chunk)
     learning_curve.png  success rate vs training episodes
-    summary.json        final numbers, wall times, time to the stop criterion
+    summary.json        final numbers, wall times, time to the stop criterion, and `compile`: each program's
+                        lower and compile seconds and whether it came from the persistent compilation cache
 The host touches the compiled program only between chunks. A chunk's files are written on a
 background thread while the next chunk computes (`BackgroundWriter`); metrics.jsonl may then hold
 one row more than the checkpoint after a crash (or a torn last line after a kill mid-append), and
@@ -48,6 +49,7 @@ import os
 import shutil
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -56,6 +58,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import monitoring
+from jax.experimental.compilation_cache import compilation_cache
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -287,6 +291,107 @@ def env_shardings(template: Any, devices: list | None = None) -> Any:
     return dataclasses.replace(shardings, env_state=jax.tree.map(lambda _: split, template.env_state))
 
 
+# ---- compiling: the persistent cache, and what each program's compile cost ------------------------
+
+# JAX's monitoring events for a compile that consulted the persistent cache, and for one it served.
+CACHE_REQUEST_EVENT = "/jax/compilation_cache/compile_requests_use_cache"
+CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
+# The JAX options `enable_compilation_cache` sets (and `compilation_cache_at` puts back).
+CACHE_OPTIONS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+                 "jax_persistent_cache_min_entry_size_bytes")
+# `counts` on a thread: the cache events of the compile `timed_compile` runs there. JAX reports them
+# on the compiling thread, so programs compiling side by side (`warm_up`) keep their own.
+_compiling = threading.local()
+
+
+def _count_cache_event(event: str, **_: Any) -> None:
+    counts = getattr(_compiling, "counts", None)
+    if counts is not None and event in counts:
+        counts[event] += 1
+
+
+monitoring.register_event_listener(_count_cache_event)
+
+
+def default_cache_dir() -> Path:
+    """$XDG_CACHE_HOME/jaxrl-robots/xla, or ~/.cache/jaxrl-robots/xla where XDG_CACHE_HOME is unset
+    or relative (which the XDG spec says to ignore)."""
+    base = os.environ.get("XDG_CACHE_HOME", "")
+    return (Path(base) if os.path.isabs(base) else Path.home() / ".cache") / "jaxrl-robots" / "xla"
+
+
+def enable_compilation_cache(path: str | Path | None) -> None:
+    """Save every program compiled from now on in `path` (JAX's persistent compilation cache) and
+    load it from there when the same program compiles again, in this process or a later one; None
+    turns the cache off. Small programs are kept too (JAX's defaults skip those compiled in under a
+    second). JAX's cache key covers the program's HLO, the jax and XLA versions, the devices and
+    the compile options, so a changed program, another jax or another GPU compiles afresh.
+
+    The CLI calls this for `train`, `sweep` and `eval`; importing the library changes nothing."""
+    compilation_cache.reset_cache()  # JAX settles on a directory at its first compile: settle again
+    jax.config.update("jax_compilation_cache_dir", None if path is None else str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)  # no size floor, nor one JAX picks
+
+
+@contextlib.contextmanager
+def compilation_cache_at(path: str | Path | None):
+    """`enable_compilation_cache(path)` inside the block; JAX's previous settings are put back after."""
+    previous = {name: getattr(jax.config, name) for name in CACHE_OPTIONS}
+    enable_compilation_cache(path)
+    try:
+        yield
+    finally:
+        compilation_cache.reset_cache()
+        for name, value in previous.items():
+            jax.config.update(name, value)
+
+
+def timed_lower(jitted: Any, *args: Any) -> tuple[Any, float]:
+    """`jitted.lower(*args)` (trace and lower; args may be `ShapeDtypeStruct`s) and its seconds."""
+    start = time.perf_counter()
+    lowered = jitted.lower(*args)
+    return lowered, time.perf_counter() - start
+
+
+def timed_compile(lowered: Any, lower_s: float) -> tuple[Any, dict]:
+    """`lowered.compile()` and the program's record for summary.json: `lower_s` (as given),
+    `compile_s`, and `cache_hit`, whether XLA's executable was loaded from the persistent cache
+    instead of compiled (false with the cache off). `jit` finds the executable in its own cache
+    when the program is later called for the same shapes and layouts."""
+    counts = {CACHE_REQUEST_EVENT: 0, CACHE_HIT_EVENT: 0}
+    _compiling.counts = counts
+    start = time.perf_counter()
+    try:
+        compiled = lowered.compile()
+    finally:
+        _compiling.counts = None
+    compile_s = time.perf_counter() - start
+    hit = 0 < counts[CACHE_HIT_EVENT] == counts[CACHE_REQUEST_EVENT]
+    return compiled, {"lower_s": lower_s, "compile_s": compile_s, "cache_hit": hit}
+
+
+def compile_report(programs: dict[str, dict], wall_s: float) -> dict:
+    """summary.json's "compile": `programs` (name: `timed_compile`'s record), their summed
+    `lower_s` and `compile_s`, `wall_s` from the first lowering to the last compile (programs
+    compile side by side, so it may be less than the sum), `cache_hits` (programs loaded from the
+    persistent cache) and `cache_dir` (null: no cache)."""
+    return {"programs": programs,
+            "lower_s": sum(r["lower_s"] for r in programs.values()),
+            "compile_s": sum(r["compile_s"] for r in programs.values()),
+            "wall_s": wall_s,
+            "cache_hits": sum(r["cache_hit"] for r in programs.values()),
+            "cache_dir": jax.config.jax_compilation_cache_dir if jax.config.jax_enable_compilation_cache else None}
+
+
+def compile_line(report: dict) -> str:
+    """The stderr line after compiling, from `compile_report`."""
+    n = len(report["programs"])
+    cached = (f"{report['cache_hits']} from the cache" if report["cache_dir"] is not None
+              else "no compilation cache")
+    return f"jaxrl-robots: compiled {n} program{'s' if n != 1 else ''} in {report['wall_s']:.1f} s ({cached})"
+
+
 @dataclasses.dataclass(frozen=True)
 class Programs:
     """The jitted programs of a run (`compile_steps`) and the state's shardings (None unsharded)."""
@@ -317,28 +422,39 @@ def compile_steps(trainer: Trainer, template: Any, shard_envs: bool) -> Programs
     return Programs(init, run_iterations, jax.jit(trainer.report), shardings)
 
 
+@dataclasses.dataclass(frozen=True)
+class WarmUp:
+    """What `warm_up` compiled."""
+
+    programs: dict[str, dict]  # name: `timed_compile`'s record, for run_iterations, report, finite_flags
+    done_at: float  # time.perf_counter() when the last of them was compiled
+
+
 def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futures.Future:
-    """Compile a chunk's two programs for `template` on a background thread (XLA releases the
-    GIL while it compiles), so that the caller's `init` and the compilation overlap; `jit` then
-    finds them in its cache. With at least `PARALLEL_COMPILE_CPUS` host CPUs the two compile side
-    by side. `result()` returns None or raises what compiling raised."""
+    """Compile a chunk's two programs and the finite check (`finite_flags`) for `template` on a
+    background thread (XLA releases the GIL while it compiles), so that the caller's `init` and
+    the compilation overlap; `jit` then finds them in its cache. With at least
+    `PARALLEL_COMPILE_CPUS` host CPUs the chunk's programs compile side by side. `result()` returns
+    a `WarmUp` or raises what compiling raised."""
 
     if programs.shardings is not None:  # the layout the calls will have, or jit compiles them again
         template = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), template,
                                 programs.shardings)
 
-    def work():
-        lowered = programs.run_iterations.lower(template, hparams)
-        state, sums, key_eval = lowered.out_info
-        report = programs.report.lower(state.agent, state.iteration, sums, key_eval)
+    def work() -> WarmUp:
+        lowered = {"run_iterations": timed_lower(programs.run_iterations, template, hparams)}
+        state, sums, key_eval = lowered["run_iterations"][0].out_info
+        lowered["report"] = timed_lower(programs.report, state.agent, state.iteration, sums, key_eval)
+        lowered["finite_flags"] = timed_lower(_finite_flags, state.agent, sums["loss_sum"])
+        compile_one = lambda name: timed_compile(*lowered[name])[1]  # noqa: E731
         if (os.cpu_count() or 1) < PARALLEL_COMPILE_CPUS:
-            lowered.compile()
-            report.compile()
-            return
-        with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            other = pool.submit(report.compile)
-            lowered.compile()
-            other.result()
+            records = {name: compile_one(name) for name in lowered}
+        else:
+            with concurrent.futures.ThreadPoolExecutor(1) as pool:
+                others = {name: pool.submit(compile_one, name) for name in ("report", "finite_flags")}
+                first = compile_one("run_iterations")
+                records = {"run_iterations": first, **{name: f.result() for name, f in others.items()}}
+        return WarmUp(records, time.perf_counter())
 
     pool = concurrent.futures.ThreadPoolExecutor(1)
     future = pool.submit(work)
@@ -550,10 +666,14 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
     print(f"jaxrl-robots: training {cfg.env.name} in {run_dir}", file=sys.stderr, flush=True)
 
     t = cfg.train
-    compiled = None
+    compile_start = time.perf_counter()
+    compiled = warm_up(programs, template, hparams)  # after the checks above: an error exits at once
+    records, init_done_at = {}, compile_start
     if state is None:
-        compiled = warm_up(programs, template, hparams)  # after the checks above: an error exits at once
-        state = programs.init(jax.random.key(t.seed), hparams)
+        key_init = jax.random.key(t.seed)
+        init, records["init"] = timed_compile(*timed_lower(programs.init, key_init, hparams))
+        init_done_at = time.perf_counter()
+        state = init(key_init, hparams)
     elif programs.shardings is not None:
         state = jax.device_put(state, programs.shardings)
     first_chunk = int(state.iteration) // t.chunk_iterations
@@ -573,8 +693,14 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
 
         bar = tqdm(total=t.total_env_steps, initial=first_chunk * t.chunk_env_steps, unit="step", unit_scale=True,
                    desc=cfg.env.name, dynamic_ncols=True)
-    if compiled is not None:
-        compiled.result()  # compile errors surface here
+    warm = compiled.result()  # compile errors surface here
+    compile_summary = compile_report({**records, **warm.programs}, max(warm.done_at, init_done_at) - compile_start)
+    line = compile_line(compile_summary)
+    if bar is not None:
+        bar.write(line, file=sys.stderr)
+    else:
+        print(line, file=sys.stderr, flush=True)
+    compile_postfix = f"{compile_summary['wall_s']:.1f}s, {compile_summary['cache_hits']} cached"
     flag = _SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
@@ -613,7 +739,7 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
                                 success=f"{metrics['train_success_rate']:.2f}",
                                 window=f"{metrics['train_window_success']:.2f}",
                                 greedy=f"{metrics['eval_success_rate']:.2f}",
-                                greedy_return=f"{metrics['eval_mean_return']:.4g}")
+                                greedy_return=f"{metrics['eval_mean_return']:.4g}", compile=compile_postfix)
             reached = t.reached_stop(metrics["eval_success_rate"], metrics["eval_mean_return"],
                                      metrics["train_window_peak"])
             if reached and time_to_target is None:
@@ -669,6 +795,8 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
             "env_steps": window_reached["train_window_reached_env_steps"],
             "wall_s": window_reached["wall_s"]},
         "wall_s": wall_before + time.perf_counter() - start,
+        # This process's compile (on --resume: the chunk programs only, init is not run again)
+        "compile": compile_summary,
     }
     if failure is not None:
         summary["error"] = str(failure)

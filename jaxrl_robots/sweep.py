@@ -12,7 +12,8 @@ dropped. A sweep directory holds:
     members.json    per member: seed, swept values, final metrics, env steps to the criterion
     aggregate.json  per grid point, over its seeds: mean, interquartile mean, bootstrap 95 % interval
     metrics.json    the per-chunk metrics of every member, (K, num_chunks) per name
-    summary.json    what ran where: devices, processes, padding, compile and wall times
+    summary.json    what ran where: devices, processes, padding, compile and wall times, and `compile`:
+                    each program's compile seconds and persistent-cache hit (`run.compile_report`)
     sweep.png       greedy success vs env steps per grid point, mean and min-max spread over seeds
     sensitivity.png (a grid only) final greedy success and return against each swept field's value
     members/I/      member I as a run directory that `jaxrl-robots eval` reads: config.toml (the
@@ -43,7 +44,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from jaxrl_robots import checkpoint, config
+from jaxrl_robots import checkpoint, config, run
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.loop import Trainer
 from jaxrl_robots.run import CONFIG_FILE, POLICY_FILE, build, check_memory, dump_toml, save_history
@@ -179,6 +180,7 @@ class SweepResult:
     num_devices: int  # devices the member axis was laid over (all processes together)
     compile_s: float  # lowering and compiling the program
     run_s: float  # running it, to results on the host
+    compile: dict | None = None  # `run.compile_report` of the init and chunk programs
 
 
 def init_distributed(coordinator: str, num_processes: int, process_id: int, timeout_s: int) -> None:
@@ -248,8 +250,8 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     # no collectives in the compiled programs (checked on CPU with 4 devices). Compiled ahead here
     # (what compile_s times); the calls below find them in jit's cache.
     init, step = jax.jit(init_members), jax.jit(chunk_members)
-    init_lowered = init.lower(key_data, member_hparams)
-    init_lowered.compile()
+    init_lowered, init_lower_s = run.timed_lower(init, key_data, member_hparams)
+    _, init_record = run.timed_compile(init_lowered, init_lower_s)
     per_chunk, history = [], []
     resume = checkpoint_path is not None and checkpoint_path.is_file()
     init_s = time.perf_counter() - start
@@ -261,8 +263,9 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
         carry = init(key_data, member_hparams)
     compile_start = time.perf_counter()
     # Lowered for the carry as it is (its layout included), or jit would compile the chunk again.
-    step.lower(carry, member_hparams, jnp.zeros((), jnp.int32)).compile()
+    _, chunk_record = run.timed_compile(*run.timed_lower(step, carry, member_hparams, jnp.zeros((), jnp.int32)))
     compiled_at = time.perf_counter()
+    compile_s = init_s + compiled_at - compile_start
     for chunk in range(len(per_chunk), trainer.cfg.train.num_chunks):
         carry, (metrics, chunk_history) = step(carry, member_hparams, jnp.asarray(chunk, jnp.int32))
         per_chunk.append(to_host(metrics))
@@ -279,7 +282,8 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
                                                           (params, policy_chunk, metrics, history))
     return SweepResult(params=params, policy_chunk=policy_chunk, history=history, metrics=metrics, num_padded=padded,
                        num_devices=mesh.size,
-                       compile_s=init_s + compiled_at - compile_start, run_s=done_at - compiled_at)
+                       compile_s=compile_s, run_s=done_at - compiled_at,
+                       compile=run.compile_report({"init": init_record, "chunk": chunk_record}, compile_s))
 
 
 def save_sweep_checkpoint(path: Path, carry: Any, per_chunk: list[dict], history: list) -> None:
@@ -508,6 +512,7 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None) -> t
         "num_processes": jax.process_count(),
         "num_padded": result.num_padded,
         "compile_s": result.compile_s,
+        "compile": result.compile,
         "run_s": result.run_s,
         "wall_s": wall_s,  # build, compile and run, to the results on the host
     }

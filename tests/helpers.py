@@ -34,9 +34,10 @@ def assert_one_line_error(result: SimpleNamespace, *words: str):
 
 def forced_devices_env(num_devices: int) -> dict:
     """This process's environment for a subprocess on the CPU with `num_devices` host devices (gloo
-    collectives, for multi-process runs), without a compilation cache it may have inherited."""
+    collectives, for multi-process runs), without a compilation cache it may have inherited (the
+    CLI's default one off too)."""
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_CPU_COLLECTIVES_IMPLEMENTATION="gloo",
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}")
+               XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}", JAXRL_ROBOTS_CACHE_DIR="off")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     return env
 

@@ -33,6 +33,7 @@ from helpers import TINY_CARTPOLE_TOML, call
 
 REPO = Path(__file__).resolve().parent.parent
 START_LINE = "jaxrl-robots: training "  # the run directory, printed on stderr once a run starts
+COMPILE_LINE = "jaxrl-robots: compiled "  # printed once the programs are compiled
 TIMING_FIELDS = {"chunk_s", "iterations_s", "wall_s"}
 # The kill chain's run: 8 envs, chunks of 25 iterations, long enough that 20 kills cannot finish it.
 KILL_SETS = ("--set", "train.total_env_steps=64000", "--set", "train.chunk_env_steps=200")
@@ -40,8 +41,8 @@ NUM_KILLS = 20
 
 
 def message_lines(stderr: str) -> list[str]:
-    """stderr's lines but the run's start line."""
-    return [line for line in stderr.splitlines() if line.strip() and not line.startswith(START_LINE)]
+    """stderr's lines but the run's start line and its compile line."""
+    return [line for line in stderr.splitlines() if line.strip() and not line.startswith((START_LINE, COMPILE_LINE))]
 
 
 def assert_one_line(result, rc: int, *words: str) -> str:

@@ -77,16 +77,18 @@ def test_a_chunk_as_two_programs_is_run_chunk_bitwise(tiny):
 
 @pytest.mark.parametrize("cpus_for_parallel", [1, 10**6], ids=["side-by-side", "one-after-the-other"])
 def test_warm_up_compiles_what_the_run_then_calls(tiny, monkeypatch, cpus_for_parallel):
-    """After `warm_up`, the chunk's two calls on the state `init` made compile nothing more."""
+    """After `warm_up`, the chunk's two calls and its finite check on the state `init` made compile
+    nothing more."""
     monkeypatch.setattr(run, "PARALLEL_COMPILE_CPUS", cpus_for_parallel)
     trainer, hparams, template = tiny
     programs = run.compile_steps(trainer, template, shard_envs=False)
-    assert run.warm_up(programs, template, hparams).result() is None
+    warm = run.warm_up(programs, template, hparams).result()
+    assert list(warm.programs) == ["run_iterations", "report", "finite_flags"]
     state = programs.init(jax.random.key(0), hparams)
     with count_compiles() as seen:
         state, sums, key_eval = programs.run_iterations(state, hparams)
         metrics = programs.report(state.agent, state.iteration, sums, key_eval)
-        jax.block_until_ready(metrics)
+        jax.block_until_ready((metrics, run._finite_flags(state.agent, sums["loss_sum"])))
     assert seen == []
     assert np.isfinite(float(metrics["eval_success_rate"]))
     with count_compiles() as seen:  # the check can fail: a program new to jit does compile
