@@ -700,7 +700,8 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
         bar.write(line, file=sys.stderr)
     else:
         print(line, file=sys.stderr, flush=True)
-    compile_postfix = f"{compile_summary['wall_s']:.1f}s, {compile_summary['cache_hits']} cached"
+    compile_postfix = (f"{compile_summary['wall_s']:.1f}s ({compile_summary['cache_hits']}/"
+                       f"{len(compile_summary['programs'])} cached)")
     flag = _SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
