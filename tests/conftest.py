@@ -9,6 +9,23 @@ from jax.experimental.compilation_cache import compilation_cache
 
 from jaxrl_robots.cli import CACHE_ENV
 
+# Modules whose tests train a learner, compile many programs or run the CLI in subprocesses: the
+# slow tier. The rest (unit and reference tests) is the fast tier, `python -m pytest -m "not slow"`.
+SLOW_MODULES = frozenset({
+    "test_action_mask", "test_brax_compat", "test_brax_peers", "test_cli", "test_compile_cache", "test_ddpg",
+    "test_extending", "test_faults", "test_hindsight", "test_imitation", "test_learning", "test_loggers",
+    "test_obs_features", "test_panda_learning", "test_render", "test_results", "test_run_programs",
+    "test_scaling", "test_shaping", "test_spherical_tables", "test_sweep", "test_sweep_efficiency",
+    "test_time_to_result", "test_train_window",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    del config
+    for item in items:
+        if item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session", autouse=True)
 def cli_cache_dir(tmp_path_factory):
