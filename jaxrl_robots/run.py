@@ -104,7 +104,7 @@ class NonFiniteError(RuntimeError):
     exit_code = 3
 
 
-def _exit_code(signum: int) -> int:
+def exit_code(signum: int) -> int:
     return 130 if signum == signal.SIGINT else 143
 
 
@@ -115,7 +115,7 @@ def signals_raise():
 
     def handle(signum, frame):
         del frame
-        raise Interrupted(_exit_code(signum), None, "interrupted", early=True)
+        raise Interrupted(exit_code(signum), None, "interrupted", early=True)
 
     old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -507,7 +507,7 @@ def append_metrics(path: Path, row: dict) -> None:
         f.write(json.dumps(row) + "\n")
 
 
-class _SignalFlag:
+class SignalFlag:
     """Remembers the first SIGINT/SIGTERM instead of raising, until `restore`."""
 
     def __init__(self):
@@ -702,7 +702,7 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
         print(line, file=sys.stderr, flush=True)
     compile_postfix = (f"{compile_summary['wall_s']:.1f}s ({compile_summary['cache_hits']}/"
                        f"{len(compile_summary['programs'])} cached)")
-    flag = _SignalFlag()
+    flag = SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
     failure = None
@@ -749,7 +749,7 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
                 window_reached = row
             if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
                 writer.wait()
-                raise Interrupted(_exit_code(flag.signum), run_dir)
+                raise Interrupted(exit_code(flag.signum), run_dir)
             if reached:
                 stopped_early = chunk < t.num_chunks - 1
                 break

@@ -276,19 +276,29 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     compiled_at = time.perf_counter()
     compile_s = init_s + compiled_at - compile_start
     bar = _sweep_bar(trainer.cfg.train, num_members, len(per_chunk)) if progress else None
-    for chunk in range(len(per_chunk), trainer.cfg.train.num_chunks):
-        carry, (metrics, chunk_history) = step(carry, member_hparams, jnp.asarray(chunk, jnp.int32))
-        per_chunk.append(to_host(metrics))
+    # A signal is noted and acted on after the chunk's checkpoint: raised from the handler, it could
+    # land inside native code that swallows it, and the sweep would run on to the end.
+    flag = run.SignalFlag() if checkpoint_path is not None else None
+    try:
+        for chunk in range(len(per_chunk), trainer.cfg.train.num_chunks):
+            carry, (metrics, chunk_history) = step(carry, member_hparams, jnp.asarray(chunk, jnp.int32))
+            per_chunk.append(to_host(metrics))
+            if bar is not None:
+                bar.update(num_members * trainer.cfg.train.chunk_env_steps)
+                # The real members only: padding copies of the last one would weigh it twice.
+                mean = float(np.mean(per_chunk[-1]["eval_success_rate"][:num_members]))
+                bar.set_postfix(greedy_mean=f"{mean:.2f}")
+            if chunk_history is not None:
+                history.append(to_host(chunk_history))
+            if checkpoint_path is not None:
+                save_sweep_checkpoint(checkpoint_path, carry, per_chunk, history)
+            if flag is not None and flag.signum is not None and chunk < trainer.cfg.train.num_chunks - 1:
+                raise run.Interrupted(run.exit_code(flag.signum), checkpoint_path.parent)
+    finally:
+        if flag is not None:
+            flag.restore()
         if bar is not None:
-            bar.update(num_members * trainer.cfg.train.chunk_env_steps)
-            # The real members only: padding copies of the last one would weigh it twice.
-            bar.set_postfix(greedy_mean=f"{float(np.mean(per_chunk[-1]['eval_success_rate'][:num_members])):.2f}")
-        if chunk_history is not None:
-            history.append(to_host(chunk_history))
-        if checkpoint_path is not None:
-            save_sweep_checkpoint(checkpoint_path, carry, per_chunk, history)
-    if bar is not None:
-        bar.close()
+            bar.close()
     _, (params, policy_chunk, _, _) = carry
     params, policy_chunk = to_host((params, policy_chunk))
     metrics = {k: np.stack([m[k] for m in per_chunk], axis=1) for k in per_chunk[0]}

@@ -110,7 +110,7 @@ def resumed_run(tmp_path_factory, tiny_toml, full_run) -> SimpleNamespace:
     def append_then_interrupt(path, row):
         original_append(path, row)
         if row["chunk"] == 1:  # on the main thread, while chunk 1's files may still be in writing
-            os.kill(os.getpid(), signal.SIGINT)  # lands on run.train's _SignalFlag, as Ctrl-C would
+            os.kill(os.getpid(), signal.SIGINT)  # lands on run.train's SignalFlag, as Ctrl-C would
 
     handler_before = signal.getsignal(signal.SIGINT)  # SIG_IGN where pytest runs in the background
     with pytest.MonkeyPatch.context() as mp:

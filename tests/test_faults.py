@@ -619,8 +619,11 @@ def test_a_second_process_on_a_run_directory_exits_at_once(tmp_path, tiny_toml, 
 
 # ---- sweeps resume ---------------------------------------------------------------------------
 
-SWEEP_ARGS = ("--seeds", "2", "--grid", "agent.lr=0.001,0.003", "--set", "train.total_env_steps=8000",
-              "--no-progress")
+# 80 chunks: with its programs in the compilation cache the sweep runs a chunk in milliseconds, and the
+# SIGTERM sent after its first checkpoint must still land before the last chunk on a loaded machine.
+SWEEP_CHUNKS = 80
+SWEEP_ARGS = ("--seeds", "2", "--grid", "agent.lr=0.001,0.003", "--set",
+              f"train.total_env_steps={400 * SWEEP_CHUNKS}", "--no-progress")
 
 
 def sweep_outputs(out: Path) -> tuple[dict, list]:
@@ -651,7 +654,7 @@ def test_a_sweep_stopped_by_sigterm_resumes_to_the_uninterrupted_sweep_bitwise(t
     assert_one_line(SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr), 143,
                     f"jaxrl-robots sweep --resume {stopped}")
     done = checkpoint.read_meta(stopped / "sweep_checkpoint.npz")["chunks_done"]
-    assert 1 <= done < 20
+    assert 1 <= done < SWEEP_CHUNKS
     assert_one_line(call("sweep", "--resume", str(stopped), "--seeds", "3"), 2, "--resume")
     resumed = run_cli(proc_env, "sweep", "--resume", str(stopped))
     assert resumed.rc == 0, resumed.stderr
