@@ -214,7 +214,7 @@ class DQN:
             target = double_q_learning_target(q_t_target, q_t_online, batch.reward_t, batch.discount_t, hp.gamma)
         else:
             target = q_learning_target(q_t_target, batch.reward_t, batch.discount_t, hp.gamma)
-        if self.advantage_alpha > 0:  # static; when off, the program is as before
+        if self.advantage_alpha > 0:  # static; when off, the program has no such term
             q_tm1_target = masked(self.q_values(target_params, batch.obs_tm1), self.allowed(batch.obs_tm1))
             target = target - self.advantage_alpha * action_gap(q_tm1_target, batch.action)
         td = jax.lax.stop_gradient(target) - q_tm1_a
