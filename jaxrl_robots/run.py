@@ -1,17 +1,9 @@
-"""The thin runner around a pure `Trainer`: run directories, chunks, progress, checkpoints, resume.
+"""The thin runner around a pure `Trainer`: the chunk loop, progress, signals, resume, eval.
 
-A run directory holds:
-    config.toml         the resolved config (what `--resume` and `eval` rebuild the run from)
-    metrics.jsonl       one JSON object per chunk (env steps, episodes, success rates, loss, wall time;
-                        `iterations_s` of a chunk's `chunk_s` is its training, the rest its greedy check)
-    checkpoint.npz      the whole TrainState after the last finished chunk (atomic)
-    policy.npz          the greedy policy's params only (DQN: Q-net, DDPG: actor); what results/ commits, `eval` reads.
-                        The last chunk's, or with `train.keep_best` the best chunk's by its greedy check
-                        (success rate, ties broken by mean return; the earlier chunk on a full tie)
-    policies/           with `train.policy_history`: chunk_K.npz, the greedy policy after chunk K (each chunk)
-    learning_curve.png  success rate vs training episodes
-    summary.json        final numbers, wall times, time to the stop criterion, and `compile`: each program's
-                        lower and compile seconds and whether it came from the persistent compilation cache
+A run directory's files, what each holds and how each is written, are `jaxrl_robots.rundir`'s
+(`RunDir`; its names, CONFIG_FILE, POLICY_FILE, `read_metrics`, `save_history`, ..., are importable
+from here too); `train` is the chunk loop that decides what goes in them and when.
+
 The host touches the compiled program only between chunks. A chunk's files are written on a
 background thread while the next chunk computes (`BackgroundWriter`); metrics.jsonl may then hold
 one row more than the checkpoint after a crash (or a torn last line after a kill mid-append), and
@@ -41,17 +33,13 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
-import fcntl
 import functools
-import json
 import math
 import os
-import shutil
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -68,18 +56,27 @@ from envs_mjx.core import find_hook
 from jaxrl_robots import checkpoint, config
 from jaxrl_robots import loggers as loggers_module
 from jaxrl_robots.agents import make_agent
-from jaxrl_robots.checkpoint import CheckpointError
 from jaxrl_robots.config import Config, ConfigError
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.loop import Trainer, make_train
+from jaxrl_robots.rundir import CHECKPOINT_FILE as CHECKPOINT_FILE
+from jaxrl_robots.rundir import CONFIG_FILE as CONFIG_FILE
+from jaxrl_robots.rundir import CURVE_FILE as CURVE_FILE
+from jaxrl_robots.rundir import HISTORY_DIR as HISTORY_DIR
+from jaxrl_robots.rundir import METRICS_FILE as METRICS_FILE
+from jaxrl_robots.rundir import POLICY_FILE as POLICY_FILE
+from jaxrl_robots.rundir import SUMMARY_FILE as SUMMARY_FILE
+from jaxrl_robots.rundir import BackgroundWriter as BackgroundWriter
+from jaxrl_robots.rundir import RunDir
+from jaxrl_robots.rundir import RunLock as RunLock
+from jaxrl_robots.rundir import append_metrics as append_metrics
+from jaxrl_robots.rundir import dump_toml as dump_toml
+from jaxrl_robots.rundir import history_file as history_file
+from jaxrl_robots.rundir import load_run_config as load_run_config
+from jaxrl_robots.rundir import read_metrics as read_metrics
+from jaxrl_robots.rundir import save_history as save_history
+from jaxrl_robots.rundir import write_text as write_text
 
-CONFIG_FILE = "config.toml"
-CHECKPOINT_FILE = "checkpoint.npz"
-POLICY_FILE = "policy.npz"
-HISTORY_DIR = "policies"
-METRICS_FILE = "metrics.jsonl"
-SUMMARY_FILE = "summary.json"
-CURVE_FILE = "learning_curve.png"
 ENV_AXIS = "envs"
 # Host CPUs from which `warm_up` compiles the two chunk programs side by side. On a 2-core CPU
 # XLA's compile of one program already takes both cores, so side by side gains nothing there; a
@@ -212,23 +209,6 @@ def check_memory(cfg: Config, template: Any, members: int = 1, available: tuple[
                       f"(replay {gb(replay_bytes)}, envs {gb(env_bytes)} each), more than the {gb(free)} of {where}")
 
 
-class RunLock:
-    """An exclusive `flock` on the run directory itself (no lock file to leave behind), held until
-    `close`; ConfigError at once if another process holds it."""
-
-    def __init__(self, run_dir: Path):
-        self._fd = os.open(run_dir, os.O_RDONLY)
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(self._fd)
-            raise ConfigError(f"run directory {str(run_dir)!r} is in use by another jaxrl-robots process; "
-                              "wait for it to finish or stop it") from None
-
-    def close(self) -> None:
-        os.close(self._fd)  # releases the lock
-
-
 def build(cfg: Config) -> tuple[Trainer, Any]:
     """Env, agent and trainer of a config; bad env names or settings become `ConfigError`s."""
     try:
@@ -237,41 +217,6 @@ def build(cfg: Config) -> tuple[Trainer, Any]:
         raise ConfigError(str(err)) from None
     agent, hparams = make_agent(cfg, env.spec)
     return make_train(env, agent, cfg), hparams
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        # JSON escapes are TOML escapes, except that JSON's surrogate pairs for non-BMP characters
-        # are invalid TOML (so keep those literal) and TOML also forbids a raw DEL.
-        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} to TOML")
-
-
-def dump_toml(cfg: Config) -> str:
-    """The config as TOML text that `config.load` reads back to an equal config."""
-    lines = []
-    for section, values in config.to_dict(cfg).items():
-        params = values.pop("params", None) if section == "env" else None
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
-        if params is not None:
-            lines.append(f"\n[{section}.params]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
-        lines.append("")
-    return "\n".join(lines)
-
-
-def load_run_config(run_dir: str | Path) -> Config:
-    path = Path(run_dir) / CONFIG_FILE
-    if not path.is_file():
-        raise ConfigError(f"{str(run_dir)!r} is not a run directory (no {CONFIG_FILE})")
-    return config.load(path)
 
 
 def state_template(trainer: Trainer, hparams: Any):
@@ -462,51 +407,6 @@ def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futur
     return future
 
 
-class BackgroundWriter:
-    """Runs one chunk's file writes (checkpoint, policies) on a background thread while the next
-    chunk computes: on a GPU a short chunk's writes can take about as long as its program.
-    `submit` first waits for the previous chunk's writes, so at most one chunk's are in flight and
-    they land in order; `wait` and `close` re-raise what a write raised. The arrays written are the
-    chunk's own (jax arrays are immutable and the programs donate none), so the next chunk cannot
-    change them mid-write."""
-
-    def __init__(self):
-        self._pool = concurrent.futures.ThreadPoolExecutor(1)
-        self._pending: concurrent.futures.Future | None = None
-
-    def submit(self, write: Callable[[], None]) -> None:
-        self.wait()
-        self._pending = self._pool.submit(write)
-
-    def wait(self) -> None:
-        pending, self._pending = self._pending, None
-        if pending is not None:
-            pending.result()
-
-    def close(self) -> None:
-        try:
-            self.wait()
-        finally:
-            self._pool.shutdown()
-
-
-def write_chunk_files(run_dir: Path, state: Any, policy: Any, chunk: int, wall: float, history_meta: dict | None,
-                      policy_meta: dict | None) -> None:
-    """A finished chunk's files: checkpoint.npz; with `history_meta`, policies/chunk_K.npz; with
-    `policy_meta` (the chunk's policy is the one to keep), policy.npz."""
-    checkpoint.save(run_dir / CHECKPOINT_FILE, state, meta={"chunk": chunk, "wall_s": wall})
-    if history_meta is not None:
-        save_chunk_policy(run_dir, chunk, policy, history_meta)
-    if policy_meta is not None:
-        checkpoint.save(run_dir / POLICY_FILE, policy, meta=policy_meta)
-
-
-def append_metrics(path: Path, row: dict) -> None:
-    """One chunk's row at the end of metrics.jsonl."""
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(row) + "\n")
-
-
 class SignalFlag:
     """Remembers the first SIGINT/SIGTERM instead of raising, until `restore`."""
 
@@ -523,32 +423,6 @@ class SignalFlag:
             signal.signal(s, handler)
 
 
-def _read_metrics(path: Path, upto_chunk: float) -> list[dict]:
-    """The rows of metrics.jsonl before `upto_chunk`. A torn last line (a kill mid-append) is
-    dropped; a bad line before it is a `CheckpointError`."""
-    if not path.is_file():
-        return []
-    lines = [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines() if line.strip()]
-    rows = []
-    for i, line in enumerate(lines):
-        try:
-            row = json.loads(line)
-            rows.append(row if isinstance(row, dict) and "chunk" in row else None)
-        except json.JSONDecodeError:
-            rows.append(None)
-        if rows[-1] is None:
-            if i == len(lines) - 1:
-                rows.pop()
-            else:
-                raise CheckpointError(f"{str(path)!r} is corrupt: line {i + 1} is not a metrics row")
-    return [r for r in rows if r["chunk"] < upto_chunk]
-
-
-def read_metrics(run_dir: str | Path) -> list[dict]:
-    """Every row of a run directory's metrics.jsonl, one per finished chunk ([] before the first)."""
-    return _read_metrics(Path(run_dir) / METRICS_FILE, math.inf)
-
-
 def check_score(row: dict) -> tuple[float, float]:
     """How `train.keep_best` ranks a chunk: greedy success rate first, then greedy mean return."""
     return row["eval_success_rate"], row["eval_mean_return"]
@@ -563,29 +437,82 @@ def best_chunk(rows: list[dict]) -> dict | None:
     return best
 
 
-def history_file(run_dir: str | Path, chunk: int) -> Path:
-    """Where `train.policy_history` keeps the policy after `chunk`."""
-    return Path(run_dir) / HISTORY_DIR / f"chunk_{chunk:04d}.npz"
+class FinishedChunks:
+    """What a run's finished chunks add up to: their metrics rows in order, the row whose policy
+    policy.npz holds (`best`), and the first to meet the stop criterion and the training window's."""
+
+    def __init__(self, t: config.TrainConfig):
+        self._t = t
+        self.rows: list[dict] = []
+        self.best: dict | None = None
+        self.time_to_target: float | None = None  # wall_s of the first row meeting `t.reached_stop`
+        self.window_reached: dict | None = None  # the first row whose training window met stop_train_success
+
+    def keeps(self, row: dict) -> bool:
+        """Whether policy.npz is to hold `row`'s chunk's policy: every chunk's, or with
+        `train.keep_best` one that ranks above the best so far (`check_score`)."""
+        return not self._t.keep_best or self.best is None or check_score(row) > check_score(self.best)
+
+    def add(self, row: dict) -> bool:
+        """Count a finished chunk's row; whether it meets the stop criterion."""
+        if self.keeps(row):
+            self.best = row
+        self.rows.append(row)
+        reached = self._t.reached_stop(row["eval_success_rate"], row["eval_mean_return"],
+                                       row.get("train_window_peak", -math.inf))
+        if reached and self.time_to_target is None:
+            self.time_to_target = row["wall_s"]
+        if self.window_reached is None and row.get("train_window_reached_episodes", -1.0) >= 0:
+            self.window_reached = row
+        return reached
 
 
-def save_chunk_policy(run_dir: str | Path, chunk: int, params: Any, meta: dict) -> None:
-    """policies/chunk_K.npz: the policy params after `chunk` (`train.policy_history`)."""
-    path = history_file(run_dir, chunk)
-    path.parent.mkdir(exist_ok=True)
-    checkpoint.save(path, params, meta={**meta, "chunk": chunk})
+class ProgressBar:
+    """The run's progress bar over its env steps on stderr (tqdm), or none (`show` false); `line`
+    writes a line above it, or alone on stderr without it."""
 
+    def __init__(self, cfg: Config, first_chunk: int, show: bool):
+        self._steps = cfg.train.chunk_env_steps
+        self._compile = ""
+        self._bar = None
+        if show:
+            from tqdm import tqdm
 
-def save_history(run_dir: str | Path, history: Any, meta: dict) -> None:
-    """Every chunk's policy of one run, leaves (num_chunks, ...), as policies/chunk_K.npz."""
-    for chunk in range(jax.tree.leaves(history)[0].shape[0]):
-        save_chunk_policy(run_dir, chunk, jax.tree.map(lambda x: x[chunk], history), meta)  # noqa: B023
+            self._bar = tqdm(total=cfg.train.total_env_steps, initial=first_chunk * self._steps, unit="step",
+                             unit_scale=True, desc=cfg.env.name, dynamic_ncols=True)
+
+    def line(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def compiled(self, report: dict) -> None:
+        """The compile line (`compile_line` of `compile_report`'s `report`), and the bar's compile field."""
+        self.line(compile_line(report))
+        self._compile = f"{report['wall_s']:.1f}s ({report['cache_hits']}/{len(report['programs'])} cached)"
+
+    def chunk(self, row: dict) -> None:
+        """Advance by a finished chunk, showing its metrics row's rates."""
+        if self._bar is None:
+            return
+        self._bar.update(self._steps)
+        self._bar.set_postfix(steps_per_s=f"{self._steps / row['chunk_s']:.3g}",
+                              success=f"{row['train_success_rate']:.2f}",
+                              window=f"{row['train_window_success']:.2f}",
+                              greedy=f"{row['eval_success_rate']:.2f}",
+                              greedy_return=f"{row['eval_mean_return']:.4g}", compile=self._compile)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
 
 
 def load_history(run_dir: str | Path) -> list[tuple[int, Any]]:
     """(chunk, agent state with that chunk's policy) for every policies/chunk_K.npz of a run, in order."""
     _, trainer, agent_state = load_policy(run_dir)
     out = []
-    for path in sorted((Path(run_dir) / HISTORY_DIR).glob("chunk_*.npz")):
+    for path in RunDir(run_dir).history_files():
         params = checkpoint.load(path, policy_template(trainer))
         chunk = int(checkpoint.read_meta(path)["chunk"])
         out.append((chunk, dataclasses.replace(agent_state, **{trainer.agent.policy_field: params})))
@@ -601,11 +528,11 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
     `NonFiniteError` when a chunk goes non-finite (its files unwritten), `Interrupted` on a signal.
     """
     start = time.perf_counter()
-    run_dir = Path(run_dir)
+    rd = RunDir(run_dir)
     lock = created = None
     if resume:
-        cfg = load_run_config(run_dir)
-        lock = RunLock(run_dir)
+        cfg = rd.load_config()
+        lock = rd.lock()
     try:
         trainer, hparams = build(cfg)
         template = state_template(trainer, hparams)
@@ -613,143 +540,69 @@ def train(cfg: Config | None, run_dir: str | Path, resume: bool = False, progres
         programs = compile_steps(trainer, template, cfg.train.shard_envs)  # refuses before any file
         loggers_module.check(log)
         if not resume:
-            # A folder holding only a temporary file is one a kill left before its config.toml landed.
-            if run_dir.exists() and (not run_dir.is_dir() or any(not p.name.endswith(".tmp")
-                                                                 for p in run_dir.iterdir())):
-                raise ConfigError(f"run directory {str(run_dir)!r} exists and is not empty; "
-                                  "use --resume or another --out")
-            created = not run_dir.exists()
-            run_dir.mkdir(parents=True, exist_ok=True)
+            rd.check_new()
+            created = not rd.path.exists()
             # config.toml before the lock: a kill in between leaves an empty folder or one that resumes.
-            write_text(run_dir / CONFIG_FILE, dump_toml(cfg))
-            lock = RunLock(run_dir)
-        return _train_in(cfg, run_dir, trainer, hparams, template, programs, start, progress, log)
+            rd.create(cfg)
+            lock = rd.lock()
+        return _train_in(cfg, rd, trainer, hparams, template, programs, start, progress, log)
     except BaseException as err:
-        if created and not (run_dir / CHECKPOINT_FILE).exists() and not isinstance(err, NonFiniteError):
+        if created and not rd.has_checkpoint() and not isinstance(err, NonFiniteError):
             # Nothing finished: leave nothing (a later `--out` of the same name starts afresh).
-            shutil.rmtree(run_dir, ignore_errors=True)
+            rd.remove()
             if isinstance(err, Interrupted):
                 raise Interrupted(err.exit_code, None, f"interrupted before the first chunk finished; removed "
-                                  f"{run_dir}", early=True) from None
+                                  f"{rd.path}", early=True) from None
         raise
     finally:
         if lock is not None:
             lock.close()
 
 
-def _starts_afresh(run_dir: Path) -> bool:
-    """A run directory that no chunk's checkpoint ever reached (killed during its first chunk): no
-    checkpoint, and no metrics row past chunk 0's (which may land before its checkpoint).
-    `--resume` starts it from the beginning."""
-    return not (run_dir / CHECKPOINT_FILE).exists() and not _read_metrics(run_dir / METRICS_FILE, math.inf)[1:]
-
-
-def write_text(path: Path, text: str) -> None:
-    """Write a small text file atomically (a temporary file, then a rename): a kill leaves the old or the new."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, template: Any, programs: Programs,
+def _train_in(cfg: Config, rd: RunDir, trainer: Trainer, hparams: Any, template: Any, programs: Programs,
               start: float, progress: bool, log: tuple[str, ...] | list[str]) -> dict:
     """`train`'s chunk loop in a run directory holding its config.toml (and lock)."""
-    if _starts_afresh(run_dir):
-        state, wall_before = None, 0.0
-    else:
-        state = checkpoint.load(run_dir / CHECKPOINT_FILE, template)
-        wall_before = checkpoint.read_meta(run_dir / CHECKPOINT_FILE).get("wall_s", 0.0)
+    state, wall_before = (None, 0.0) if rd.starts_afresh() else rd.load_checkpoint(template)
     # After every check of the input: a refused run prints only its error.
-    print(f"jaxrl-robots: training {cfg.env.name} in {run_dir}", file=sys.stderr, flush=True)
+    print(f"jaxrl-robots: training {cfg.env.name} in {rd.path}", file=sys.stderr, flush=True)
 
     t = cfg.train
     compile_start = time.perf_counter()
     compiled = warm_up(programs, template, hparams)  # after the checks above: an error exits at once
-    records, init_done_at = {}, compile_start
-    if state is None:
-        key_init = jax.random.key(t.seed)
-        init, records["init"] = timed_compile(*timed_lower(programs.init, key_init, hparams))
-        init_done_at = time.perf_counter()
-        state = init(key_init, hparams)
-    elif programs.shardings is not None:
-        state = jax.device_put(state, programs.shardings)
+    state, records, init_done_at = _start_state(programs, state, t.seed, hparams, compile_start)
     first_chunk = int(state.iteration) // t.chunk_iterations
-    rows = _read_metrics(run_dir / METRICS_FILE, first_chunk)
-    write_text(run_dir / METRICS_FILE, "".join(json.dumps(r) + "\n" for r in rows))
-    reached_rows = [r for r in rows if t.reached_stop(r["eval_success_rate"], r["eval_mean_return"],
-                                                      r.get("train_window_peak", -math.inf))]
-    time_to_target = reached_rows[0]["wall_s"] if reached_rows else None
-    window_rows = [r for r in rows if r.get("train_window_reached_episodes", -1.0) >= 0]
-    window_reached = window_rows[0] if window_rows else None
-    best = best_chunk(rows) if t.keep_best else (rows[-1] if rows else None)
+    done = FinishedChunks(t)
+    for row in rd.read_metrics(first_chunk):
+        done.add(row)
+    rd.write_metrics(done.rows)
 
-    loggers = loggers_module.make_loggers(log, run_dir, run_dir.name, config.to_dict(cfg))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=t.total_env_steps, initial=first_chunk * t.chunk_env_steps, unit="step", unit_scale=True,
-                   desc=cfg.env.name, dynamic_ncols=True)
+    loggers = loggers_module.make_loggers(log, rd.path, rd.path.name, config.to_dict(cfg))
+    bar = ProgressBar(cfg, first_chunk, progress)
     warm = compiled.result()  # compile errors surface here
     compile_summary = compile_report({**records, **warm.programs}, max(warm.done_at, init_done_at) - compile_start)
-    line = compile_line(compile_summary)
-    if bar is not None:
-        bar.write(line, file=sys.stderr)
-    else:
-        print(line, file=sys.stderr, flush=True)
-    compile_postfix = (f"{compile_summary['wall_s']:.1f}s ({compile_summary['cache_hits']}/"
-                       f"{len(compile_summary['programs'])} cached)")
+    bar.compiled(compile_summary)
     flag = SignalFlag()
     writer = BackgroundWriter()
     stopped_early = False
     failure = None
     try:
         for chunk in range(first_chunk, t.num_chunks):
-            chunk_start = time.perf_counter()
-            state, sums, key_eval = programs.run_iterations(state, hparams)
-            # Waited for before the report is dispatched: on a GPU the report's dispatch (a while loop,
-            # the check's roll-out) returned only after both programs had run, hiding the split.
-            jax.block_until_ready(sums)
-            iterations_s = time.perf_counter() - chunk_start
-            failure = check_chunk_finite(state.agent, sums, chunk, t.chunk_env_steps, rows)
+            state, row, failure = _run_chunk(programs, state, hparams, chunk, t, done.rows)
             if failure is not None:
                 break
-            metrics = programs.report(state.agent, state.iteration, sums, key_eval)
-            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-            chunk_s = time.perf_counter() - chunk_start
-            wall = wall_before + time.perf_counter() - start
-            row = {"chunk": chunk, **metrics, "chunk_s": chunk_s, "iterations_s": iterations_s, "wall_s": wall}
-            policy_meta = None
-            if not t.keep_best or best is None or check_score(row) > check_score(best):
-                best = row
-                policy_meta = {"env": cfg.env.name, "algo": cfg.agent.algo, "chunk": chunk}
-            history_meta = {"env": cfg.env.name, "algo": cfg.agent.algo} if t.policy_history else None
-            policy = getattr(state.agent, trainer.agent.policy_field)
-            writer.submit(functools.partial(write_chunk_files, run_dir, state, policy, chunk, wall, history_meta,
-                                            policy_meta))
-            append_metrics(run_dir / METRICS_FILE, row)
+            row["wall_s"] = wall = wall_before + time.perf_counter() - start
+            meta = {"env": cfg.env.name, "algo": cfg.agent.algo}
+            writer.submit(functools.partial(rd.write_chunk, state, getattr(state.agent, trainer.agent.policy_field),
+                                            chunk, wall, meta if t.policy_history else None,
+                                            {**meta, "chunk": chunk} if done.keeps(row) else None))
+            rd.append_metrics(row)
             for logger in loggers:
                 logger.log(row)
-            rows.append(row)
-            if bar is not None:
-                bar.update(t.chunk_env_steps)
-                bar.set_postfix(steps_per_s=f"{t.chunk_env_steps / chunk_s:.3g}",
-                                success=f"{metrics['train_success_rate']:.2f}",
-                                window=f"{metrics['train_window_success']:.2f}",
-                                greedy=f"{metrics['eval_success_rate']:.2f}",
-                                greedy_return=f"{metrics['eval_mean_return']:.4g}", compile=compile_postfix)
-            reached = t.reached_stop(metrics["eval_success_rate"], metrics["eval_mean_return"],
-                                     metrics["train_window_peak"])
-            if reached and time_to_target is None:
-                time_to_target = wall
-            if window_reached is None and metrics["train_window_reached_episodes"] >= 0:
-                window_reached = row
+            reached = done.add(row)
+            bar.chunk(row)
             if flag.signum is not None and chunk < t.num_chunks - 1:  # after the last chunk: just finish
                 writer.wait()
-                raise Interrupted(exit_code(flag.signum), run_dir)
+                raise Interrupted(exit_code(flag.signum), rd.path)
             if reached:
                 stopped_early = chunk < t.num_chunks - 1
                 break
@@ -760,16 +613,58 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
             flag.restore()
             for logger in loggers:
                 logger.close()
-            if bar is not None:
-                bar.close()
-        if rows:
-            from jaxrl_robots.plots import plot_learning_curve  # matplotlib only where a figure is drawn
+            bar.close()
+        if done.rows:
+            rd.plot(done.rows, f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.agent.double else ''}")
 
-            plot_learning_curve(rows, run_dir / CURVE_FILE, f"{cfg.env.name}: {cfg.agent.algo}"
-                                f"{' (double)' if cfg.agent.double else ''}")
+    summary = run_summary(cfg, done, stopped_early, wall_before + time.perf_counter() - start, compile_summary)
+    if failure is not None:
+        summary["error"] = str(failure)
+    rd.write_summary(summary)
+    if failure is not None:
+        raise failure
+    return summary
 
+
+def _start_state(programs: Programs, state: Any, seed: int, hparams: Any, compile_start: float
+                 ) -> tuple[Any, dict, float]:
+    """The TrainState the chunk loop starts from: a checkpoint's `state` laid out as the programs
+    expect, or where `state` is None `init`'s from `seed`, compiled here. With init's compile record
+    ({"init": ...}, {} when not compiled) and when that compile finished (else `compile_start`)."""
+    if state is not None:
+        return (state if programs.shardings is None else jax.device_put(state, programs.shardings)), {}, compile_start
+    key_init = jax.random.key(seed)
+    init, record = timed_compile(*timed_lower(programs.init, key_init, hparams))
+    init_done_at = time.perf_counter()
+    return init(key_init, hparams), {"init": record}, init_done_at
+
+
+def _run_chunk(programs: Programs, state: Any, hparams: Any, chunk: int, t: config.TrainConfig, rows: list[dict]
+               ) -> tuple[Any, dict | None, NonFiniteError | None]:
+    """Chunk `chunk` from `state`: (next state, its metrics row up to `iterations_s`, None), or
+    (next state, None, the error to stop with) where it went non-finite; `rows`: the finished chunks'."""
+    chunk_start = time.perf_counter()
+    state, sums, key_eval = programs.run_iterations(state, hparams)
+    # Waited for before the report is dispatched: on a GPU the report's dispatch (a while loop,
+    # the check's roll-out) returned only after both programs had run, hiding the split.
+    jax.block_until_ready(sums)
+    iterations_s = time.perf_counter() - chunk_start
+    failure = check_chunk_finite(state.agent, sums, chunk, t.chunk_env_steps, rows)
+    if failure is not None:
+        return state, None, failure
+    metrics = programs.report(state.agent, state.iteration, sums, key_eval)
+    metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+    chunk_s = time.perf_counter() - chunk_start
+    return state, {"chunk": chunk, **metrics, "chunk_s": chunk_s, "iterations_s": iterations_s}, None
+
+
+def run_summary(cfg: Config, done: FinishedChunks, stopped_early: bool, wall_s: float, compile_summary: dict
+                ) -> dict:
+    """summary.json of a run whose finished chunks are `done`; `wall_s` over all its processes."""
+    t = cfg.train
+    rows, best, window_reached = done.rows, done.best, done.window_reached
     last = rows[-1] if rows else {}
-    summary = {
+    return {
         "env": cfg.env.name,
         "algo": cfg.agent.algo,
         "double": cfg.agent.double,
@@ -787,7 +682,7 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
         "stop_success": t.stop_success,
         "stop_return": t.stop_return if t.stop_return > -math.inf else None,
         "stopped_early": stopped_early,
-        "time_to_stop_success_s": time_to_target,
+        "time_to_stop_success_s": done.time_to_target,
         "stop_train_success": t.stop_train_success,
         # The first iteration whose last train.train_window training episodes reached stop_train_success;
         # wall_s is its chunk's end
@@ -795,16 +690,10 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
             "episodes": window_reached["train_window_reached_episodes"],
             "env_steps": window_reached["train_window_reached_env_steps"],
             "wall_s": window_reached["wall_s"]},
-        "wall_s": wall_before + time.perf_counter() - start,
+        "wall_s": wall_s,
         # This process's compile (on --resume: the chunk programs only, init is not run again)
         "compile": compile_summary,
     }
-    if failure is not None:
-        summary["error"] = str(failure)
-    write_text(run_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
-    if failure is not None:
-        raise failure
-    return summary
 
 
 def check_chunk_finite(agent_state: Any, sums: dict, chunk: int, chunk_env_steps: int,
@@ -823,11 +712,12 @@ def check_chunk_finite(agent_state: Any, sums: dict, chunk: int, chunk_env_steps
 
 def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
     """Config, trainer and agent state (params from policy.npz) of a run or results directory."""
-    cfg = load_run_config(run_dir)
+    rd = RunDir(run_dir)
+    cfg = rd.load_config()
     trainer, _ = build(cfg)
-    params = checkpoint.load(Path(run_dir) / POLICY_FILE, policy_template(trainer))
+    params = checkpoint.load(rd.policy_file, policy_template(trainer))
     if not all_finite(params):
-        raise NonFiniteError(f"{str(Path(run_dir) / POLICY_FILE)!r} holds non-finite params (NaN or inf): the run "
+        raise NonFiniteError(f"{str(rd.policy_file)!r} holds non-finite params (NaN or inf): the run "
                              "diverged; nothing to evaluate or export")
     agent_state = trainer.agent.init(jax.random.key(0))
     return cfg, trainer, dataclasses.replace(agent_state, **{trainer.agent.policy_field: params})

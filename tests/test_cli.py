@@ -23,7 +23,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxrl_robots import checkpoint, config, run
+from jaxrl_robots import checkpoint, config, run, rundir
 
 from helpers import assert_one_line_error, call, forced_devices_env
 
@@ -105,16 +105,16 @@ def full_run(tmp_path_factory, tiny_toml, jax_cache_dir) -> SimpleNamespace:
 def resumed_run(tmp_path_factory, tiny_toml, full_run) -> SimpleNamespace:
     """The same run, SIGINT'd after its second chunk, then `train --resume`d to the end."""
     run_dir = tmp_path_factory.mktemp("resumed") / "run"
-    original_append = run.append_metrics
+    original_append = rundir.RunDir.append_metrics
 
-    def append_then_interrupt(path, row):
-        original_append(path, row)
+    def append_then_interrupt(self, row):
+        original_append(self, row)
         if row["chunk"] == 1:  # on the main thread, while chunk 1's files may still be in writing
             os.kill(os.getpid(), signal.SIGINT)  # lands on run.train's SignalFlag, as Ctrl-C would
 
     handler_before = signal.getsignal(signal.SIGINT)  # SIG_IGN where pytest runs in the background
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run, "append_metrics", append_then_interrupt)
+        mp.setattr(rundir.RunDir, "append_metrics", append_then_interrupt)
         try:
             run.train(config.load(tiny_toml), run_dir, progress=False)
             stop = None
