@@ -48,17 +48,12 @@ Modelling choices the paper leaves open (docs/envs.md):
     docs/results.md). `timeout_terminates = False` makes it a truncation instead.
   * A step that leaves the workspace is a failure even if the flange is then within tolerance.
   * Actions outside [0, 12) are clipped into it.
-  * `observation = "sincos"` (not the paper's; default "joints") observes (15,): sin q1..q6, cos
-    q1..q6, then the target. The kinematics are polynomials in these, which a small network may fit
-    more easily than in raw angles (docs/results.md, the Panda imitation probe).
-  * `observation = "relative"` (not the paper's either) observes (18,): the "sincos" 15, then the
-    target minus the flange position (base frame, m). The network then no longer has to compute
-    the flange position from the joint angles to the task's 2 cm; it still has to learn which
-    joint moves the flange towards the target (docs/results.md).
-  * `observation = "direction"` (not the paper's) observes (19,): the "sincos" 15, then the unit
-    vector from the flange to the target and the distance in tolerances (1 = on the success
-    sphere). Near the target the "relative" offset is a few hundredths of a metre, so the actions'
-    values there differ by little in the inputs; the unit vector is as large at 3 cm as at 30 cm.
+  * `observation = "direction"` (not the paper's; default "joints") observes (19,): sin q1..q6,
+    cos q1..q6, the target, then the unit vector from the flange to the target and the distance
+    in tolerances (1 = on the success sphere). The kinematics are polynomials in sin and cos of
+    the joints, which a small network may fit more easily than the raw angles; near the target
+    the offset to it is a few hundredths of a metre, so the actions' values there would differ
+    by little in an offset input, where the unit vector is as large at 3 cm as at 30 cm.
   * `observation = "jacobian"` (not the paper's) observes (25,): the "direction" 19, then for each
     of joints 1-6 the first-order change of the flange's distance to the target that a +omega step
     of that joint makes, in tolerances: -(u . dp/dq_i) omega / tolerance_m, u the unit vector to the
@@ -99,7 +94,7 @@ TARGET_CANDIDATES = 8
 # 240); the workspace test allows this much before a pose counts as outside.
 WORKSPACE_SLACK_RAD = 1e-4
 # observation layout -> size
-OBSERVATIONS = {"joints": 9, "sincos": 15, "relative": 18, "direction": 19, "jacobian": 25}
+OBSERVATIONS = {"joints": 9, "direction": 19, "jacobian": 25}
 # reached point -> its offset along frame 7's z axis, metres
 REACHED_POINTS = {"flange": FLANGE_D_M, "frame7": 0.0}
 
@@ -236,10 +231,9 @@ class PandaReachConfig:
     reached_point: str = "flange"  # the point that reaches: "flange" (frame 7 + 0.107 m) or "frame7" (its origin)
     target_span_deg: float = 60.0  # targets = "near": largest target joint offset from the pose, degrees
     min_target_distance_m: float = 0.05  # targets start at least this far from the reached point, metres
-    # "joints": q1..q6 and the target (paper, 9); "sincos": sin q, cos q, target (15);
-    # "relative": sin q, cos q, target, target - flange (18); "direction": sin q, cos q, target, the
-    # unit vector from the flange to the target and its distance / tolerance_m (19); "jacobian": the
-    # "direction" 19, then each joint's first-order distance change per +omega step / tolerance_m (25)
+    # "joints": q1..q6 and the target (paper, 9); "direction": sin q, cos q, target, the unit vector
+    # from the flange to the target and its distance / tolerance_m (19); "jacobian": the "direction"
+    # 19, then each joint's first-order distance change per +omega step / tolerance_m (25)
     observation: str = "joints"
 
     def __post_init__(self):
@@ -385,12 +379,10 @@ class PandaReach:
 
     def _offset_features(self, offset: Array, q: Array) -> list[Array]:
         """The observation's features of the target minus the flange position (..., 3) m at poses q
-        (..., 7): none ("joints", "sincos"), the offset itself ("relative"), or its direction (..., 3)
-        and its length in tolerances (..., 1) ("direction"), then ("jacobian") each joint's
-        first-order distance change per +omega step in tolerances (..., 6)."""
-        if self.config.observation == "relative":
-            return [offset]
-        if self.config.observation not in ("direction", "jacobian"):
+        (..., 7): none ("joints"), or its direction (..., 3) and its length in tolerances (..., 1)
+        ("direction"), then ("jacobian") each joint's first-order distance change per +omega step in
+        tolerances (..., 6)."""
+        if self.config.observation == "joints":
             return []
         length = jnp.linalg.norm(offset, axis=-1, keepdims=True)
         unit = offset / jnp.maximum(length, 1e-6)
@@ -413,12 +405,6 @@ class PandaReach:
         they would have succeeded at (hindsight relabelling, `jaxrl_robots.hindsight`)."""
         joints, _ = self.decode(obs)
         return self.reached(_with_joint7(joints))
-
-    def potential(self, obs: Array) -> Array:
-        """Minus the distance (m) from the flange to the target of observations (..., obs size) -> (...,):
-        the potential of reward shaping (`agent.shaping`)."""
-        _, target = self.decode(obs)
-        return -jnp.linalg.norm(self.achieved_goal(obs) - target, axis=-1)
 
     def with_goal(self, obs: Array, target: Array, flange: Array | None = None) -> Array:
         """Observations (..., obs size) with their target replaced by `target` (..., 3) m; `flange`

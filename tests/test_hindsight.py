@@ -57,7 +57,7 @@ def test_window_relabels_the_oldest_step_with_a_goal_reached_within_the_horizon(
     assert seen == set(range(1, horizon + 1))  # every step of the horizon gets drawn
 
 
-@pytest.mark.parametrize("observation", ["joints", "sincos", "relative", "direction", "jacobian"])
+@pytest.mark.parametrize("observation", ["joints", "direction", "jacobian"])
 def test_panda_relabel_follows_eq2_for_the_new_target(observation):
     env = PandaReach(PandaReachConfig(observation=observation))
     q = jnp.asarray([[0.1, -0.3, 0.2, -1.0, 0.4, 0.9, 0.0], [0.5, 0.2, -0.4, -0.8, 0.1, 0.3, 0.0],

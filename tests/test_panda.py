@@ -611,53 +611,27 @@ def test_teacher_reaches_nearly_every_target():
     assert float(success.mean()) >= 0.97
 
 
-def test_sincos_observation_decodes_to_the_joints_and_target_and_steps_alike():
-    plain, sincos = PandaReach(), PandaReach(panda.PandaReachConfig(observation="sincos"))
-    assert sincos.spec.obs_shape == (15,)
-    keys = jax.random.split(jax.random.key(4), 8)
-    a, b = jax.vmap(plain.reset)(keys), jax.vmap(sincos.reset)(keys)
-    q, target = sincos.decode(b.obs)
-    np.testing.assert_allclose(np.asarray(q), np.asarray(a.obs[:, :6]), atol=1e-6)
-    np.testing.assert_array_equal(np.asarray(target), np.asarray(a.obs[:, 6:]))
-    np.testing.assert_array_equal(np.asarray(sincos.demonstration_policy()(b.obs)),
-                                  np.asarray(plain.demonstration_policy()(a.obs)))
-    actions = jnp.arange(8) % 12
-    a, b = jax.vmap(plain.step)(a, actions), jax.vmap(sincos.step)(b, actions)
-    np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
-    np.testing.assert_allclose(np.asarray(b.obs[:, :6]), np.sin(np.asarray(a.obs[:, :6])), atol=1e-6)
-
-
-def test_relative_observation_adds_the_target_minus_the_flange_and_steps_alike():
-    sincos, relative = (PandaReach(panda.PandaReachConfig(observation=o)) for o in ("sincos", "relative"))
-    assert relative.spec.obs_shape == (18,)
-    keys = jax.random.split(jax.random.key(5), 8)
-    a, b = jax.vmap(sincos.reset)(keys), jax.vmap(relative.reset)(keys)
-    actions = jnp.arange(8) % 12
-    for _ in range(2):  # the reset's observation, then a step's
-        np.testing.assert_array_equal(np.asarray(b.obs[:, :15]), np.asarray(a.obs))
-        q, target = relative.decode(b.obs)
-        np.testing.assert_array_equal(np.asarray(target), np.asarray(a.obs[:, 12:]))
-        offset = np.asarray(b.info.target) - np.asarray(forward_kinematics(b.physics))
-        np.testing.assert_allclose(np.asarray(b.obs[:, 15:]), offset, atol=1e-6)
-        np.testing.assert_array_equal(np.asarray(relative.demonstration_policy()(b.obs)),
-                                      np.asarray(sincos.demonstration_policy()(a.obs)))
-        a, b = jax.vmap(sincos.step)(a, actions), jax.vmap(relative.step)(b, actions)
-        np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
-
-
-def test_direction_observation_is_the_unit_offset_and_its_length_in_tolerances():
-    relative, direction = (PandaReach(panda.PandaReachConfig(observation=o)) for o in ("relative", "direction"))
+def test_direction_observation_is_sin_cos_and_target_then_the_unit_offset_and_its_length_in_tolerances():
+    plain, direction = PandaReach(), PandaReach(panda.PandaReachConfig(observation="direction"))
     assert direction.spec.obs_shape == (19,)
     keys = jax.random.split(jax.random.key(6), 8)
-    a, b = jax.vmap(relative.reset)(keys), jax.vmap(direction.reset)(keys)
+    a, b = jax.vmap(plain.reset)(keys), jax.vmap(direction.reset)(keys)
     actions = jnp.arange(8) % 12
     for _ in range(2):  # the reset's observation, then a step's
-        np.testing.assert_array_equal(np.asarray(b.obs[:, :15]), np.asarray(a.obs[:, :15]))
-        offset = np.asarray(a.obs[:, 15:])
+        joints = np.asarray(a.obs[:, :6])
+        np.testing.assert_allclose(np.asarray(b.obs[:, :6]), np.sin(joints), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(b.obs[:, 6:12]), np.cos(joints), atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(b.obs[:, 12:15]), np.asarray(a.obs[:, 6:]))
+        q, target = direction.decode(b.obs)
+        np.testing.assert_allclose(np.asarray(q), joints, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(target), np.asarray(a.obs[:, 6:]))
+        np.testing.assert_array_equal(np.asarray(direction.demonstration_policy()(b.obs)),
+                                      np.asarray(plain.demonstration_policy()(a.obs)))
+        offset = np.asarray(b.info.target) - np.asarray(forward_kinematics(b.physics))
         length = np.linalg.norm(offset, axis=-1, keepdims=True)
         np.testing.assert_allclose(np.asarray(b.obs[:, 15:18]), offset / length, atol=1e-5)
         np.testing.assert_allclose(np.asarray(b.obs[:, 18:]), length / 0.02, rtol=1e-5)
-        a, b = jax.vmap(relative.step)(a, actions), jax.vmap(direction.step)(b, actions)
+        a, b = jax.vmap(plain.step)(a, actions), jax.vmap(direction.step)(b, actions)
         np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
 
 
