@@ -30,6 +30,18 @@ reset key, never within `start_clearance_m` = 0.1 m of the robot's start disc: e
 first of `obstacle_candidates` = 16 draws that keeps clear; if none does (rare), the box is empty,
 a point at the room corner (-L/2, -L/2), which the disc can never reach.
 
+Pocket rooms (ours, not the paper's; default off): with probability `pocket_prob` a `reset` (not
+`reset_at`: the protocol's rooms do not depend on it) starts the robot inside a dead-end alcove,
+the geometry of the wedged minutes of trained policies (docs/results.md, "ExplorerBot"): a box
+parallel to one wall of a random corner, its near side a channel width w uniform in
+[`pocket_min_m`, `pocket_max_m`] = [0.2, 0.45] m from that wall, its end a gap uniform in
+[0, 2 robot_radius_m) from the corner's other wall, which the disc cannot pass; its length along
+the wall uniform in the longer half of the box sides, [(`obstacle_min_m` + `obstacle_max_m`) / 2,
+`obstacle_max_m`] = [0.25, 0.4] m, its thickness uniform in [`obstacle_min_m`, `obstacle_max_m`].
+It replaces the first box; the other boxes are drawn as above, clear of the start. The start disc
+is centred across the channel (w / 2 from the wall), along it uniform between `pocket_margin_m` =
+0.01 m clear of the closed end and the box's open end, with a uniform heading.
+
 Sensors ("an array of four time-of-flight (ToF) distance sensors on the front of the chassis,
 splayed out slightly such that the outer two sensors can detect objects diagonally in front of
 robot ... a range of about about 20cm"): four rays at bearings `sensor_angles_deg` =
@@ -172,9 +184,10 @@ class ExplorerConfig:
     # Not a field: the range of each numeric setting, for envs_mjx.core.check_settings.
     RANGES = setting_ranges(positive="room_size_m obstacle_min_m obstacle_max_m obstacle_candidates robot_radius_m "
                                      "wheel_base_m max_wheel_speed_m_s sensor_range_m speed_delta history control_hz "
-                                     "physics_dt_s episode_s",
+                                     "physics_dt_s episode_s pocket_min_m pocket_max_m",
                             non_negative="num_obstacles start_clearance_m sensor_noise_std contact_release_m "
-                                         "collision_penalty", unit="dusty_episode_prob dusty_step_prob alpha",
+                                         "collision_penalty pocket_margin_m",
+                            unit="dusty_episode_prob dusty_step_prob alpha pocket_prob",
                             action_space=Range(0, 3))
 
     room_size_m: float = 2.0  # side of the square walled room, m
@@ -201,6 +214,10 @@ class ExplorerConfig:
     physics_dt_s: float = 0.02  # kinematics sub-step, s; 1 / (control_hz physics_dt_s) must be whole
     episode_s: float = 60.0  # time limit, s (truncated)
     collision_penalty: float = 0.0  # subtracted per collision started in a step; 0 = the paper's reward
+    pocket_prob: float = 0.0  # chance a reset starts in a dead-end alcove by a wall (reset_at: never); 0 = off
+    pocket_min_m: float = 0.2  # narrowest alcove, wall to box, m
+    pocket_max_m: float = 0.45  # widest alcove, m
+    pocket_margin_m: float = 0.01  # least gap between the start disc and the alcove's closed end, m
 
     def __post_init__(self):
         def check(ok: bool, field: str, allowed: str):
@@ -231,6 +248,12 @@ class ExplorerConfig:
         check(ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) < 1e-6, "control_hz",
               f"such that 1 / (control_hz * physics_dt_s) is a whole number of sub-steps (is {ratio:.4g})")
         check(self.episode_s * self.control_hz >= 1.0, "episode_s", "at least one control step long")
+        check(0.0 <= self.pocket_prob <= 1.0, "pocket_prob", "in [0, 1]")
+        check(2 * self.robot_radius_m < self.pocket_min_m <= self.pocket_max_m
+              and self.pocket_max_m + self.obstacle_max_m < self.room_size_m, "pocket_min_m",
+              "above the robot's diameter, at most pocket_max_m, which with obstacle_max_m fits in the room")
+        check(0.0 <= self.pocket_margin_m <= self.obstacle_min_m - self.robot_radius_m, "pocket_margin_m",
+              "at least 0 and at most obstacle_min_m - robot_radius_m (a start disc beside the shortest box)")
 
     @property
     def substeps(self) -> int:
@@ -322,6 +345,33 @@ def reward_product(tof: Array, motors: Array, alpha: float) -> Array:
     product = motors[..., 0] * motors[..., 1]
     motion = jnp.where((motors[..., 0] > 0) | (motors[..., 1] > 0), product, -product)
     return alpha * (2.0 * jnp.min(tof, axis=-1) - 1.0) + (1.0 - alpha) * motion
+
+
+def pocket_box(half_size_m: float, corner: Array, along_x: Array, width_m: Array, length_m: Array,
+               thickness_m: Array, end_gap_m: Array, depth_m: Array) -> tuple[Array, Array]:
+    """A dead-end alcove at a room corner: the box (4,) x_min, y_min, x_max, y_max and a point (2,). Per-example.
+
+    corner (2,): the corner's signs (+-1, +-1); along_x: the channel runs along the corner's
+    horizontal wall (y = corner_y L/2) if true, else along its vertical one. In the corner's own
+    frame (u along the channel from the other wall, v across it from the channel's wall, both
+    pointing into the room) the box spans u in [end_gap, end_gap + length], v in [width, width +
+    thickness], and the point is (depth, width / 2).
+    """
+    u0, u1, v0, v1 = end_gap_m, end_gap_m + length_m, width_m, width_m + thickness_m
+
+    def coord(sign, d):  # the room coordinate d in from the wall at sign L/2
+        return sign * (half_size_m - d)
+
+    ux0, ux1 = coord(corner[0], u0), coord(corner[0], u1)  # u as x
+    vy0, vy1 = coord(corner[1], v0), coord(corner[1], v1)  # v as y
+    uy0, uy1 = coord(corner[1], u0), coord(corner[1], u1)  # u as y
+    vx0, vx1 = coord(corner[0], v0), coord(corner[0], v1)  # v as x
+    box_x = jnp.stack([jnp.minimum(ux0, ux1), jnp.minimum(vy0, vy1), jnp.maximum(ux0, ux1), jnp.maximum(vy0, vy1)])
+    box_y = jnp.stack([jnp.minimum(vx0, vx1), jnp.minimum(uy0, uy1), jnp.maximum(vx0, vx1), jnp.maximum(uy0, uy1)])
+    point_x = jnp.stack([coord(corner[0], depth_m), coord(corner[1], 0.5 * width_m)])
+    point_y = jnp.stack([coord(corner[0], 0.5 * width_m), coord(corner[1], depth_m)])
+    return (jnp.where(along_x, box_x, box_y).astype(jnp.float32),
+            jnp.where(along_x, point_x, point_y).astype(jnp.float32))
 
 
 def delta_table(speed_delta: float) -> np.ndarray:
@@ -449,10 +499,43 @@ class Explorer:
         gains = explorer_policies.hand_coded_gains()
         return lambda obs: policy(gains, obs)
 
+    def draw_pocket(self, key: Key) -> tuple[Array, Array]:
+        """A dead-end alcove and a start pose inside it: box (4,) m and pose (3,). Per-example.
+
+        See the module docstring ("Pocket rooms"); `pocket_box` is the geometry.
+        """
+        c = self.config
+        keys = jax.random.split(key, 8)
+        corner = jnp.where(jax.random.bernoulli(keys[0], 0.5, (2,)), 1.0, -1.0)
+        along_x = jax.random.bernoulli(keys[1], 0.5)
+        width = jax.random.uniform(keys[2], (), jnp.float32, c.pocket_min_m, c.pocket_max_m)
+        longer = 0.5 * (c.obstacle_min_m + c.obstacle_max_m)
+        length = jax.random.uniform(keys[3], (), jnp.float32, longer, c.obstacle_max_m)
+        thickness = jax.random.uniform(keys[7], (), jnp.float32, c.obstacle_min_m, c.obstacle_max_m)
+        end_gap = jax.random.uniform(keys[4], (), jnp.float32, 0.0, 2 * c.robot_radius_m)
+        # Along the channel, from the corner's wall: the disc's centre from touching the closed end
+        # plus the margin, to the box's open end.
+        near = c.robot_radius_m + c.pocket_margin_m
+        depth = jax.random.uniform(keys[5], (), jnp.float32, near, end_gap + length)
+        heading = jax.random.uniform(keys[6], (), jnp.float32, -math.pi, math.pi)
+        box, position = pocket_box(c.half_size_m, corner, along_x, width, length, thickness, end_gap, depth)
+        return box, jnp.concatenate([position, heading[None]])
+
     def reset(self, key: Key) -> State:
-        """A random start pose and a new room drawn around it. Per-example."""
-        key_pose, key_start = jax.random.split(key)
-        return self.reset_at(key_start, self.draw_pose(key_pose))
+        """A random start pose and a new room drawn around it, or (`pocket_prob`) a start in an
+        alcove. Per-example."""
+        c = self.config
+        if c.pocket_prob == 0.0:  # static config: the draws of the default, unchanged
+            key_pose, key_start = jax.random.split(key)
+            return self.reset_at(key_start, self.draw_pose(key_pose))
+        key_pose, key_start, key_pocket, key_use = jax.random.split(key, 4)
+        key_room, key_start = jax.random.split(key_start)
+        box, pocket_pose = self.draw_pocket(key_pocket)
+        use = jax.random.bernoulli(key_use, c.pocket_prob)
+        pose = jnp.where(use, pocket_pose, self.draw_pose(key_pose))
+        boxes = self.draw_boxes(key_room, pose[0:2])
+        boxes = boxes.at[0].set(jnp.where(use, box, boxes[0])) if c.num_obstacles else boxes
+        return self.reset_at(key_start, pose, boxes)
 
     def _drive(self, info: ExplorerInfo, motors: Array) -> tuple[Array, Array, Array]:
         """Hold `motors` for one control step of sub-steps, undoing blocked moves.

@@ -1,7 +1,8 @@
 """ExplorerBot: ToF ray casting against an independent numpy ray-segment model, the kinematics against
 closed forms, collisions, the action tables, the paper's two rewards against numpy, history
 stacking, batched auto-reset roll-outs that keep the robot out of every obstacle, and the two
-baseline policies (the hand-coded one must collide far less than the random one).
+baseline policies (the hand-coded one must collide far less than the random one), the pocket rooms
+(alcove geometry by hand, the default draws unchanged) and the wedge diagnosis on a synthetic case.
 
 Few compiled shapes: everything jitted is built once at module level (compiled on first use) or in a
 module-scoped fixture, and the kinematic roll-outs share one length.
@@ -28,6 +29,7 @@ from envs_mjx.explorer import (
     cast_rays,
     clearance,
     motor_command,
+    pocket_box,
     reward_product,
     reward_sum,
 )
@@ -341,7 +343,8 @@ def test_registry_builds_it_and_the_config_is_validated():
     env = envs_mjx.make("explorer", action_space=2, history=1, control_hz=2.0)
     assert isinstance(env, Explorer) and env.spec.action == Discrete(4) and env.config.substeps == 25
     for bad in (dict(action_space=4), dict(control_hz=7.0), dict(reward="ratio"), dict(alpha=1.5),
-                dict(contact_release_m=0.01)):
+                dict(contact_release_m=0.01), dict(pocket_prob=1.5), dict(pocket_min_m=0.1),
+                dict(pocket_margin_m=0.05)):
         with pytest.raises(ValueError, match=f"explorer.{next(iter(bad))}"):
             ExplorerConfig(**bad)
 
@@ -440,6 +443,65 @@ def test_reset_at_keeps_the_pose_and_draws_the_room_from_the_key():
     np.testing.assert_allclose(np.asarray(one.info.pose), np.asarray(pose), atol=1e-6)
     assert not np.allclose(np.asarray(one.info.boxes), np.asarray(two.info.boxes))
     assert float(clearance(one.info.pose[0:2], one.info.boxes, H, R)) >= 0.0
+
+
+def test_pocket_box_by_hand():
+    # Bottom-right corner, the channel along the bottom wall: 0.4 m wide, the box 0.3 long and 0.15
+    # thick, 0.05 from the right wall; the point 0.1 in from the right wall, centred across.
+    box, point = jax.jit(pocket_box, static_argnums=0)(1.0, jnp.array([1.0, -1.0]), True, 0.4, 0.3, 0.15, 0.05, 0.1)
+    np.testing.assert_allclose(np.asarray(box), [0.65, -0.6, 0.95, -0.45], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(point), [0.9, -0.8], atol=1e-6)
+    # Top-left corner, the channel along the left wall: the same numbers with x and y swapped in role.
+    box, point = jax.jit(pocket_box, static_argnums=0)(1.0, jnp.array([-1.0, 1.0]), False, 0.4, 0.3, 0.15, 0.05, 0.1)
+    np.testing.assert_allclose(np.asarray(box), [-0.6, 0.65, -0.45, 0.95], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(point), [-0.8, 0.9], atol=1e-6)
+
+
+def _dead_end(box, pose, c):
+    """Whether `box` and the room's walls close an alcove round the disc at `pose` (numpy, both
+    orientations tried): the box's near side in [pocket_min, pocket_max] from a wall the disc lies
+    against, its end less than a diameter from the corner's other wall, the disc between that wall
+    and the box's open end."""
+    h = c.half_size_m
+    for along in (0, 1):  # 0: the channel runs along x (a horizontal wall), 1: along y
+        u_axis, v_axis = along, 1 - along
+        su, sv = np.sign(pose[u_axis]), np.sign(pose[v_axis])
+        lo_u, hi_u = sorted(h - su * box[[u_axis, u_axis + 2]])  # the box's distances from the closed end's wall
+        lo_v, hi_v = sorted(h - sv * box[[v_axis, v_axis + 2]])  # ... from the channel's wall
+        disc_u, disc_v = h - su * pose[u_axis], h - sv * pose[v_axis]
+        if (c.pocket_min_m - 1e-5 <= lo_v <= c.pocket_max_m + 1e-5 and lo_u < 2 * c.robot_radius_m
+                and abs(disc_v - 0.5 * lo_v) < 1e-5
+                and c.robot_radius_m + c.pocket_margin_m - 1e-5 <= disc_u <= hi_u + 1e-5):
+            return True
+    return False
+
+
+def test_pocket_resets_start_the_robot_in_a_dead_end_alcove():
+    env = Explorer(dataclasses.replace(C, pocket_prob=1.0))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(13), 256))
+    boxes, poses = np.asarray(states.info.boxes), np.asarray(states.info.pose)
+    assert all(_dead_end(boxes[i, 0], poses[i], env.config) for i in range(256))
+    gaps = np.asarray(jax.vmap(clearance, (0, 0, None, None))(jnp.asarray(poses[:, 0:2]), jnp.asarray(boxes), H, R))
+    assert np.all(gaps >= env.config.pocket_margin_m - 1e-5)  # the start disc touches nothing
+    assert np.all(np.abs(poses[:, 0:2]) <= H - R)
+    assert len({(np.sign(x), np.sign(y)) for x, y, _ in poses}) == 4  # every corner occurs
+
+
+def test_pocket_prob_zero_keeps_the_default_draws_and_reset_at_ignores_pockets():
+    keys = jax.random.split(jax.random.key(14), 8)
+    default = jax.vmap(BASE.reset)(keys)
+    off = jax.vmap(Explorer(dataclasses.replace(C, pocket_prob=0.0, pocket_min_m=0.3)).reset)(keys)
+    for a, b in zip(jax.tree.leaves(default.info), jax.tree.leaves(off.info), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(jax.random.key_data(default.key), jax.random.key_data(off.key))
+    on = Explorer(dataclasses.replace(C, pocket_prob=1.0))
+    pose = jnp.array([0.3, -0.6, 2.0])
+    np.testing.assert_array_equal(np.asarray(on.reset_at(keys[0], pose).info.boxes),
+                                  np.asarray(BASE.reset_at(keys[0], pose).info.boxes))
+    half = jax.jit(jax.vmap(Explorer(dataclasses.replace(C, pocket_prob=0.5)).reset))(jax.random.split(keys[1], 512))
+    in_pocket = np.mean([_dead_end(b[0], p, C) for b, p in zip(np.asarray(half.info.boxes), np.asarray(half.info.pose),
+                                                                strict=True)])
+    assert 0.4 < in_pocket < 0.6
 
 
 @pytest.fixture(scope="module")
@@ -599,6 +661,18 @@ def test_experiment_configs_load_and_build_the_explorer(name):
     assert (cfg.imitation.steps > 0) == (name == "explorer_dqn_imitation")
 
 
+def test_pockets_experiment_is_the_h16_headline_plus_pocket_rooms_and_the_last_chunk():
+    from jaxrl_robots import config
+
+    pockets = config.load("experiments/explorer_dqn_pockets.toml")
+    h16 = config.load("experiments/explorer_dqn_h16.toml")
+    assert pockets.env_params == {**h16.env_params, "pocket_prob": 0.5}
+    assert not pockets.train.keep_best and h16.train.keep_best
+    assert dataclasses.replace(pockets, env=h16.env, train=h16.train) == h16
+    assert dataclasses.replace(pockets.train, keep_best=True) == h16.train
+    assert envs_mjx.make(pockets.env.name, **pockets.env_params).config.pocket_prob == 0.5
+
+
 def test_demonstration_policy_is_the_hand_coded_policy_in_the_action_space():
     obs = jnp.asarray(np.random.default_rng(5).uniform(0, 1, (64, 24)), jnp.float32)
     want = policies.make_hand_coded_policy(C)(policies.hand_coded_gains(), obs)
@@ -647,3 +721,30 @@ def test_protocol_orders_hand_coded_above_random(small_protocol):
     assert hand["reward_per_step"] > random["reward_per_step"] + 0.3
     assert hand["collisions_per_min"] < 1.0 < 10.0 < random["collisions_per_min"]
     assert random["blind_contact_fraction"] > 0.1 and hand["blind_contact_fraction"] < 0.05
+
+
+def test_wedge_report_counts_a_synthetic_wedge_by_hand():
+    from experiments import explorer_wedge
+
+    steps = explorer_wedge.STEPS
+    obs = np.ones((steps, 12), np.float32)
+    coll = np.zeros(steps, np.int32)
+    coll[100:] += 1  # collisions start at steps 100 and 200, both on a left turn (action 2)
+    coll[200:] += 1
+    actions = np.zeros(steps, np.int32)
+    actions[[100, 200]] = 2
+    q = np.zeros((steps, 4), np.float32)
+    q[:, 0] = 3.0  # Q(forward) = 3, the others 0: spread 3; Q of the taken action 3, or 0 on the turns
+    q[[100, 200], 2] = 3.0
+    pose = np.zeros((steps, 3), np.float32)
+    o = {"obs": obs, "q": q, "a": actions, "pose": pose, "coll": coll, "r": np.zeros(steps, np.float32)}
+    report = explorer_wedge.wedge_report(o, penalty=5.0, gamma=0.5, bank=np.zeros((4, 12), np.float32))
+    assert report["collisions"] == 2 and report["wedge_steps"] == [100, 200]
+    assert report["colliding_actions"] == {"F": 0, "B": 0, "L": 2, "R": 0}
+    # Realised return with only the two penalties: -5 at steps 100 and 200, discounted by 0.5.
+    ret = np.array([-5.0 * (0.5 ** (100 - t) if t <= 100 else 0.0) - 5.0 * 0.5 ** (200 - t) for t in range(100, 201)])
+    assert report["realised_return_in_wedge"] == pytest.approx(ret.mean(), rel=1e-6)
+    assert report["q_taken_in_wedge"] == pytest.approx(3.0) and report["q_spread_in_wedge_median"] == pytest.approx(3.0)
+    # Every wedge window is the same and so is every position: pairs, none apart; the bank is sqrt(12) away.
+    assert report["same_window_pairs"] == 101 * 100 // 2 and report["same_window_pairs_positions_apart"] == 0
+    assert report["nearest_free_window_l2_median"] == pytest.approx(np.sqrt(12.0))
