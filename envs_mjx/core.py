@@ -189,9 +189,11 @@ def reset_from(env: Env, state: State, key: Key) -> State:
     return keep(state, key) if keep is not None else env.reset(key)
 
 
-def find_hook(env: Any, name: str) -> Any:
-    """An optional env method or attribute `name` (a goal relabeller, a teacher, a potential, ...) of
-    the env or of an env it wraps, looking through wrappers' `.env`; None if none has it."""
+def find_hook(env: Any, name: str) -> Any | None:
+    """An optional env method or attribute `name` (`obs_names`, `success_criterion`, ...) of the env
+    or of an env it wraps, looking through wrappers' `.env`; None if none has it. The optional
+    protocols of a whole feature (a goal relabeller, a teacher, an action mask) are looked up as
+    one, by `jaxrl_robots.protocols.find_env`."""
     while env is not None:
         hook = getattr(env, name, None)
         if hook is not None:

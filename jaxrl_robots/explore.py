@@ -1,5 +1,16 @@
 """Exploration: epsilon schedules and epsilon-greedy action choice; action noise for the DDPG family
-(Ornstein-Uhlenbeck, and the spherical-robot paper's per-episode sinusoid).
+(Ornstein-Uhlenbeck, and the spherical-robot paper's per-episode sinusoid); and one exploration
+object per kind (`make_exploration`), which is how the training loop acts.
+
+An exploration object has a per-env noise state (None where the agent draws its own) and
+declares how many PRNG keys it draws from the run's key: `init_keys` at the start of a run,
+`keys_per_step` each iteration (the first for `act`, a second, where drawn, for
+`on_episode_end`):
+
+    init(key, num_envs, action_shape)                     -> noise state
+    act(agent, agent_state, key, obs, env_steps, hparams, noise_state) -> (actions, noise state)
+    on_episode_end(noise_state, key, done)                -> noise state after a step whose ended
+                                                             episodes are done (N,) bool
 
 The sinusoid noise is seeds/002's section 3, eqs. (3.1)-(3.5). At the start of each episode, per
 env, A, omega, sigma ~ N(0, 1) and one phase phi_j ~ U(-pi, pi) per action dimension (the paper's
@@ -25,10 +36,14 @@ since the eps_j of (3.3)-(3.4) are drawn per step in both.)
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import pytree_dataclass
+from jaxrl_robots.config import Config
 
 
 @pytree_dataclass
@@ -126,3 +141,96 @@ def next_sinusoid(state: SinusoidNoise, key: jax.Array, done: jax.Array, p_min: 
         steps=jnp.where(done, 0, state.steps + 1),
         episodes=episodes,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentDraws:
+    """Exploration the agent's own `act` draws from its key, with no state in the loop."""
+
+    init_keys = 0
+    keys_per_step = 1
+
+    def init(self, key: jax.Array | None, num_envs: int, action_shape: tuple[int, ...]) -> None:
+        del key, num_envs, action_shape
+
+    def act(self, agent: Any, agent_state: Any, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hparams: Any,
+            noise_state: None) -> tuple[jax.Array, None]:
+        """(N,) int32 or (N, d) float32 actions for obs (N, obs_dim)."""
+        return agent.act(agent_state, key, obs, env_steps, hparams), noise_state
+
+    def on_episode_end(self, noise_state: None, key: jax.Array | None, done: jax.Array) -> None:
+        del key, done
+        return noise_state
+
+
+@dataclasses.dataclass(frozen=True)
+class EpsilonGreedy(AgentDraws):
+    """DQN: epsilon-greedy on the agent's schedule (`linear_epsilon` of the hparams' eps_*)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussianNoise(AgentDraws):
+    """DDPG family: fresh N(0, noise_std^2) per step and action dimension, in half-ranges."""
+
+
+@dataclasses.dataclass(frozen=True)
+class OUNoise:
+    """Ornstein-Uhlenbeck noise (`ou_step`), state (N, d) float32: each env's process carries over
+    its episode's steps and restarts at 0 when the episode ends."""
+
+    theta: float
+    init_keys = 0
+    keys_per_step = 1
+
+    def init(self, key: jax.Array | None, num_envs: int, action_shape: tuple[int, ...]) -> jax.Array:
+        del key
+        return jnp.zeros((num_envs, *action_shape), jnp.float32)
+
+    def act(self, agent: Any, agent_state: Any, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hparams: Any,
+            noise_state: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(N, d) actions: mu(obs) plus this step's noise, which is also the new state."""
+        noise = ou_step(noise_state, key, self.theta, hparams.noise_std)
+        return agent.act(agent_state, key, obs, env_steps, hparams, noise=noise), noise
+
+    def on_episode_end(self, noise_state: jax.Array, key: jax.Array | None, done: jax.Array) -> jax.Array:
+        del key
+        return jnp.where(done[:, None], 0.0, noise_state)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sinusoid:
+    """seeds/002's per-episode sinusoid plus Gaussian noise (`sinusoid_noise`), scaled by the
+    hparams' noise_std; state a `SinusoidNoise`, redrawn per env when its episode ends."""
+
+    dt: float
+    p_min: float
+    decay_episodes: int
+    init_keys = 1
+    keys_per_step = 2
+
+    def init(self, key: jax.Array, num_envs: int, action_shape: tuple[int, ...]) -> SinusoidNoise:
+        return init_sinusoid(key, num_envs, action_shape[0])
+
+    def act(self, agent: Any, agent_state: Any, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hparams: Any,
+            noise_state: SinusoidNoise) -> tuple[jax.Array, SinusoidNoise]:
+        """(N, d) actions; the episode's draws stay as they are until it ends."""
+        noise = hparams.noise_std * sinusoid_noise(noise_state, key, self.dt)
+        return agent.act(agent_state, key, obs, env_steps, hparams, noise=noise), noise_state
+
+    def on_episode_end(self, noise_state: SinusoidNoise, key: jax.Array, done: jax.Array) -> SinusoidNoise:
+        return next_sinusoid(noise_state, key, done, self.p_min, self.decay_episodes)
+
+
+Exploration = EpsilonGreedy | GaussianNoise | OUNoise | Sinusoid
+
+
+def make_exploration(cfg: Config) -> Exploration:
+    """Epsilon-greedy for agent.algo = "dqn"; else the DDPG family's `explore.noise`."""
+    e = cfg.explore
+    if cfg.agent.algo == "dqn":
+        return EpsilonGreedy()
+    if e.noise == "ou":
+        return OUNoise(theta=e.ou_theta)
+    if e.noise == "sinusoid":
+        return Sinusoid(dt=e.sinusoid_dt, p_min=e.sinusoid_p_min, decay_episodes=e.sinusoid_decay_episodes)
+    return GaussianNoise()

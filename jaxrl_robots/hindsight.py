@@ -7,7 +7,7 @@ transition's own next state included), with the reward and termination that goal
 given. The relabelled copies turn a sparse success reward into a stream of successes at the goals
 the exploring policy does reach.
 
-The env offers two pure functions (looked up through wrappers' `.env`, as `imitation.teacher_of`):
+The env offers two pure functions, `protocols.GoalEnv` (looked up through wrappers' `.env`):
 
     achieved_goal(obs)  (..., obs_dim) -> (..., goal_dim): the goal an observation has reached
     relabel(batch, goal)  Transition (leaves (N, ...)), goal (N, goal_dim) -> the Transition as if
@@ -30,7 +30,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import find_hook, pytree_dataclass
+from envs_mjx.core import pytree_dataclass
+from jaxrl_robots.protocols import GoalEnv, find_env
 from jaxrl_robots.replay import Transition
 
 
@@ -44,10 +45,8 @@ class Hindsight:
 
 def hindsight_of(env: Any) -> Hindsight | None:
     """The env's hooks (`achieved_goal` and `relabel`), looking through wrappers' `.env`; None if none."""
-    achieved_goal, relabel = find_hook(env, "achieved_goal"), find_hook(env, "relabel")
-    if achieved_goal is None or relabel is None:
-        return None
-    return Hindsight(achieved_goal=achieved_goal, relabel=relabel)
+    goal_env = find_env(env, GoalEnv)
+    return None if goal_env is None else Hindsight(achieved_goal=goal_env.achieved_goal, relabel=goal_env.relabel)
 
 
 @pytree_dataclass

@@ -1,7 +1,8 @@
 """Imitation pre-training of a Q-network on an env's demonstrations (seeds/004, section "Learning to
 Navigate with the Camera").
 
-An env may offer a teacher through an optional method `demonstration_policy()`, which returns a
+An env may offer a teacher through an optional method `demonstration_policy()`
+(`protocols.TeacherEnv`), which returns a
 batched `policy(obs (N, *obs_shape)) -> (N,) int32` in its own discrete action space (ExplorerBot:
 the hand-coded controller mapped to the nearest action). The teacher drives N envs for
 `rollout_steps` iterations under `lax.scan`; its (observation, action) pairs are the data. Then
@@ -15,7 +16,7 @@ so the target schedule and the optimiser's bias correction run as from any other
 The demonstrations are not put in the replay buffer: the paper's method is the initialisation only.
 
 Everything here is pure and batched; nothing names a robot. `pretrain` is what `Trainer.init`
-runs when `imitation.steps > 0`.
+runs when `imitation.steps > 0` (a hook of `hooks.make_hooks`).
 """
 
 from __future__ import annotations
@@ -27,9 +28,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import find_hook, pytree_dataclass, step_batch
+from envs_mjx.core import pytree_dataclass, step_batch
 from jaxrl_robots import optim
 from jaxrl_robots.config import ImitationConfig
+from jaxrl_robots.protocols import TeacherEnv, find_env
 
 Teacher = Callable[[jax.Array], jax.Array]
 
@@ -44,8 +46,8 @@ class Demonstrations:
 
 def teacher_of(env: Any) -> Teacher | None:
     """The env's teacher (its `demonstration_policy()`), looking through wrappers' `.env`; None if none."""
-    hook = find_hook(env, "demonstration_policy")
-    return None if hook is None else hook()
+    teacher_env = find_env(env, TeacherEnv)
+    return None if teacher_env is None else teacher_env.demonstration_policy()
 
 
 def collect(env: Any, teacher: Teacher, key: jax.Array, num_envs: int, rollout_steps: int) -> Demonstrations:

@@ -3,7 +3,17 @@
 One iteration, for all N envs at once: act (policy + exploration), step the envs, insert the N
 transitions, and every `train_every` iterations run `updates_per_train` gradient updates. A chunk
 is a `lax.scan` of iterations followed by a greedy evaluation; the host touches the program only
-between chunks. Nothing here knows which robot it trains.
+between chunks. Nothing here knows which robot it trains, nor which replay, exploration or
+optional feature the config chose: `make_train` picks them once, as records of pure functions
+(`replay.make_replay`, `explore.make_exploration`, `hooks.make_hooks`), and the loop calls those.
+
+Keys: every component declares how many PRNG keys it draws (exploration `init_keys` and
+`keys_per_step`, each hook `keys`), and the loop draws them from the run's key by one rule,
+`draw_keys`: a split into 1 + count keys, the first carried on, none when the count is 0. At init
+the run's key is the third of split(key, 3) (agent, envs, run); the init hooks draw from it in
+their order, then the exploration's init. Each iteration the exploration draws first, then the
+insert hooks in their order, then each gradient update its sample and update keys; a chunk's
+evaluation draws one.
 """
 
 from __future__ import annotations
@@ -14,25 +24,34 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from envs_mjx.core import AutoReset, Env, find_hook, pytree_dataclass, step_batch
-from jaxrl_robots import agents, explore, hindsight, imitation, replay
-from jaxrl_robots.config import Config, ConfigError, at_least_in_run
+from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
+from jaxrl_robots.config import Config, at_least_in_run
 from jaxrl_robots.evaluate import make_evaluate
-from jaxrl_robots.replay import Transition
+from jaxrl_robots.explore import Exploration, make_exploration
+from jaxrl_robots.hooks import Hooks, make_hooks
+from jaxrl_robots.protocols import Agent
+from jaxrl_robots.replay import Replay, Transition, make_replay
 
 
 @pytree_dataclass
 class TrainState:
     agent: Any  # the agent's state (params, target params, optimiser state)
-    replay: Any  # replay.Buffer, replay.TwoBucket or replay.Prioritized
+    replay: Any  # the buffer pytree of the config's replay kind
     env_state: Any  # envs_mjx.core.State with leaves (N, ...)
     key: jax.Array  # PRNG key of the run
     iteration: jax.Array  # () int32, iterations done (each N env steps)
-    window: Any = None  # replay.NStepWindow when replay.n_step > 1, else None
-    noise: Any = None  # explore.noise = "ou": the (N, action_dim) Ornstein-Uhlenbeck state; "sinusoid":
-    #                    an explore.SinusoidNoise (per-env episode draws); "gaussian": None
-    goals: Any = None  # hindsight.GoalWindow when replay.hindsight_horizon > 0, else None
+    noise: Any = None  # the exploration's per-env state (OU: (N, d) float32; sinusoid: explore.SinusoidNoise)
+    inserts: tuple = ()  # each insert hook's state (leaves (..., N, ...)), in the hooks' order
     episode_window: Any = None  # EpisodeWindow: the outcomes of the last train.train_window training episodes
+
+
+def draw_keys(key: jax.Array, count: int, width: int | None = None) -> tuple[jax.Array, tuple]:
+    """The run's key moved on and `count` keys drawn from it: key, *drawn = split(key, 1 + count),
+    and no split at all when count = 0. `drawn` is padded with None to `width` entries."""
+    drawn = ()
+    if count > 0:
+        key, *drawn = jax.random.split(key, 1 + count)
+    return key, (*drawn, *(None,) * ((width or count) - count))
 
 
 @pytree_dataclass
@@ -102,20 +121,23 @@ class Trainer:
     """The compiled pieces of a run; build with `make_train`. All methods are pure (jit at the top)."""
 
     env: AutoReset
-    agent: Any
+    agent: Agent
     cfg: Config
+    # Chosen by `make_train` from the three above, so they stay out of equality and hashing: equal
+    # trainers are one program to jit's cache, as bound methods `jax.jit(trainer.train)`.
+    replay: Replay = dataclasses.field(compare=False)
+    exploration: Exploration = dataclasses.field(compare=False)
+    hooks: Hooks = dataclasses.field(compare=False)
 
     # ---- initial state -------------------------------------------------------------------
     def init(self, key: jax.Array, hparams: Any) -> TrainState:
-        key_agent, key_env, key_run = jax.random.split(key, 3)
-        env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, self.cfg.train.num_envs))
+        num_envs = self.cfg.train.num_envs
+        key_agent, key_env, key = jax.random.split(key, 3)
+        env_state = jax.vmap(self.env.reset)(jax.random.split(key_env, num_envs))
         agent_state = self.agent.init(key_agent)
-        if self.cfg.agent.obs_features > 0:  # static; when off, the program is as before
-            agent_state = self.agent.restrict_obs(agent_state, self.visible(hparams))
-        if self.cfg.imitation.steps > 0:  # static; when off, the keys and the program are as before
-            key_run, key_imitation = jax.random.split(key_run)
-            agent_state, _ = imitation.pretrain(self.env, imitation.teacher_of(self.env), self.agent, agent_state,
-                                                key_imitation, self.cfg.imitation, self.cfg.train.num_envs)
+        for hook in self.hooks.on_init:
+            key, keys = draw_keys(key, hook.keys)
+            agent_state = hook.apply(agent_state, keys, hparams)
         example = Transition(
             obs_tm1=env_state.obs[0],
             action=jnp.zeros_like(self.agent.greedy(agent_state, env_state.obs[:1])[0]),  # int32 or (d,) float32
@@ -123,159 +145,68 @@ class Trainer:
             obs_t=env_state.obs[0],
             discount_t=jnp.zeros((), jnp.float32),
         )
-        r = self.cfg.replay
-        if r.kind == "two_bucket":
-            buffer = replay.init_two_bucket(example, r.capacity, r.win_capacity)
-        elif r.kind == "prioritized":
-            buffer = replay.init_prioritized(example, r.capacity)
-        else:
-            buffer = replay.init_buffer(example, r.capacity)
-        window = goals = None
-        example_batch = jax.tree.map(lambda x: jnp.zeros((self.cfg.train.num_envs,) + x.shape, x.dtype), example)
-        if r.n_step > 1:
-            window = replay.init_nstep(example_batch, r.n_step)
-        if r.hindsight_horizon > 0:
-            goals = hindsight.init_window(example_batch, r.hindsight_horizon)
-        noise = None
-        if self.cfg.explore.noise == "ou":
-            noise = jnp.zeros((self.cfg.train.num_envs, *example.action.shape), jnp.float32)
-        elif self.cfg.explore.noise == "sinusoid":  # static; the other modes draw the same keys as before
-            key_run, key_noise = jax.random.split(key_run)
-            noise = explore.init_sinusoid(key_noise, self.cfg.train.num_envs, example.action.shape[0])
-        return TrainState(agent=agent_state, replay=buffer, env_state=env_state, key=key_run,
-                          iteration=jnp.zeros((), jnp.int32), window=window, noise=noise, goals=goals,
+        example_batch = jax.tree.map(lambda x: jnp.zeros((num_envs,) + x.shape, x.dtype), example)
+        key, (key_noise,) = draw_keys(key, self.exploration.init_keys, 1)
+        return TrainState(agent=agent_state, replay=self.replay.init(example), env_state=env_state, key=key,
+                          iteration=jnp.zeros((), jnp.int32),
+                          noise=self.exploration.init(key_noise, num_envs, example.action.shape),
+                          inserts=tuple(hook.init(example_batch) for hook in self.hooks.on_insert),
                           episode_window=init_episode_window(self.cfg.train.train_window))
-
-    def visible(self, hparams: Any) -> jax.Array:
-        """() float32: the leading observation features the learner reads (agent.obs_features)."""
-        return agents.visible_features(hparams.obs_features, self.agent.obs_dim)
-
-    def stored_obs(self, obs: jax.Array, hparams: Any) -> jax.Array:
-        """(N, obs_dim) observations as the replay keeps them: with agent.obs_features set, only the
-        features the networks read (the others 0, so their weights get no gradient)."""
-        if self.cfg.agent.obs_features > 0:  # static; a sweep over it builds from `sweep.program_config`
-            return agents.mask_obs(obs, self.visible(hparams))
-        return obs
 
     # ---- one iteration -------------------------------------------------------------------
     def env_steps(self, state: TrainState) -> jax.Array:
         return state.iteration * self.cfg.train.num_envs
 
-    def action_noise(self, noise_state: Any, key: jax.Array, hparams: Any) -> tuple[Any, jax.Array | None]:
-        """This step's exploration noise (N, action_dim) in action half-ranges, and the noise state
-        it leaves; None for "gaussian", whose fresh noise the agent draws itself."""
-        e = self.cfg.explore
-        if e.noise == "ou":
-            noise = explore.ou_step(noise_state, key, e.ou_theta, hparams.noise_std)
-            return noise, noise
-        if e.noise == "sinusoid":
-            return noise_state, hparams.noise_std * explore.sinusoid_noise(noise_state, key, e.sinusoid_dt)
-        return noise_state, None
-
-    def end_episodes(self, noise_state: Any, key: jax.Array | None, done: jax.Array) -> Any:
-        """The noise state after a step whose ended episodes are `done` (N,): OU restarts at 0 there,
-        the sinusoid redraws there (and counts them)."""
-        e = self.cfg.explore
-        if e.noise == "ou":
-            return jnp.where(done[:, None], 0.0, noise_state)  # each episode's process starts at 0
-        if e.noise == "sinusoid":
-            return explore.next_sinusoid(noise_state, key, done, e.sinusoid_p_min, e.sinusoid_decay_episodes)
-        return noise_state
-
     def act_and_step(self, state: TrainState, hparams: Any) -> tuple[TrainState, Transition, jax.Array]:
         """Act in all N envs; returns the new state, the (N,) transitions and whether each ended."""
-        if self.cfg.explore.noise == "sinusoid":  # static; the other modes keep their keys as before
-            key, key_act, key_redraw = jax.random.split(state.key, 3)
-        else:
-            (key, key_act), key_redraw = jax.random.split(state.key), None
+        key, (key_act, key_end) = draw_keys(state.key, self.exploration.keys_per_step, 2)
         obs = state.env_state.obs
-        noise_state, noise = self.action_noise(state.noise, key_act, hparams)
-        if noise is None:
-            action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams)
-        else:
-            action = self.agent.act(state.agent, key_act, obs, self.env_steps(state), hparams, noise=noise)
+        action, noise = self.exploration.act(self.agent, state.agent, key_act, obs, self.env_steps(state), hparams,
+                                             state.noise)
         env_state = step_batch(self.env, state.env_state, action)
         batch = Transition(
-            obs_tm1=self.stored_obs(obs, hparams),
+            obs_tm1=self.hooks.observe(obs, hparams),
             action=action,
             reward_t=env_state.reward,
-            obs_t=self.stored_obs(env_state.final_obs, hparams),
+            obs_t=self.hooks.observe(env_state.final_obs, hparams),
             discount_t=1.0 - env_state.terminated.astype(jnp.float32),
         )
         done = env_state.terminated | env_state.truncated
-        noise_state = self.end_episodes(noise_state, key_redraw, done)
-        return dataclasses.replace(state, env_state=env_state, key=key, noise=noise_state), batch, done
+        noise = self.exploration.on_episode_end(noise, key_end, done)
+        return dataclasses.replace(state, env_state=env_state, key=key, noise=noise), batch, done
 
     def insert(self, state: TrainState, batch: Transition, done: jax.Array, hparams: Any) -> TrainState:
-        """Store the N transitions (as n-step transitions once the window is full, if n_step > 1;
-        with hindsight relabelling, also N relabelled ones from `replay.hindsight_horizon` steps ago)."""
-        mask = None
-        window, goals, key = state.window, state.goals, state.key
-        if window is not None:
-            window, batch, mask = replay.push_nstep(window, batch, done, hparams.gamma)
-        if goals is not None:  # static; when off, the keys and the program are as before
-            key, key_goal = jax.random.split(key)
-            goals, relabelled, valid = hindsight.push(goals, batch, key_goal, hindsight.hindsight_of(self.env))
-            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, relabelled)
-            mask = jnp.concatenate([jnp.ones_like(valid), valid])
-        if isinstance(state.replay, replay.TwoBucket):
-            buffer = replay.add_two_bucket(state.replay, batch, mask)
-        elif isinstance(state.replay, replay.Prioritized):
-            buffer = replay.add_prioritized(state.replay, batch, self.cfg.replay.alpha, mask)
-        else:
-            buffer = replay.add_batch(state.replay, batch, mask)
-        return dataclasses.replace(state, replay=buffer, window=window, goals=goals, key=key)
-
-    def sample(self, buffer: Any, key: jax.Array, env_steps: jax.Array) -> tuple[Transition, jax.Array, jax.Array]:
-        """A batch, its (B,) slots (prioritised replay only, else zeros) and (B,) importance weights."""
-        r = self.cfg.replay
-        if isinstance(buffer, replay.Prioritized):
-            beta = replay.linear_beta(env_steps, r.beta_start, r.beta_steps or self.cfg.train.total_env_steps)
-            return replay.sample_prioritized(buffer, key, r.batch_size, beta)
-        if isinstance(buffer, replay.TwoBucket):
-            batch = replay.sample_two_bucket(buffer, key, r.batch_size)
-        else:
-            batch = replay.sample_uniform(buffer, key, r.batch_size)
-        return batch, jnp.zeros((r.batch_size,), jnp.int32), jnp.ones((r.batch_size,), jnp.float32)
+        """Store the N transitions, as the insert hooks leave them (n-step, relabelled copies)."""
+        key, mask, inserts = state.key, None, []
+        for hook, hook_state in zip(self.hooks.on_insert, state.inserts, strict=True):
+            key, keys = draw_keys(key, hook.keys)
+            hook_state, batch, mask = hook.push(hook_state, batch, mask, done, keys, hparams)
+            inserts.append(hook_state)
+        return dataclasses.replace(state, replay=self.replay.add(state.replay, batch, mask), inserts=tuple(inserts),
+                                   key=key)
 
     def learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array]:
-        """`updates_per_train` gradient updates (each re-prioritising its batch under prioritised
-        replay); returns the new state and the summed loss."""
-        r = self.cfg.replay
+        """`updates_per_train` gradient updates, each writing its batch's errors back to the replay
+        (new priorities, where prioritised); returns the new state and the summed loss."""
         env_steps = self.env_steps(state)
 
         def one_update(_, carry):
             agent_state, buffer, key, loss_sum = carry
-            key, key_sample, key_update = jax.random.split(key, 3)
-            batch, indices, weights = self.sample(buffer, key_sample, env_steps)
-            if self.cfg.agent.shaping > 0:  # static; when off, the program is as before
-                batch = self.shaped(batch, hparams)
-            demo = {}
-            if self.cfg.imitation.margin_weight > 0:  # static; when off, the program is as before
-                demo = {"demo_action": imitation.teacher_of(self.env)(batch.obs_tm1).astype(jnp.int32)}
-            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams, weights, **demo)
-            if isinstance(buffer, replay.Prioritized):
-                buffer = replay.update_priorities(buffer, indices, info["errors"], r.alpha, r.priority_eps)
+            key, (key_sample, key_update) = draw_keys(key, 2)
+            batch, indices, weights = self.replay.sample(buffer, key_sample, env_steps)
+            agent_state, info = self.agent.update(agent_state, key_update, batch, hparams, weights,
+                                                  **self.hooks.update_inputs(batch))
+            buffer = self.replay.update_priorities(buffer, indices, info["errors"])
             return agent_state, buffer, key, loss_sum + info["loss"]
 
         carry = (state.agent, state.replay, state.key, jnp.zeros((), jnp.float32))
         agent_state, buffer, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
         return dataclasses.replace(state, agent=agent_state, replay=buffer, key=key), loss_sum
 
-    def shaped(self, batch: Transition, hparams: Any) -> Transition:
-        """The batch (leaves (B, ...)) with potential-based shaping added to its rewards:
-        r + gamma d_t Phi(s_t) - Phi(s_tm1), Phi = agent.shaping * env.potential. An ended
-        episode's last state counts as Phi = 0 (d_t = 0), so every episode's shaped return is its
-        return minus Phi of its first state and the optimal policy is unchanged (Ng et al. 1999)."""
-        potential = find_hook(self.env, "potential")
-        scale = self.cfg.agent.shaping
-        bonus = hparams.gamma * batch.discount_t * scale * potential(batch.obs_t) - scale * potential(batch.obs_tm1)
-        return dataclasses.replace(batch, reward_t=batch.reward_t + bonus.astype(batch.reward_t.dtype))
-
     def maybe_learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array, jax.Array]:
         t = self.cfg.train
         due = (state.iteration % t.train_every == 0) & (self.env_steps(state) >= t.learning_starts)
-        due = due & replay.can_sample(state.replay, self.cfg.replay.batch_size)
+        due = due & self.replay.can_sample(state.replay)
         skip = lambda s, h: (s, jnp.zeros((), jnp.float32))  # noqa: E731
         state, loss_sum = jax.lax.cond(due, self.learn, skip, state, hparams)
         return state, loss_sum, due
@@ -320,7 +251,7 @@ class Trainer:
         sums = {k: jnp.sum(v) for k, v in per_step.items()}
         sums.update(window_statistics(window, first_iteration, self.cfg.train.num_envs,
                                       self.cfg.train.stop_train_success))
-        key, key_eval = jax.random.split(state.key)
+        key, (key_eval,) = draw_keys(state.key, 1)
         return dataclasses.replace(state, key=key), sums, key_eval
 
     def report(self, agent_state: Any, iteration: jax.Array, sums: dict, key_eval: jax.Array) -> dict:
@@ -396,27 +327,13 @@ class Trainer:
         return (state, kept), (metrics, history)
 
 
-def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
-    """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`.
 
-    With `imitation.steps > 0` or `imitation.margin_weight > 0` the env must offer a teacher
-    (`demonstration_policy()`), else a `ConfigError`; with `agent.action_mask` an `action_mask(obs)`,
-    which is bound into the agent here."""
+def make_train(env: Env, agent: Agent, cfg: Config) -> Trainer:
+    """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`, choosing
+    the replay, the exploration and the hooks once. A feature the config asks for that the env or
+    the agent lacks (a teacher, a goal to relabel, an action mask; see `protocols`) is a one-line
+    `ConfigError` naming the missing method."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
-    for field, value in (("steps", cfg.imitation.steps), ("margin_weight", cfg.imitation.margin_weight)):
-        if value > 0 and imitation.teacher_of(wrapped) is None:
-            raise ConfigError(f"imitation.{field} = {value}: env {cfg.env.name!r} has no teacher "
-                              f"(demonstration_policy); set imitation.{field} = 0")
-    if cfg.replay.hindsight_horizon > 0 and hindsight.hindsight_of(wrapped) is None:
-        raise ConfigError(f"replay.hindsight_horizon = {cfg.replay.hindsight_horizon}: env {cfg.env.name!r} has no "
-                          f"goal to relabel (achieved_goal and relabel); set replay.hindsight_horizon = 0")
-    if cfg.agent.shaping > 0 and find_hook(wrapped, "potential") is None:
-        raise ConfigError(f"agent.shaping = {cfg.agent.shaping}: env {cfg.env.name!r} has no potential(obs) to "
-                          f"shape with; set agent.shaping = 0")
-    if cfg.agent.action_mask:
-        mask = find_hook(wrapped, "action_mask")
-        if mask is None:
-            raise ConfigError(f"agent.action_mask = true: env {cfg.env.name!r} has no action_mask(obs); "
-                              f"set agent.action_mask = false")
-        agent = dataclasses.replace(agent, action_mask=mask)
-    return Trainer(env=wrapped, agent=agent, cfg=cfg)
+    agent, hooks = make_hooks(wrapped, agent, cfg)
+    return Trainer(env=wrapped, agent=agent, cfg=cfg, replay=make_replay(cfg), exploration=make_exploration(cfg),
+                   hooks=hooks)

@@ -1,5 +1,6 @@
 """Fixed-capacity ring-buffer replay as pytrees: uniform, two-bucket (win/lose) and proportional
-prioritised sampling, and the n-step window.
+prioritised sampling, and the n-step window. `make_replay(cfg)` binds one kind into a `Replay`
+record of pure functions, which is all the training loop sees of it.
 
 A `Buffer` holds any pytree of transitions; every leaf has a leading axis of `capacity`. Inserts
 take a batch of N transitions at once (one per env) and wrap around, overwriting the oldest.
@@ -7,6 +8,8 @@ take a batch of N transitions at once (one per env) and wrap around, overwriting
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -14,6 +17,7 @@ import jax.numpy as jnp
 
 from envs_mjx.core import pytree_dataclass, static_field
 from jaxrl_robots import sumtree
+from jaxrl_robots.config import Config
 
 
 @pytree_dataclass
@@ -197,13 +201,78 @@ def linear_beta(env_steps: jax.Array, beta_start: float, anneal_steps: int) -> j
     return beta_start + (1.0 - beta_start) * frac
 
 
-def can_sample(buffer: Buffer | TwoBucket | Prioritized, batch_size: int) -> jax.Array:
-    """() bool: enough transitions stored (in both buckets together for two buckets) for a batch."""
-    if isinstance(buffer, TwoBucket):
-        return buffer.win.size + buffer.lose.size >= batch_size
-    if isinstance(buffer, Prioritized):
-        return buffer.buffer.size >= batch_size
+def can_sample(buffer: Buffer, batch_size: int) -> jax.Array:
+    """() bool: at least `batch_size` transitions stored."""
     return buffer.size >= batch_size
+
+
+def can_sample_two_bucket(buckets: TwoBucket, batch_size: int) -> jax.Array:
+    """() bool: at least `batch_size` transitions stored in the two buckets together."""
+    return buckets.win.size + buckets.lose.size >= batch_size
+
+
+@dataclasses.dataclass(frozen=True)
+class Replay:
+    """One replay kind as pure functions of its buffer pytree; `make_replay` builds it from the
+    config, so the loop calls these without knowing the kind. B = replay.batch_size, N the rows
+    of an insert.
+
+        init(example)                            one transition, no batch axis -> an empty buffer
+        add(buffer, batch, mask)                 insert batch (leaves (N, ...)) where mask (N,) bool
+                                                 is set (all if None)
+        sample(buffer, key, env_steps)           -> (batch (leaves (B, ...)), (B,) int32 slots,
+                                                 (B,) float32 importance weights); slots 0 and
+                                                 weights 1 where sampling is uniform
+        update_priorities(buffer, slots, errors) the slots' new priorities from (B,) errors (the
+                                                 agent's info["errors"]); the buffer itself where
+                                                 sampling is uniform
+        can_sample(buffer)                       () bool: enough stored for a batch
+    """
+
+    init: Callable[[Any], Any]
+    add: Callable[[Any, Any, jax.Array | None], Any]
+    sample: Callable[[Any, jax.Array, jax.Array], tuple[Any, jax.Array, jax.Array]]
+    update_priorities: Callable[[Any, jax.Array, jax.Array], Any]
+    can_sample: Callable[[Any], jax.Array]
+
+
+def make_replay(cfg: Config) -> Replay:
+    """The replay of `cfg.replay.kind` ("uniform", "two_bucket" or "prioritized") with its sizes
+    and exponents bound; prioritised replay anneals beta over `replay.beta_steps` env steps (0:
+    the whole run, `train.total_env_steps`)."""
+    r = cfg.replay
+    size = r.batch_size
+
+    def uniform_sample(draw: Callable) -> Callable:
+        def sample(buffer, key, env_steps):
+            del env_steps
+            return draw(buffer, key, size), jnp.zeros((size,), jnp.int32), jnp.ones((size,), jnp.float32)
+
+        return sample
+
+    def keep_priorities(buffer, indices, errors):
+        del indices, errors
+        return buffer
+
+    if r.kind == "two_bucket":
+        return Replay(init=lambda example: init_two_bucket(example, r.capacity, r.win_capacity),
+                      add=add_two_bucket, sample=uniform_sample(sample_two_bucket),
+                      update_priorities=keep_priorities,
+                      can_sample=lambda buckets: can_sample_two_bucket(buckets, size))
+    if r.kind == "prioritized":
+        anneal_steps = r.beta_steps or cfg.train.total_env_steps
+
+        def sample(per, key, env_steps):
+            return sample_prioritized(per, key, size, linear_beta(env_steps, r.beta_start, anneal_steps))
+
+        return Replay(init=lambda example: init_prioritized(example, r.capacity),
+                      add=lambda per, batch, mask: add_prioritized(per, batch, r.alpha, mask), sample=sample,
+                      update_priorities=lambda per, indices, errors: update_priorities(
+                          per, indices, errors, r.alpha, r.priority_eps),
+                      can_sample=lambda per: can_sample(per.buffer, size))
+    return Replay(init=lambda example: init_buffer(example, r.capacity), add=add_batch,
+                  sample=uniform_sample(sample_uniform), update_priorities=keep_priorities,
+                  can_sample=lambda buffer: can_sample(buffer, size))
 
 
 @pytree_dataclass

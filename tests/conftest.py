@@ -15,7 +15,7 @@ SLOW_MODULES = frozenset({
     "test_action_mask", "test_brax_compat", "test_brax_peers", "test_cli", "test_compile_cache", "test_ddpg",
     "test_extending", "test_faults", "test_hindsight", "test_imitation", "test_learning", "test_loggers",
     "test_obs_features", "test_panda_learning", "test_render", "test_results", "test_run_programs",
-    "test_scaling", "test_shaping", "test_spherical_tables", "test_sweep", "test_sweep_efficiency",
+    "test_scaling", "test_spherical_tables", "test_sweep", "test_sweep_efficiency",
     "test_time_to_result", "test_train_window",
 })
 

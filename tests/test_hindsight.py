@@ -120,5 +120,5 @@ def test_hindsight_off_leaves_the_replay_as_before():
     cfg = config.load("experiments/panda_ddqn_strict.toml", SHORT_PANDA)
     trainer, hparams = build(cfg)
     state = jax.jit(trainer.init)(jax.random.key(0), hparams)
-    assert state.goals is None
+    assert state.inserts == ()  # no goal window
     assert isinstance(state.replay, replay.TwoBucket)

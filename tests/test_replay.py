@@ -211,10 +211,10 @@ def test_can_sample_two_bucket_counts_both_buckets():
     buckets = replay.init_two_bucket(EXAMPLE, capacity=8, win_capacity=8)
     buckets = add_two_bucket(buckets, _transitions([1, 2, 3, 4, 5], [1, 1, 1, 1, 0]))
     assert (int(buckets.win.size), int(buckets.lose.size)) == (4, 1)
-    assert bool(replay.can_sample(buckets, 5))
-    assert not bool(replay.can_sample(buckets, 6))
+    assert bool(replay.can_sample_two_bucket(buckets, 5))
+    assert not bool(replay.can_sample_two_bucket(buckets, 6))
     buckets = add_two_bucket(buckets, _transitions([6], [0]))
-    assert bool(replay.can_sample(buckets, 6))
+    assert bool(replay.can_sample_two_bucket(buckets, 6))
 
 
 def test_two_bucket_batch_is_all_win_while_lose_is_empty():
