@@ -142,6 +142,11 @@ def margin_inputs(env: Any) -> Callable[[Transition], dict]:
     return lambda batch: {"demo_action": teacher(batch.obs_tm1).astype(jnp.int32)}
 
 
+def action_mask_asked(cfg: Config) -> bool:
+    """agent.action_mask, read here only."""
+    return cfg.agent.action_mask
+
+
 def shown(value: Any) -> str:
     """A config value as TOML writes it: true, "ou", 10, 1.0."""
     return "true" if value is True else f'"{value}"' if isinstance(value, str) else str(value)
@@ -155,7 +160,7 @@ def check(env: Any, agent: Any, cfg: Config) -> None:
         ("imitation.steps", cfg.imitation.steps, "0", TeacherEnv),
         ("imitation.margin_weight", cfg.imitation.margin_weight, "0", TeacherEnv),
         ("replay.hindsight_horizon", cfg.replay.hindsight_horizon, "0", GoalEnv),
-        ("agent.action_mask", cfg.agent.action_mask, "false", MaskedEnv),
+        ("agent.action_mask", action_mask_asked(cfg), "false", MaskedEnv),
     ]
     of_agent = [
         ("agent.obs_features", cfg.agent.obs_features, "0", RestrictableAgent),
@@ -174,7 +179,7 @@ def make_hooks(env: Any, agent: Any, cfg: Config) -> tuple[Any, Hooks]:
     """The agent (with the env's action mask bound where agent.action_mask is set) and the hooks
     of `cfg` for `env` (an `AutoReset`); `check` first."""
     check(env, agent, cfg)
-    if cfg.agent.action_mask:
+    if action_mask_asked(cfg):
         agent = dataclasses.replace(agent, action_mask=find_env(env, MaskedEnv).action_mask)
     on_init, on_insert, observe, update_inputs = [], [], as_observed, no_inputs
     if cfg.agent.obs_features > 0:
