@@ -42,6 +42,14 @@ falling step adds -`fall_penalty` (200: at gamma = 0.99 at least the value of -2
 so no fall is better than living); the arriving step adds `flag_bonus` (2000: above the value
 of hovering just before the flag, 16 / (1 - 0.99) = 1600). Both are settings (env.params).
 
+The thesis's own setting (experiments/balancer_ddpg_thesis.toml, balancer_d4pg_thesis.toml):
+`fall_penalty` = `flag_bonus` = 0 is eq. (3.1) alone (seeds/003 chapter 4.5, the only reward it
+states). Its episode ends where it states one: at the flag, "if the distance is about 9 meters,
+the robot arrives at the red flag" (chapter 4.3; `flag_distance_m`). It states no fall, time limit
+or back limit ("a big angle (e.g. +-70 deg) means the robot almost fall down", chapter 4.3, is no
+end), so those stay ours: `fall_angle_deg` 45 (the body cannot touch the terrain here, see below),
+`back_limit_m` -0.9 (the end of the modelled course) and `max_steps` 1500 (30 s).
+
 Actuation: each wheel has a MuJoCo `velocity` servo, torque kv (w* - w) clipped to
 +-`torque_limit_nm` (kv = 1 N m s/rad, 1 N m), on the hinge speed w relative to the body. The
 command is an acceleration of the target: in each physics step w* += (a / r) dt, clipped to

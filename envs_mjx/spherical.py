@@ -28,8 +28,9 @@ inside of the shell (R_in 0.145 m). A desk-sized robot of 2.05 kg. Model:
                 r = 10 + r_v(d)               if h_e < 0.01 m
                 r = 1 / (4 h_e) - 15 + r_v(d) if 0.01 <= h_e < 0.1   (10 at 0.01: continuous)
                 r = -15                        if h_e >= 0.1, or speed < `min_speed` (stopped)
-                r_v(d) = 10 ((d / `speed_scale`)^(1/3) - 1) for d >= 0 (0 at full speed along
-                the curve, -10 stopped), -20 for d < 0 (backwards)
+                r_v(d) = w ((d / `speed_scale`)^(1/3) - 1) for d >= 0 (0 at full speed along
+                the curve, -w stopped), -20 for d < 0 (backwards); w = `speed_weight`, the
+                print's 10 (a larger w, ours, trades accuracy for speed)
     Termination: h_e >= `lose_distance_m` (0.1 m, section 4), a lap of the curve completed
                 (metrics["success"] = 1), or a non-finite state; truncation at `max_steps`
                 (t_max, 60 s at 20 Hz)
@@ -96,7 +97,7 @@ class SphericalConfig:
     RANGES = setting_ranges(positive="timestep_s substeps solver_iterations ls_iterations fork_torque_nm "
                                      "wheel_torque_nm fork_slew num_points curve_points lose_distance_m band_m "
                                      "speed_scale track_window max_steps",
-                            non_negative="fork_damping wheel_damping curve_bank curve_seed min_speed")
+                            non_negative="fork_damping wheel_damping curve_bank curve_seed min_speed speed_weight")
 
     timestep_s: float = 0.005  # physics step, s
     substeps: int = 10  # physics steps per action (20 Hz control)
@@ -117,6 +118,7 @@ class SphericalConfig:
     band_m: float = 0.01  # h_e below which the reward is the top one, m (eq. 4.3)
     min_speed: float = 0.02  # platform speed below which the robot counts as stopped, m/s
     speed_scale: float = 0.83  # speed along the curve at which eq. (4.5)'s term is 0 (no-load), m/s
+    speed_weight: float = 10.0  # eq. (4.5)'s coefficient, the print's 10 (ours above it: a speed-aware task)
     track_window: int = 3  # curve segments searched ahead of the current one per step
     max_steps: int = 1200  # t_max in actions (60 s)
 
@@ -209,7 +211,7 @@ def observe(data: mjx.Data, points: Array) -> Array:
 def reward_eq_4_3(deviation: Array, along_speed: Array, speed: Array, config: SphericalConfig) -> Array:
     """Eqs. (4.3)-(4.5) as read in the module docstring. All () float32; speeds in m/s."""
     progress = jnp.cbrt(jnp.clip(along_speed / config.speed_scale, 0.0, 1.0)) - 1.0
-    heading_term = jnp.where(along_speed >= 0, 10.0 * progress, -20.0)
+    heading_term = jnp.where(along_speed >= 0, config.speed_weight * progress, -20.0)
     distance_term = jnp.where(deviation < config.band_m, 10.0, 1.0 / (4.0 * jnp.maximum(deviation, 1e-6)) - 15.0)
     lost = (deviation >= config.lose_distance_m) | (speed < config.min_speed)
     return jnp.where(lost, -15.0, distance_term + heading_term)

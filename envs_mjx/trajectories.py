@@ -354,3 +354,48 @@ def recorded_path_error(curve: Array, positions: Array, mask: Array | None = Non
     _, distance = jax.vmap(nearest_segment, in_axes=(None, 0))(curve, positions)
     mask = jnp.ones(positions.shape[:1], bool) if mask is None else mask
     return path_error(jnp.sum(jnp.where(mask, distance, 0.0)), jnp.sum(mask), curve_length(curve))
+
+
+# Eq. (5.1) under the other readings its text allows. The print gives Error = (garbled sum over j of
+# h_e(j)) / (m l_d) and Algorithm 1's episode runs "while h_e < 0.1 [m] and ... t < tmax" (line 15),
+# with no end at a completed lap; the env's `error` (`path_error`) ends the record at a lap or at
+# h_e >= 0.1 m, so its Error on a completed lap is below 0.1 m / l_d (0.007 on a 13.6 m curve), which
+# Table 3's maxima on completed laps (0.03-0.96) exceed. Which positions j the sum runs over is what
+# the readings differ in; each is the mean distance of those positions to the curve over l_d.
+ERROR_READINGS = ("lap_or_lost", "until_lost", "whole_run")
+
+
+def first_at_or_beyond(distance: Array, valid: Array, bound_m: float) -> Array:
+    """(m,) bool: the positions up to and including the first valid one with distance >= bound_m
+    (all valid ones if none is), the record of a run that stops there. distance, valid: (m,)."""
+    beyond = valid & (distance >= bound_m)
+    before = jnp.cumsum(beyond.astype(jnp.int32)) - beyond.astype(jnp.int32) == 0  # no earlier one beyond
+    return valid & before
+
+
+def path_error_readings(curve: Array, positions: Array, valid: Array, lap_end: Array,
+                        lose_distance_m: float = TRACK_TOLERANCE_M) -> dict:
+    """Eq. (5.1) of one run that was not stopped (the robot driven for all of t_max), under each reading
+    of `ERROR_READINGS`: {name: () float32}. Per-example.
+
+    curve: (n, 2) the desired curve; positions: (m, 2) m, the robot after each action of the whole
+    run; valid: (m,) bool, the positions recorded (the run's steps; False for padding); lap_end: ()
+    int32, the number of steps to the end of the lap or the loss of the curve (the env's episode
+    length, what `path_error` averages over).
+
+      * "lap_or_lost": the first lap_end positions: the env's `error` (ours; distances here to the
+        nearest segment of the whole curve, where the env's `track` searches a window ahead);
+      * "until_lost": Algorithm 1's episode: every position until the first at h_e >= 0.1 m
+        (`lose_distance_m`) or t_max, past a completed lap (a second lap counts);
+      * "whole_run": every position of the t_max run, not stopping at 0.1 m: after the curve is lost
+        (or after the lap) the robot's drift counts, without bound.
+    """
+    _, distance = jax.vmap(nearest_segment, in_axes=(None, 0))(curve, positions)
+    distance = jnp.where(valid, distance, 0.0)
+    length = curve_length(curve)
+    step = jnp.arange(positions.shape[0])
+    masks = {"lap_or_lost": valid & (step < lap_end),
+             "until_lost": first_at_or_beyond(distance, valid, lose_distance_m),
+             "whole_run": valid}
+    return {name: path_error(jnp.sum(jnp.where(mask, distance, 0.0)), jnp.sum(mask), length)
+            for name, mask in masks.items()}

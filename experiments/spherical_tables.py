@@ -1,6 +1,7 @@
 """The paper's tables for a trained spherical-robot run (seeds/002, Tables 1-3, Figs. 8 and 10).
 
     python -m experiments.spherical_tables RUN_DIR [RUN_DIR ...] --out DIR [--curves 100] [--seed 2002]
+        [--no-readings]
     python -m experiments.spherical_tables --baseline --out DIR      # the hand-written follower only
 
 Each policy (every RUN_DIR's greedy actor, and the hand-written `stanley_policy` baseline) follows,
@@ -10,6 +11,12 @@ for one lap or until it loses the curve (h_e >= 0.1 m) or t_max:
     many were), and the first 10 of them as Table 1 (Error, l_d, l, %path);
   * the classic curves of Table 2 (rectangle, circle, lemniscate).
 Every episode starts at the curve's point 0, heading along it, so all policies meet the same starts.
+With every Error: the episode's time (a completed lap's lap time, steps x 0.05 s) and the mean speed
+over it (length travelled / time, m/s). Error is eq. (5.1) under our reading (the env's `error`: the
+record ends at the lap or at h_e >= 0.1 m); unless --no-readings, each policy also drives every
+curve for all of t_max without stopping, and Error under the other readings of
+`trajectories.path_error_readings` is reported beside ours ("error_<reading>" in each row, their
+mean and max over the fully traversed curves in Table 3).
 Writes DIR/tables.json (every number), DIR/paths.png (desired vs travelled paths on the classic
 curves, Figs. 8/10) and DIR/controls.png (the fork and wheel commands over time on them, Fig. 9),
 and prints the tables. One `jit` per policy and curve set.
@@ -35,18 +42,20 @@ CLASSIC = ("rectangle", "circle", "lemniscate")
 PAPER_TABLE2 = {"rectangle": 0.004893, "circle": 0.003729, "lemniscate": 0.004866}
 
 
-def laps(env: Spherical, act, params, curves: jax.Array):
+def laps(env: Spherical, act, params, curves: jax.Array, stop: bool = True):
     """Greedy laps of act(params, obs (N, D)) -> (N, 2) on curves (N, P, 2), from point 0 of each;
     pure (jit or vmap it over params). Returns the metrics at each episode's end, its steps (N,),
     the travelled positions (N, T + 1, 2) and the commands applied (N, T, 2: fork, wheel), the last
-    two NaN after the end."""
+    two NaN after the end. stop=False drives every robot for all of t_max (T = max_steps actions)
+    whatever happens, past a lap and past the loss of the curve: the record of
+    `trajectories.path_error_readings`; its metrics and steps are then those of the last step."""
     n = curves.shape[0]
     state = jax.vmap(lambda c, k: env.start_on(c, k, 0))(curves, jax.random.split(jax.random.key(0), n))
 
     def body(state, _):
         action = act(params, state.obs)
         stepped = jax.vmap(env.step)(state, action)
-        ended = state.terminated | state.truncated
+        ended = (state.terminated | state.truncated) if stop else jnp.zeros_like(state.terminated)
         stepped = jax.tree.map(
             lambda new, old: jnp.where(jnp.reshape(ended, ended.shape + (1,) * (new.ndim - 1)), old, new),
             stepped, state)
@@ -65,11 +74,32 @@ def to_numpy(metrics, steps, positions, actions) -> dict:
     return out
 
 
-def follow(env: Spherical, policy, curves: jax.Array) -> dict:
+def follow(env: Spherical, policy, curves: jax.Array, stop: bool = True) -> dict:
     """`laps` of policy(obs (N, D)) -> (N, 2) on curves (N, P, 2), as numpy (see `to_numpy`):
     per-curve metrics at the episode's end (error, path_pct, length_m, desired_length_m, success),
     steps, positions (N, T + 1, 2) and actions (N, T, 2)."""
-    return to_numpy(*jax.device_get(jax.jit(lambda c: laps(env, lambda _, obs: policy(obs), None, c))(curves)))
+    return to_numpy(*jax.device_get(jax.jit(lambda c: laps(env, lambda _, obs: policy(obs), None, c, stop))(curves)))
+
+
+@jax.jit
+def _readings(curves, positions, lap_end):
+    valid = jnp.all(jnp.isfinite(positions), axis=-1)
+    return jax.vmap(trajectories.path_error_readings)(curves, jnp.nan_to_num(positions), valid, lap_end)
+
+
+def error_readings(curves: jax.Array, lapped: dict, whole: dict) -> dict:
+    """Eq. (5.1) under each of `trajectories.ERROR_READINGS`, {name: (N,) numpy}, from the stopped
+    laps (`follow`) and the same policy driven for all of t_max (`follow(..., stop=False)`) on the
+    same curves: the unstopped run is the stopped one up to its end, then goes on."""
+    out = _readings(curves, jnp.asarray(whole["positions"][:, 1:]), jnp.asarray(lapped["steps"]))
+    return {k: np.asarray(v) for k, v in jax.device_get(out).items()}
+
+
+def lap_speed(result: dict, control_dt_s: float) -> dict:
+    """Per curve: the episode's time, s (steps x the control period), and the mean speed over it,
+    m/s (the length travelled l over that time); for a completed lap, the lap time and lap speed."""
+    time_s = result["steps"].astype(np.float64) * control_dt_s
+    return {"time_s": time_s, "speed_m_s": result["length_m"] / np.maximum(time_s, 1e-9)}
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
@@ -90,18 +120,42 @@ def eval_env(trainer) -> Spherical:
 
 
 def table3(result: dict) -> dict:
-    """Table 3's row: Error statistics over the fully traversed curves, and their number."""
+    """Table 3's row: Error statistics over the fully traversed curves, and their number; where the
+    result has them (`lap_speed`, `error_readings` as "error_<name>"), the mean lap time and lap
+    speed over the same curves (min and max of the speed) and the mean Error under each reading."""
     full = result["path_pct"] >= 100.0
     errors = result["error"][full]
     stats = {"min": float(errors.min()), "max": float(errors.max()), "mean": float(errors.mean()),
              "std": float(errors.std())} if full.any() else {}
+    if full.any() and "speed_m_s" in result:
+        speed = result["speed_m_s"][full]
+        stats.update(lap_time_s=float(result["time_s"][full].mean()), lap_speed_m_s=float(speed.mean()),
+                     lap_speed_min_m_s=float(speed.min()), lap_speed_max_m_s=float(speed.max()))
+    readings = {k[len("error_"):]: v for k, v in result.items() if k.startswith("error_")}
+    if full.any() and readings:
+        stats["readings"] = {name: {"mean": float(v[full].mean()), "max": float(v[full].max())}
+                             for name, v in readings.items()}
     return {**stats, "fully_traversed": int(full.sum()), "curves": int(full.size)}
 
 
 def rows(result: dict, names) -> list[dict]:
+    extra = [k for k in ("time_s", "speed_m_s") if k in result]
+    extra += [k for k in result if k.startswith("error_")]
     return [{"curve": str(name), "error": float(result["error"][i]), "l_d": float(result["desired_length_m"][i]),
-             "l": float(result["length_m"][i]), "path_pct": float(result["path_pct"][i])}
+             "l": float(result["length_m"][i]), "path_pct": float(result["path_pct"][i]),
+             **{k: float(result[k][i]) for k in extra}}
             for i, name in enumerate(names)]
+
+
+def scored(env: Spherical, policy, curves: jax.Array, readings: bool) -> dict:
+    """`follow` on curves with each curve's time and speed (`lap_speed`) and, with `readings`, its
+    Error under every reading (`error_readings`, as "error_<name>"; one more t_max run per curve)."""
+    result = follow(env, policy, curves)
+    result.update(lap_speed(result, env.config.timestep_s * env.config.substeps))
+    if readings:
+        whole = follow(env, policy, curves, stop=False)
+        result.update({f"error_{k}": v for k, v in error_readings(curves, result, whole).items()})
+    return result
 
 
 def policies(run_dirs: list[str], baseline: bool) -> tuple[dict, spherical.SphericalConfig]:
@@ -178,6 +232,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--curves", type=int, default=100)
     parser.add_argument("--seed", type=int, default=SEED)
     parser.add_argument("--baseline", action="store_true", help="also run the hand-written follower")
+    parser.add_argument("--no-readings", dest="readings", action="store_false",
+                        help="only our reading of Error (no second, unstopped t_max run per curve)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -187,8 +243,8 @@ def main(argv: list[str] | None = None) -> dict:
     classic = jnp.stack([trajectories.classic_curves(config.curve_points)[name] for name in CLASSIC])
     report, shown = {"seed": args.seed, "policies": {}}, {}
     for name, (env, policy) in named.items():
-        held_out = follow(env, policy, random)
-        classic_result = follow(env, policy, classic)
+        held_out = scored(env, policy, random, args.readings)
+        classic_result = scored(env, policy, classic, args.readings)
         report["policies"][name] = {
             "table1": rows({k: v[:10] for k, v in held_out.items()}, range(1, min(10, args.curves) + 1)),
             "table2": rows(classic_result, CLASSIC),
@@ -197,17 +253,21 @@ def main(argv: list[str] | None = None) -> dict:
         shown[name] = classic_result
         t3 = report["policies"][name]["table3"]
         print(f"\n== {name}")
-        print("Table 1 (10 held-out random curves): No  Error  l_d  l  %path")
+        print("Table 1 (10 held-out random curves): No  Error  l_d  l  %path  time s  speed m/s")
         for row in report["policies"][name]["table1"]:
-            print(f"  {row['curve']:>3}  {row['error']:.6f}  {row['l_d']:.3f}  {row['l']:.3f}  {row['path_pct']:.1f}")
-        print("Table 2: curve  Error (paper)  l_d  l  %path")
+            print(f"  {row['curve']:>3}  {row['error']:.6f}  {row['l_d']:.3f}  {row['l']:.3f}  {row['path_pct']:.1f}"
+                  f"  {row['time_s']:.1f}  {row['speed_m_s']:.3f}")
+        print("Table 2: curve  Error (paper)  l_d  l  %path  time s  speed m/s")
         for row in report["policies"][name]["table2"]:
             print(f"  {row['curve']:<10}  {row['error']:.6f} ({PAPER_TABLE2[row['curve']]})  {row['l_d']:.3f}  "
-                  f"{row['l']:.3f}  {row['path_pct']:.1f}")
+                  f"{row['l']:.3f}  {row['path_pct']:.1f}  {row['time_s']:.1f}  {row['speed_m_s']:.3f}")
         print(f"Table 3 ({t3['curves']} held-out curves, n = {config.num_points}): fully traversed "
               f"{t3['fully_traversed']}; Error over those: " +
-              (f"min {t3['min']:.6f} max {t3['max']:.6f} mean {t3['mean']:.6f} std {t3['std']:.6f}"
+              (f"min {t3['min']:.6f} max {t3['max']:.6f} mean {t3['mean']:.6f} std {t3['std']:.6f}; "
+               f"lap {t3['lap_time_s']:.1f} s at {t3['lap_speed_m_s']:.3f} m/s mean"
                if t3["fully_traversed"] else "none"))
+        for reading, stats in t3.get("readings", {}).items():
+            print(f"  Error read as {reading}: mean {stats['mean']:.6f} max {stats['max']:.6f}")
     (out / "tables.json").write_text(json.dumps(report, indent=2))
     plot(shown, np.asarray(classic), list(CLASSIC), out / "paths.png")
     plot_controls(shown, list(CLASSIC), config.timestep_s * config.substeps, out / "controls.png")

@@ -35,6 +35,12 @@ A result.toml reads:
     file = "summary.json"
     key = ["time_to_stop_success_s"]
 
+    [[efficiency]]                           # optional, in the time cell after the time: the
+    label = "episodes to the stop"           # sample efficiency (training episodes, env steps)
+    file = "summary.json"                    # to the same criterion; the same fields as [[ours]]
+    key = ["episodes"]
+    scale = 0.001                            # optional, any measure: the value times this
+
 Several seeds show as "mean (min to max)", a value equal in every seed as "value (every seed)",
 one seed alone as its value.
 
@@ -105,7 +111,7 @@ def _values(measure: dict, directory: Path, seeds: list) -> list:
             raise ValueError(f"{directory.name}: {source['file']} is outside experiments/results and bench/results")
         where = str(path.relative_to(ROOT))
         values.append(_lookup(json.loads(path.read_text()), source["key"], seed, index, where))
-    return values
+    return [v * float(measure.get("scale", 1.0)) for v in values]
 
 
 def _measure_text(values: list, fmt: str, label: str) -> str:
@@ -140,7 +146,10 @@ def read_row(directory: Path) -> Row:
         _measure_text(_values(m, directory, seeds), m.get("format", "{:.3g}"), m["label"]) for m in spec["ours"]
     )
     timing = spec["time"]
-    time_text = _measure_text(_values(timing, directory, seeds), timing.get("format", "{:.0f} s"), timing["label"])
+    time_text = "; ".join(
+        [_measure_text(_values(timing, directory, seeds), timing.get("format", "{:.0f} s"), timing["label"])]
+        + [_measure_text(_values(m, directory, seeds), m.get("format", "{:.3g}"), m["label"])
+           for m in spec.get("efficiency", [])])
     cells = (
         spec["system"],
         spec["paper"],

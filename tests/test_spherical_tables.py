@@ -32,6 +32,22 @@ def test_table3_counts_full_laps_and_takes_error_over_them_only():
         "fully_traversed": 0, "curves": 1}
 
 
+def test_table3_gives_lap_speed_and_every_reading_over_full_laps_only():
+    result = {"path_pct": np.array([100.0, 40.0, 100.0]), "error": np.array([0.001, 0.5, 0.003]),
+              "steps": np.array([200, 50, 400]), "length_m": np.array([10.0, 1.0, 10.0]),
+              "desired_length_m": np.array([10.0, 10.0, 10.0])}
+    result.update(spherical_tables.lap_speed(result, 0.05))
+    np.testing.assert_allclose(result["time_s"], [10.0, 2.5, 20.0])
+    np.testing.assert_allclose(result["speed_m_s"], [1.0, 0.4, 0.5])
+    result["error_whole_run"] = np.array([0.02, 9.0, 0.04])
+    row = spherical_tables.table3(result)
+    assert row["lap_time_s"] == pytest.approx(15.0) and row["lap_speed_m_s"] == pytest.approx(0.75)
+    assert (row["lap_speed_min_m_s"], row["lap_speed_max_m_s"]) == pytest.approx((0.5, 1.0))
+    assert row["readings"] == {"whole_run": pytest.approx({"mean": 0.03, "max": 0.04})}
+    table_rows = spherical_tables.rows(result, ["a", "b", "c"])
+    assert table_rows[1]["speed_m_s"] == pytest.approx(0.4) and table_rows[2]["error_whole_run"] == pytest.approx(0.04)
+
+
 def test_format_rows_prints_ours_beside_the_paper():
     rows = [{"n": 7, "fully_traversed": 99, "curves": 100, "min": 1e-4, "max": 2e-3, "mean": 5e-4, "std": 1e-4},
             {"n": 1, "fully_traversed": 0, "curves": 100}]

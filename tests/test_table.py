@@ -40,6 +40,23 @@ def test_spread_over_seeds_is_mean_and_range():
     assert table._measure_text([1.0, 2.0, 6.0], "{:.1f}", "x") == "3.0 (1.0 to 6.0) x"
 
 
+def test_efficiency_measures_follow_the_time_and_scale_their_values(tmp_path, monkeypatch):
+    directory = tmp_path / "results" / "x"
+    directory.mkdir(parents=True)
+    (directory / "s.json").write_text('{"wall_s": 12.0, "episodes": 340.0, "env_steps": 65536.0}')
+    (directory / "result.toml").write_text(
+        'system = "s"\npaper = "p"\npaper_figure = "f"\nseeds = [0]\ndevice = "d"\ncommand = "c"\n'
+        '[[ours]]\nlabel = "o"\nfile = "s.json"\nkey = ["wall_s"]\n'
+        '[time]\nlabel = "to it"\nfile = "s.json"\nkey = ["wall_s"]\n'
+        '[[efficiency]]\nlabel = "episodes"\nformat = "{:.0f}"\nfile = "s.json"\nkey = ["episodes"]\n'
+        '[[efficiency]]\nlabel = "env steps"\nformat = "{:.0f} k"\nscale = 0.001\nfile = "s.json"\n'
+        'key = ["env_steps"]\n')
+    monkeypatch.setattr(table, "ROOT", tmp_path)
+    monkeypatch.setattr(table, "SOURCE_ROOTS", (tmp_path / "results",))
+    row = table.read_row(directory)
+    assert row.cells[6] == "12 s to it; 340 episodes; 66 k env steps"
+
+
 def test_a_marker_with_a_group_takes_only_that_groups_rows():
     rows = [table.Row("a", "g1", 0, ("a",) * 8), table.Row("b", "g2", 1, ("b",) * 8)]
     text = "<!-- results:begin g2 -->\nold\n<!-- results:end -->\n"

@@ -285,3 +285,34 @@ def test_error_of_a_path_at_a_constant_offset(curves, which):
     assert 0.003 < error < 0.005  # the paper's order of magnitude (Tables 1-2)
     running = T.path_error(jnp.asarray(0.05 * 3 * N), jnp.asarray(3 * N), jnp.asarray(length))
     np.testing.assert_allclose(float(running), 0.05 / length, rtol=1e-6)
+
+
+def test_error_readings_of_a_hand_made_run_that_laps_then_drifts():
+    """A run on the circle: 10 positions on the curve (the lap), then 5 at 5 cm (still on track), then
+    5 at 0.6 m (lost), then padding. Each reading averages its own stretch of the record."""
+    curve = np.asarray(classic_curves()["circle"])
+    length = float(T.curve_length(curve))
+    radius = float(np.linalg.norm(curve[0]))  # the circle is centred on the origin
+    angles = np.linspace(0.0, 1.0, 20)
+    offsets = np.concatenate([np.zeros(10), np.full(5, 0.05), np.full(5, 0.6)])
+    positions = np.stack([np.cos(angles), np.sin(angles)], -1) * (radius + offsets)[:, None]
+    # The nearest point of the polygon is a little inside the circle between its vertices.
+    _, exact = jax.vmap(T.nearest_segment, in_axes=(None, 0))(jnp.asarray(curve), jnp.asarray(positions, jnp.float32))
+    exact = np.asarray(exact)
+    positions = np.concatenate([positions, np.full((4, 2), np.nan)]).astype(np.float32)
+    valid = np.isfinite(positions).all(-1)
+    readings = jax.jit(T.path_error_readings)(jnp.asarray(curve), jnp.asarray(np.nan_to_num(positions)),
+                                              jnp.asarray(valid), jnp.asarray(10))
+    np.testing.assert_allclose(float(readings["lap_or_lost"]), exact[:10].mean() / length, rtol=1e-5)
+    # Algorithm 1's episode: on to the first position at or beyond 0.1 m, that one included.
+    np.testing.assert_allclose(float(readings["until_lost"]), exact[:16].mean() / length, rtol=1e-5)
+    np.testing.assert_allclose(float(readings["whole_run"]), exact.mean() / length, rtol=1e-5)
+    assert float(readings["lap_or_lost"]) < 0.1 / length < float(readings["whole_run"])
+    assert set(readings) == set(T.ERROR_READINGS)
+
+
+def test_first_at_or_beyond_keeps_the_first_crossing_and_all_when_none():
+    distance = jnp.asarray([0.0, 0.05, 0.2, 0.01, 0.3, 0.0])
+    valid = jnp.asarray([True] * 5 + [False])
+    np.testing.assert_array_equal(T.first_at_or_beyond(distance, valid, 0.1), [True, True, True, False, False, False])
+    np.testing.assert_array_equal(T.first_at_or_beyond(distance * 0.1, valid, 0.1), [True] * 5 + [False])
