@@ -46,6 +46,8 @@ KINDS: dict[str, dict[str, type | tuple[type, ...] | str]] = {
     "brax_peers": {"algo": str, "env": str, "brax": str, "env_steps": NUMBER, "wall_s": NUMBER,
                    "flag_rate": NUMBER},
     "floor": {"envs": dict},
+    "race": {"env": str, "target_return": NUMBER, "seeds": list, "caches": list, "table": RECORDS, "runs": RECORDS},
+    "compile_breakdown": {"config": str, "overrides": list, "cache": str, "programs": RECORDS},
 }
 REQUIRED: dict[str, type | tuple[type, ...]] = {
     "schema": int, "study": str, "kind": str, "device_class": str, "device": str, "commit": str, "command": str,

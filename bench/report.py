@@ -66,6 +66,10 @@ def secs(x: float | None) -> str:
     return "-" if x is None else f"{x:.1f}"
 
 
+def secs2(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
@@ -215,6 +219,49 @@ def vs_peers_table(name: str, rec: dict) -> str:
               "reached", "time / ours (first row)"]
     return "\n\n".join([f"### CartPole-v1 to a greedy return of 500, {rec['device']}", table(header, rows),
                         caption(name, rec)])
+
+
+def race_table(name: str, rec: dict) -> str:
+    data = rec["data"]
+    seeds = [x for x in data["seeds"] if isinstance(x, int)]
+    rows = []
+    for row in data["table"]:
+        mine = {r.get("seed"): r for r in data["runs"]
+                if r.get("impl") == row.get("impl") and r.get("cache") == row.get("cache")}
+        cells = [NOT_MEASURED if seed not in mine else "not reached" if number(mine[seed].get("time_s")) is None
+                 else f"{mine[seed]['time_s']:.1f} ({rate(number(mine[seed].get('steps_to_target')))})"
+                 for seed in seeds]
+        held = [r.get("held_out") for r in mine.values() if isinstance(r.get("held_out"), dict)]
+        held_text = " / ".join(sig(number(h.get("mean_return"))) for h in held) or "-"
+        ratio = number(row.get("time_ratio_vs_ours"))
+        rows.append([str(row.get("impl", "?")), str(row.get("cache", "?")), *cells,
+                     secs(number(row.get("median_time_s"))), secs(number(row.get("median_compile_wall_s"))),
+                     rate(number(row.get("median_steps_to_target"))),
+                     f"{row.get('reached', '?')} / {row.get('runs', '?')}", held_text,
+                     "-" if ratio is None else f"{ratio:.2f}"])
+    header = ["implementation", "cache", *(f"seed {x}: s (env steps)" for x in seeds), "median s", "median compile s",
+              "median env steps", "reached", "held-out mean return", "time / ours (same cache)"]
+    overrides = " ".join(f"`{o}`" for o in data.get("overrides", [])) or "none"
+    notes = " ".join(str(n) for n in data.get("notes", []))
+    return "\n\n".join([f"### {data['env']} to a greedy return of {data['target_return']:g}, {rec['device']}",
+                        table(header, rows),
+                        f"Criterion: {data.get('criterion', '-')}. Our config `{data.get('config', '-')}`, overrides "
+                        f"{overrides}.{' ' + notes if notes else ''} {caption(name, rec)}"])
+
+
+def compile_breakdown_table(name: str, rec: dict) -> str:
+    data = rec["data"]
+    rows = [[str(r.get("program", "?")), secs2(number(r.get("trace_s"))), secs2(number(r.get("lower_s"))),
+             secs2(number(r.get("compile_s"))), secs2(number(r.get("first_call_s"))),
+             rate(number(r.get("hlo_ops"))), "yes" if r.get("cache_hit") else "no"] for r in data["programs"]]
+    total = lambda key: sum(number(r.get(key)) or 0.0 for r in data["programs"])  # noqa: E731
+    rows.append(["all", secs2(total("trace_s")), secs2(total("lower_s")), secs2(total("compile_s")),
+                 secs2(total("first_call_s")), "", ""])
+    overrides = " ".join(f"`{o}`" for o in data["overrides"]) or "none"
+    return "\n\n".join([f"### {data['config']}, {rec['device']}, {data['cache']} cache",
+                        table(["program", "trace s", "lower s", "XLA compile s", "first call s", "HLO ops",
+                               "from the cache"], rows),
+                        f"Overrides {overrides}. {caption(name, rec)}"])
 
 
 def fig14_table(name: str, rec: dict) -> str:
@@ -407,6 +454,15 @@ SECTIONS: dict[str, tuple[str, str, Callable[[str, dict], str]]] = {
                           "CartPole-v1 time to a greedy return of 500, compile included, ours (fresh processes) "
                           "against rejax and SB3 in the same run (`bench/cartpole_vs_peers.py`); medians over "
                           "seeds.", vs_peers_table),
+    "race": ("Races against rejax, cold and warm compilation cache",
+             "Wall time from a fresh process's start to a mean greedy return, ours against rejax in the same run "
+             "(`bench/race.py`): `cold` with an empty persistent compilation cache, `warm` a second run on the same "
+             "cache folder. rejax trains its whole budget in one program, so its time is a pro-rata share of it. "
+             "Ours is then judged on held-out episodes.", race_table),
+    "compile_breakdown": ("Compile time by program",
+                          "Per program a run compiles (`bench/compile_breakdown.py`, an empty compilation cache): "
+                          "tracing to a jaxpr, lowering to StableHLO, XLA's compile, and the first call (the first "
+                          "chunk's execution for `run_iterations` and `report`).", compile_breakdown_table),
     "cartpole_fig14": ("CartPole Fig. 14", "", fig14_table),
     "sweep_efficiency": ("Sweep efficiency",
                          "Cost of a vmapped sweep of K members (`python -m bench sweep`) against one run with the "

@@ -85,11 +85,37 @@ FLOOR = make("floor", "floor", {"envs": {"panda_reach": {
     "state_bytes_per_env": 375.0,
     "h100_ceiling_env_steps_per_s": {"memory_floor": 4.0e9, "xla_traffic": 1.0e10, "arithmetic": 3.35e10}}}},
     device="cpu")
+# Acrobot against rejax, cold and warm: rejax 2x ours cold, 0.5x warm; seed 1 of rejax cold not reached.
+RACE = make("race_acrobot", "race", {
+    "env": "acrobot", "target_return": -100.0, "criterion": "mean greedy return >= -100 over >= 100 episodes",
+    "config": "experiments/acrobot_dqn_race.toml", "overrides": ["train.stop_return=-100.0"], "seeds": [0, 1],
+    "caches": ["cold", "warm"], "notes": [],
+    "table": [{"impl": "jaxrl-robots acrobot_dqn_race", "cache": "cold", "runs": 2, "reached": 2, "median_time_s": 10.0,
+               "median_compile_wall_s": 6.0, "median_steps_to_target": 16384.0, "time_ratio_vs_ours": 1.0},
+              {"impl": "jaxrl-robots acrobot_dqn_race", "cache": "warm", "runs": 2, "reached": 2, "median_time_s": 4.0,
+               "median_compile_wall_s": 1.0, "median_steps_to_target": 16384.0, "time_ratio_vs_ours": 1.0},
+              {"impl": "rejax 0.1.3 DQN", "cache": "cold", "runs": 2, "reached": 1, "median_time_s": 20.0,
+               "median_compile_wall_s": 15.0, "median_steps_to_target": 15000, "time_ratio_vs_ours": 2.0},
+              {"impl": "rejax 0.1.3 DQN", "cache": "warm", "runs": 2, "reached": 2, "median_time_s": 2.0,
+               "median_compile_wall_s": 0.5, "median_steps_to_target": 15000, "time_ratio_vs_ours": 0.5}],
+    "runs": [{"impl": "jaxrl-robots acrobot_dqn_race", "seed": 0, "cache": "cold", "time_s": 9.0,
+              "steps_to_target": 14336.0, "held_out": {"mean_return": -94.2}},
+             {"impl": "jaxrl-robots acrobot_dqn_race", "seed": 1, "cache": "cold", "time_s": 11.0,
+              "steps_to_target": 18432.0, "held_out": {"mean_return": -90.5}},
+             {"impl": "rejax 0.1.3 DQN", "seed": 0, "cache": "cold", "time_s": 20.0, "steps_to_target": 15000},
+             {"impl": "rejax 0.1.3 DQN", "seed": 1, "cache": "cold", "time_s": None, "steps_to_target": None}]},
+    device="cpu")
+BREAKDOWN = make("compile_breakdown_cartpole_dqn", "compile_breakdown", {
+    "config": "experiments/cartpole_dqn.toml", "overrides": [], "cache": "cold",
+    "programs": [{"program": "init", "trace_s": 0.25, "lower_s": 0.05, "compile_s": 0.5, "first_call_s": 0.01,
+                  "hlo_ops": 300, "cache_hit": False},
+                 {"program": "run_iterations", "trace_s": 1.0, "lower_s": 0.5, "compile_s": 4.0, "first_call_s": 0.3,
+                  "hlo_ops": 5000, "cache_hit": False}]}, device="cpu")
 # Every size failed: a table with no rows and the error, and no curve in the figure.
 FAILED = make("env_throughput_explorer", "env_throughput", {
     "env": "explorer", "substeps": 5, "references": {}, "records": [{"num_envs": 4096, "error": "OOM"}]})
 RECORDS = [BALANCER, PANDA, CARTPOLE, SWEEP, SAC, PPO, SCALING_SWEEP, SCALING_ENVS, SCALING_CUT, TIME_TO_RESULT, FLOOR,
-           FAILED]
+           FAILED, RACE, BREAKDOWN]
 
 
 @pytest.fixture(scope="module")
@@ -193,6 +219,24 @@ def test_time_to_result_rows_and_median(generated):
     assert "A note for the reader." in text
 
 
+def test_race_rows_per_implementation_and_cache(generated):
+    _, text = generated
+    assert "### acrobot to a greedy return of -100, cpu" in text
+    assert target_row(text, "jaxrl-robots acrobot_dqn_race | cold").startswith(
+        "| jaxrl-robots acrobot_dqn_race | cold | 9.0 (14.3 k) | 11.0 (18.4 k) | 10.0 | 6.0 | 16.4 k | 2 / 2 | "
+        "-94.2 / -90.5 | 1.00 |")
+    assert target_row(text, "rejax 0.1.3 DQN | cold").startswith(
+        "| rejax 0.1.3 DQN | cold | 20.0 (15 k) | not reached | 20.0 | 15.0 | 15 k | 1 / 2 | - | 2.00 |")
+    assert "| rejax 0.1.3 DQN | warm | not measured | not measured | 2.0 |" in text
+
+
+def test_compile_breakdown_rows_and_total(generated):
+    _, text = generated
+    assert "### experiments/cartpole_dqn.toml, cpu, cold cache" in text
+    assert "| run_iterations | 1.00 | 0.50 | 4.00 | 0.30 | 5 k | no |" in text
+    assert "| all | 1.25 | 0.55 | 4.50 | 0.31 |  |  |" in text
+
+
 def test_brax_peers_get_one_row_each(generated):
     _, text = generated
     assert ("| sac | balancer | cpu | 0.14.2 | 201 k | 449.2 | 446 | 93.7 k steps, 241.1 s | 0.00 | no |"
@@ -272,7 +316,8 @@ OCCASION_IN_NAME = re.compile(r"\d{4}-\d{2}-\d{2}|-before\b|-after\b|-warmup\b|s
 
 
 def test_nothing_in_bench_names_an_occasion():
-    files = [p for p in BENCH.rglob("*") if p.is_file() and ".venv" not in p.parts and "__pycache__" not in p.parts
+    files = [p for p in BENCH.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+             and not any(part.startswith(".venv") for part in p.parts)
              and p.suffix != ".png"]
     assert [p.name for p in files if OCCASION_IN_NAME.search(p.name)] == []
     assert [p.name for p in files if OCCASION.search(p.read_text(encoding="utf-8", errors="replace"))] == []
