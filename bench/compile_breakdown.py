@@ -50,7 +50,7 @@ def hlo_counts(compiled) -> dict:
     try:
         text = compiled.as_text()
         out["hlo_ops"] = sum(1 for line in text.splitlines() if re.match(r"\s*(ROOT )?%?[\w.\-]+ = ", line))
-        out["hlo_while_loops"] = len(re.findall(r"= [^=]*\bwhile\(", text))
+        out["hlo_while_loops"] = len(re.findall(r" while\(", text))
     except Exception as error:  # noqa: BLE001  (a backend without HLO text)
         out["hlo_error"] = repr(error)
     try:

@@ -167,6 +167,8 @@ class AcrobotConfig:
 class Acrobot:
     """gymnasium 1.4.0 Acrobot-v1 as a pure-JAX env; see the module docstring for the spec."""
 
+    cheap_reset = True  # a reset costs about a step: AutoReset.step_batch vmaps `step` off the CPU
+
     config: AcrobotConfig = AcrobotConfig()
 
     @property
@@ -282,6 +284,8 @@ class CartPoleConfig:
 class CartPole:
     """gymnasium 1.4.0 CartPole-v1 as a pure-JAX env; see the module docstring for the spec."""
 
+    cheap_reset = True  # a reset costs about a step: AutoReset.step_batch vmaps `step` off the CPU
+
     config: CartPoleConfig = CartPoleConfig()
 
     @property
@@ -384,6 +388,8 @@ class PendulumConfig:
 @dataclasses.dataclass(frozen=True)
 class Pendulum:
     """gymnasium 1.4.0 Pendulum-v1 as a pure-JAX env; see the module docstring for the spec."""
+
+    cheap_reset = True  # a reset costs about a step: AutoReset.step_batch vmaps `step` off the CPU
 
     config: PendulumConfig = PendulumConfig()
 

@@ -227,7 +227,12 @@ class AutoReset:
     keeps it where the episode ended. `step_batch` steps a batch and computes restarts only for
     the envs that ended, `reset_slots` of them at a time (ceil(N / 8) by default): the same
     states, at a fraction of the reset's cost where resets are dear (a Panda reset draws eight
-    target candidates, each a kinematic chain).
+    target candidates, each a kinematic chain). An env whose reset costs about as little as a
+    step says so with a true attribute `cheap_reset` (the classic-control envs): off the CPU its
+    `step_batch` is then `jax.vmap(step)`, no loop. A `lax.while_loop` on a GPU reads its
+    condition back on the host every round, a fixed cost per step that a cheap env's whole batch
+    does not cost; on the CPU the loop costs nothing of the kind and skipping the restarts of
+    envs that did not end still pays.
     """
 
     env: Env
@@ -291,7 +296,15 @@ class AutoReset:
     def step_batch(self, state: State, action: Array) -> State:
         """A batch of N envs (every leaf with a leading axis N): equal to `jax.vmap(self.step)`, but
         restarts are computed only for the envs whose episode ended, `reset_slots` per round of a
-        `lax.while_loop` (one round unless more than that many ended at once)."""
+        `lax.while_loop` (one round unless more than that many ended at once). With an env's
+        `cheap_reset` and no `reset_slots` given: `jax.vmap(self.step)` off the CPU."""
+        if self.reset_slots is None and find_hook(self.env, "cheap_reset"):
+            return jax.lax.platform_dependent(state, action, cpu=self._step_batch_in_slots,
+                                              default=jax.vmap(self.step))
+        return self._step_batch_in_slots(state, action)
+
+    def _step_batch_in_slots(self, state: State, action: Array) -> State:
+        """`step_batch` computing only the ended envs' restarts, `reset_slots` per loop round."""
         stepped = jax.vmap(self._inner_step)(state, action)
         key_reset, pre = jax.vmap(self._reset_keys)(stepped)
         done = jnp.logical_or(stepped.terminated, stepped.truncated)

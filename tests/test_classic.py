@@ -574,3 +574,20 @@ def test_autoreset_restarts_pendulum_at_the_time_limit():
     assert np.all(np.abs(np.asarray(trace.physics)[done]) <= reset_bounds(Pendulum()))
     assert not np.array_equal(np.asarray(trace.obs)[done], final_obs)
     assert int(trace.info.steps[200]) == 1 and float(last.metrics["episode_length"]) == 1.0
+
+
+@pytest.mark.parametrize("name", ["acrobot", "cartpole", "pendulum"])
+def test_off_the_cpu_a_batch_step_has_no_loop(name):
+    """The classic envs' resets are cheap (`cheap_reset`): `AutoReset.step_batch` lowered for a GPU
+    is `jax.vmap(step)`, no `while` (a GPU reads a loop's condition back on the host every round);
+    for the CPU it keeps computing only the ended envs' restarts in a loop."""
+    env = AutoReset(envs_mjx.make(name))
+    assert env.env.cheap_reset
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 16))
+    space = env.spec.action
+    action = jnp.zeros((16,), jnp.int32) if isinstance(space, Discrete) else jnp.zeros((16, *space.shape))
+    traced = jax.jit(env.step_batch).trace(state, action)
+    loops = {platform: traced.lower(lowering_platforms=(platform,)).as_text().count("stablehlo.while")
+             for platform in ("cpu", "cuda")}
+    assert loops["cuda"] == 0
+    assert loops["cpu"] > 0
