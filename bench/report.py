@@ -187,16 +187,22 @@ def plot_throughput(sources: Sequence[Source], path: Path) -> None:
 def time_to_result_table(name: str, rec: dict) -> str:
     data, runs = rec["data"], rec["data"]["runs"]
     success = lambda r: (r.get("eval") or {}).get("success_rate")
-    rows = [[str(r.get("seed", "-")), secs(number(r.get("command_wall_s"))),
+    # Runs of `bench.time_to_result --caches` say which compilation cache they had: a column, and a median per cache.
+    caches = list(dict.fromkeys(str(r["cache"]) for r in runs if "cache" in r))
+    cache_cell = (lambda r: [str(r.get("cache", "-"))]) if caches else (lambda r: [])  # noqa: E731
+    rows = [[str(r.get("seed", "-")), *cache_cell(r), secs(number(r.get("command_wall_s"))),
              secs(number(r.get("in_run_time_to_target_s"))), rate(number(r.get("env_steps"))),
              "yes" if r.get("reached") else "no", "-" if number(success(r)) is None else f"{success(r):.2f}",
              "yes" if r.get("cut") else ""] for r in runs]
-    rows.append(["median", secs(median([number(r.get("command_wall_s")) for r in runs])),
-                 secs(median([number(r.get("in_run_time_to_target_s")) for r in runs])),
-                 rate(median([number(r.get("env_steps")) for r in runs])),
-                 f"{sum(bool(r.get('reached')) for r in runs)} / {len(runs)}", "", ""])
-    header = ["seed", "command wall s", "in-run time to criterion s", "env steps", "reached", "held-out success",
-              "cut by a limit"]
+    for cache in caches or [None]:
+        group = [r for r in runs if cache is None or str(r.get("cache")) == cache]
+        rows.append(["median", *([cache] if cache else []),
+                     secs(median([number(r.get("command_wall_s")) for r in group])),
+                     secs(median([number(r.get("in_run_time_to_target_s")) for r in group])),
+                     rate(median([number(r.get("env_steps")) for r in group])),
+                     f"{sum(bool(r.get('reached')) for r in group)} / {len(group)}", "", ""])
+    header = ["seed", *(["compilation cache"] if caches else []), "command wall s", "in-run time to criterion s",
+              "env steps", "reached", "held-out success", "cut by a limit"]
     overrides = " ".join(f"`{o}`" for o in data["overrides"]) or "none"
     return "\n\n".join([f"### {rec['study']}, {rec['device']}", table(header, rows),
                         f"Config `{data['config']}`, overrides {overrides}. {caption(name, rec)}"])

@@ -293,6 +293,19 @@ class AutoReset:
         key_reset, pre = self._reset_keys(stepped)
         return self._finish(state, stepped, self._restart(pre, key_reset))
 
+    def step_batch_without_restart(self, state: State, action: Array) -> State:
+        """A batch step that restarts no env: an episode's steps up to and including its last are
+        `step_batch`'s (state and episode statistics); after that an env steps on from where its
+        episode ended instead of starting the next, no restart computed. For a caller that counts
+        one episode per env (the greedy check of `eval_episodes = 1`), at a fraction of the
+        compile."""
+
+        def finish(before: State, stepped: State) -> State:
+            ended = dataclasses.replace(stepped, final_obs=stepped.obs)
+            return self._finish(before, stepped, ended)
+
+        return jax.vmap(finish)(state, jax.vmap(self._inner_step)(state, action))
+
     def step_batch(self, state: State, action: Array) -> State:
         """A batch of N envs (every leaf with a leading axis N): equal to `jax.vmap(self.step)`, but
         restarts are computed only for the envs whose episode ended, `reset_slots` per round of a

@@ -47,6 +47,11 @@ class EvalResult:
         }
 
 
+def _where(cond: jax.Array, a: Any, b: Any) -> Any:
+    """`a` where `cond` (a () bool), else `b`, leaf by leaf (one env: the caller vmaps)."""
+    return jax.tree.map(lambda x, y: jnp.where(cond, x, y), a, b)
+
+
 def make_evaluate(
     env: AutoReset, policy: Callable[[Any, jax.Array], jax.Array], num_envs: int, episodes_per_env: int
 ) -> Callable[[Any, jax.Array], EvalResult]:
@@ -59,9 +64,13 @@ def make_evaluate(
     `final_distance_m` and `final_fell`, the Panda's `final_distance_m`). The loop stops once every
     env has finished its counted episodes, after at most `episodes_per_env * max_steps` steps (a
     balancer episode that reaches the flag in 200 of its 1500 steps costs 200); episodes past the
-    count are ignored.
+    count are ignored. With one episode per env no restart is computed
+    (`AutoReset.step_batch_without_restart`): an env that has finished stays as it ended, and the
+    result is the one with restarts, bit for bit, at a fraction of the compile.
     """
     length = episodes_per_env * env.spec.max_steps
+    # With one episode per env nothing after it is counted: step without computing restarts.
+    restarts = episodes_per_env > 1 or getattr(env, "step_batch_without_restart", None) is None
 
     def evaluate(policy_state: Any, key: jax.Array) -> EvalResult:
         state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
@@ -72,7 +81,12 @@ def make_evaluate(
 
         def body(carry):
             t, state, counted, totals = carry
-            state = step_batch(env, state, policy(policy_state, state.obs))
+            action = policy(policy_state, state.obs)
+            if restarts:
+                state = step_batch(env, state, action)
+            else:  # one counted episode per env, so no restarts; an env that has finished stays as it ended
+                stepped = env.step_batch_without_restart(state, action)
+                state = jax.vmap(_where)(counted > 0, state, stepped)
             m = state.metrics
             take = (m["done"] > 0) & (counted < episodes_per_env)
             w = take.astype(jnp.float32)

@@ -111,11 +111,18 @@ BREAKDOWN = make("compile_breakdown_cartpole_dqn", "compile_breakdown", {
                   "hlo_ops": 300, "cache_hit": False},
                  {"program": "run_iterations", "trace_s": 1.0, "lower_s": 0.5, "compile_s": 4.0, "first_call_s": 0.3,
                   "hlo_ops": 5000, "cache_hit": False}]}, device="cpu")
+# Cold and warm compilation cache per seed (bench.time_to_result --caches cold,warm): a median per cache.
+TIME_TO_RESULT_CACHES = make("time_to_result_balancer_d4pg", "time_to_result", {
+    "config": "experiments/balancer_d4pg.toml", "overrides": [],
+    "runs": [{"seed": 0, "cache": "cold", "command_wall_s": 60.0, "in_run_time_to_target_s": 55.0, "env_steps": 131072,
+              "reached": True, "eval": {"success_rate": 0.97}},
+             {"seed": 0, "cache": "warm", "command_wall_s": 30.0, "in_run_time_to_target_s": 25.0, "env_steps": 131072,
+              "reached": True, "eval": {"success_rate": 0.97}}]})
 # Every size failed: a table with no rows and the error, and no curve in the figure.
 FAILED = make("env_throughput_explorer", "env_throughput", {
     "env": "explorer", "substeps": 5, "references": {}, "records": [{"num_envs": 4096, "error": "OOM"}]})
 RECORDS = [BALANCER, PANDA, CARTPOLE, SWEEP, SAC, PPO, SCALING_SWEEP, SCALING_ENVS, SCALING_CUT, TIME_TO_RESULT, FLOOR,
-           FAILED, RACE, BREAKDOWN]
+           FAILED, RACE, BREAKDOWN, TIME_TO_RESULT_CACHES]
 
 
 @pytest.fixture(scope="module")
@@ -228,6 +235,14 @@ def test_race_rows_per_implementation_and_cache(generated):
     assert target_row(text, "rejax 0.1.3 DQN | cold").startswith(
         "| rejax 0.1.3 DQN | cold | 20.0 (15 k) | not reached | 20.0 | 15.0 | 15 k | 1 / 2 | - | 2.00 |")
     assert "| rejax 0.1.3 DQN | warm | not measured | not measured | 2.0 |" in text
+
+
+def test_time_to_result_runs_of_each_cache_get_their_median(generated):
+    _, text = generated
+    assert "| seed | compilation cache | command wall s |" in text
+    assert "| 0 | warm | 30.0 | 25.0 | 131 k | yes | 0.97 |  |" in text
+    assert "| median | cold | 60.0 | 55.0 | 131 k | 1 / 1 |  |  |" in text
+    assert "| median | warm | 30.0 | 25.0 | 131 k | 1 / 1 |  |  |" in text
 
 
 def test_compile_breakdown_rows_and_total(generated):

@@ -66,3 +66,31 @@ def test_final_metrics_average_the_last_step_of_each_counted_episode(num_envs, e
     assert result["final_seven"] == pytest.approx(7.0)
     assert 1.0 <= result["mean_length"] <= 5.0
     np.testing.assert_allclose(result["mean_return"], 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Restarting(AutoReset):
+    """AutoReset without `step_batch_without_restart`: `make_evaluate` restarts ended envs."""
+
+    step_batch_without_restart = None
+
+
+@pytest.mark.parametrize("name", ["cartpole", "acrobot", "pendulum"])
+def test_one_episode_per_env_needs_no_restarts_and_gives_the_same_result(name):
+    """With one counted episode per env the check steps without restarts; its result is the
+    restarting one's, bit for bit (a noisy policy, so episodes end at different steps)."""
+    import envs_mjx
+
+    env = envs_mjx.make(name)
+    space = env.spec.action
+
+    def policy(_, obs):  # row by row, as a greedy policy: a pseudo-random function of each env's observation
+        noise = jnp.sin(jnp.sum(obs, axis=-1) * 1e3)
+        if isinstance(space, Discrete):
+            return jnp.floor((noise + 1.0) / 2.0 * space.n).astype(jnp.int32).clip(0, space.n - 1)
+        return 2.0 * noise[:, None] * jnp.ones(space.shape)
+
+    results = [jax.device_get(jax.jit(make_evaluate(wrap(env), policy, 16, 1))(None, jax.random.key(3))).as_dict()
+               for wrap in (AutoReset, Restarting)]
+    assert results[0] == results[1]
+    assert results[0]["episodes"] == 16.0

@@ -174,3 +174,17 @@ def test_a_failed_checkpoint_write_fails_the_run(tiny_toml, tmp_path, monkeypatc
     monkeypatch.setattr(checkpoint, "save", disk_full)
     with pytest.raises(OSError, match="No space left"):
         run.train(config.load(tiny_toml), tmp_path / "run", progress=False)
+
+
+def test_later_chunks_compile_nothing(tiny_toml, tmp_path):
+    """A run of three chunks compiles what a run of one does: nothing recompiles between chunks
+    (the persistent cache is off here, so every compile shows). A first run compiles the
+    process's shared programs too, so the two compared come after one."""
+    seen = []
+    for i, chunks in enumerate((1, 1, 3)):
+        cfg = config.load(tiny_toml, overrides=[f"train.total_env_steps={400 * chunks}"])
+        with count_compiles() as compiles:
+            summary = run.train(cfg, tmp_path / f"run{i}", progress=False)
+        assert summary["env_steps"] == 400 * chunks
+        seen.append(len(compiles))
+    assert seen[2] == seen[1] > 0
