@@ -67,7 +67,7 @@ Modelling choices the paper leaves open (docs/envs.md):
     (docs/results.md, Panda); which joint to move, and how far it is to go, it still has
     to learn.
   * `action_mask(obs)` says which actions keep the arm in the workspace. With the agent's
-    `agent.action_mask` (not the paper's, whose agent may step out and fail, eq. 2) the agent
+    `dqn.action_mask` (not the paper's, whose agent may step out and fail, eq. 2) the agent
     chooses among those only, as a joint-limit guard in a robot's controller would; a violation
     then never happens.
 """
@@ -362,7 +362,7 @@ class PandaReach:
 
     def action_mask(self, obs: Array) -> Array:
         """Which actions keep the arm in the workspace: obs (..., obs size) -> (..., 12) bool; at
-        least one of each joint's two is always allowed. `agent.action_mask` limits the agent's
+        least one of each joint's two is always allowed. `dqn.action_mask` limits the agent's
         choices to these (see the module docstring)."""
         joints, _ = self.decode(obs)
         return ~self._steps_outside(_with_joint7(joints))

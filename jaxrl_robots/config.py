@@ -2,6 +2,13 @@
 
 One TOML file per experiment, with the sections below; anything not given takes its default.
 Every error names the field and what is allowed (`ConfigError`).
+
+Each field is declared once, in its section's dataclass (`field`): the annotation is its type, then
+its default, its single-field range (a `Check`) and whether a sweep may vary it inside one program
+(`traced`). The range checks (`_range_errors`), the choices (`CHOICES`) and the traced fields each
+agent reads (`traced_fields`, the agents' `HParams`) are derived from these declarations; only the
+ranges that involve two fields are written out (`_cross_field_checks`). The agent options are split
+by agent: `[agent]` is read by every agent, `[dqn]` by the DQN family, `[ddpg]` by the DDPG family.
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ import dataclasses
 import math
 import tomllib
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +29,58 @@ class ConfigError(ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
+class Check:
+    """A single-field range: `ok(value) -> bool`, and what the message says is allowed when it is not."""
+
+    ok: Callable[[Any], bool]
+    allowed: str
+    choices: tuple = ()  # a choice-valued field's choices (`one_of`)
+
+
+def _num(x: float) -> str:
+    return repr(x) if isinstance(x, float) and not x.is_integer() else str(int(x))
+
+
+def above(low: float, note: str = "") -> Check:
+    return Check(lambda v: v > low, f"> {_num(low)}{note}")
+
+
+def at_least_value(low: float, note: str = "") -> Check:
+    return Check(lambda v: v >= low, f">= {_num(low)}{note}")
+
+
+def within(low: float, high: float, brackets: str = "[]", note: str = "") -> Check:
+    """low <= v <= high, the ends open or closed as `brackets` writes them ("[]", "[)", "(]")."""
+    lo_ok = (lambda v: v >= low) if brackets[0] == "[" else (lambda v: v > low)
+    hi_ok = (lambda v: v <= high) if brackets[1] == "]" else (lambda v: v < high)
+    return Check(lambda v: lo_ok(v) and hi_ok(v), f"in {brackets[0]}{_num(low)}, {_num(high)}{brackets[1]}{note}")
+
+
+def one_of(*choices: str) -> Check:
+    return Check(lambda v: v in choices, "one of " + ", ".join(map(repr, choices)), choices)
+
+
+def widths(empty: str | None = None) -> Check:
+    """A tuple of positive layer widths; `empty`: what an empty one means (None: it must not be)."""
+    if empty is None:
+        return Check(lambda v: len(v) >= 1 and all(h >= 1 for h in v), "a list of positive widths")
+    return Check(lambda v: all(h >= 1 for h in v), f"a list of positive widths (empty: {empty})")
+
+
+DQN_ALGOS = ("dqn",)
+DDPG_ALGOS = ("ddpg", "td3", "d4pg")
+
+
+def field(default: Any, check: Check | None = None, *, traced: bool = False, algos: tuple | None = None) -> Any:
+    """A config field, declared once: its default (the type is the annotation), its single-field
+    range `check` (`_range_errors` reports "section.name = value: must be <check.allowed>"), and
+    whether a sweep may vary it inside one program (`traced`: the agents read it as a () float32 of
+    their hyper-parameters, `traced_fields`). `algos`: the algorithms that read it, where its
+    section is read by more than one (default: those of its section, `SECTION_ALGOS`)."""
+    return dataclasses.field(default=default, metadata={"check": check, "traced": traced, "algos": algos})
+
+
+@dataclasses.dataclass(frozen=True)
 class EnvConfig:
     name: str = "panda_reach"  # registry name, see envs_mjx.make
     params: tuple = ()  # env setting overrides as (name, value) pairs; TOML: a table [env.params]
@@ -28,91 +88,117 @@ class EnvConfig:
 
 @dataclasses.dataclass(frozen=True)
 class AgentConfig:
-    algo: str = "dqn"  # "dqn" (discrete actions), "ddpg", "td3" or "d4pg" (continuous actions)
-    double: bool = True  # Double DQN target (online argmax, target value) instead of max
-    hidden: tuple = (64, 64, 64)  # hidden layer widths
+    """What every agent reads."""
+
+    algo: str = field("dqn", one_of("dqn", *DDPG_ALGOS))  # "dqn" (discrete actions), "ddpg", "td3" or "d4pg"
+    #   (continuous actions)
+    hidden: tuple = field((64, 64, 64), widths())  # hidden layer widths
     layer_norm: bool = False  # layer norm after each hidden affine
-    loss: str = "huber"  # "huber" or "mse" on the TD error
-    huber_delta: float = 1.0  # Huber transition point, in reward units
-    advantage_alpha: float = 0.0  # DQN: advantage learning (Bellemare et al. 2016): the target
-    #                               minus alpha (max_b Q(s, b) - Q(s, a)) of the target net; 0 = off
-    shaping: float = 0.0  # potential-based reward shaping (Ng et al. 1999) of sampled batches: the
-    #                       reward plus gamma d Phi(s') - Phi(s), Phi = shaping * env.potential(obs);
-    #                       it leaves the optimal policy as it is; 0 = off
-    lr: float = 1e-3  # Adam learning rate (DDPG/TD3: the critic's)
-    gamma: float = 0.99  # discount per env step
-    max_grad_norm: float = 10.0  # global-norm gradient clip; 0 turns clipping off
-    target_update: str = "hard"  # "hard" (copy every target_period updates) or "soft" (Polyak)
-    target_period: int = 500  # gradient updates between hard target copies
-    tau: float = 0.005  # Polyak factor per update for soft target updates
-    dueling: bool = False  # DQN: value and advantage streams, Q = V + A - mean(A) (Wang et al. 2016);
-    #                        each stream has its own last hidden layer of width hidden[-1]
-    distributional: bool = False  # C51: a categorical return distribution per action (Bellemare et al. 2017)
-    num_atoms: int = 51  # C51 / D4PG support size
+    loss: str = field("huber", one_of("huber", "mse"))  # "huber" or "mse" on the TD error (DQN)
+    huber_delta: float = field(1.0, above(0))  # Huber transition point, in reward units
+    lr: float = field(1e-3, above(0), traced=True)  # Adam learning rate (DDPG family: the critic's)
+    gamma: float = field(0.99, within(0, 1), traced=True)  # discount per env step
+    max_grad_norm: float = field(10.0, at_least_value(0, " (0 = no clipping)"))  # global-norm gradient clip;
+    #   0 turns clipping off
+    target_update: str = field("hard", one_of("hard", "soft"))  # "hard" (copy every target_period updates)
+    #   or "soft" (Polyak)
+    target_period: int = field(500, at_least_value(1))  # gradient updates between hard target copies
+    tau: float = field(0.005, within(0, 1, "(]"), traced=True)  # Polyak factor per update for soft target updates
+    obs_features: int = field(0, at_least_value(0, " (0 = all of the observation)"), traced=True)  # the learner
+    #   reads only the first k observation features (0 = all): the networks' weights on the rest start
+    #   at 0 and stay there, so a sweep may vary k in one program (seeds/002 Table 3: 36 + 2n features
+    #   for n points)
+    num_atoms: int = field(51, at_least_value(2))  # C51 / D4PG support size
     v_min: float = -10.0  # C51 / D4PG support, lowest return
     v_max: float = 10.0  # C51 / D4PG support, highest return
-    actor_lr: float = 1e-3  # DDPG/TD3: the actor's Adam learning rate
-    actor_preact_l2: float = 0.0  # DDPG family: weight of the mean squared pre-tanh output in the actor's loss,
-    #                               which keeps tanh off its bounds, where its gradient vanishes (0 = off)
-    policy_delay: int = 2  # TD3: critic updates per actor update
-    target_noise: float = 0.2  # TD3: target-action noise std, in action half-ranges
-    target_noise_clip: float = 0.5  # TD3: clip of that noise, in action half-ranges
-    critic_action_layer: int = 0  # DDPG family: 0 = action at the critic's input, 1 = after its first hidden layer
-    actor_hidden: tuple = ()  # DDPG family: the actor's hidden widths; () = agent.hidden
-    critic_hidden: tuple = ()  # DDPG family: the critic's hidden widths; () = agent.hidden
-    actor_branch_layer: int = 0  # DDPG family: 0 = one actor MLP; k >= 1 = the first k hidden layers
-    #                              shared, then per action dim its own remaining layers and scalar output
-    #                              (seeds/002 Fig. 6: 3)
-    actor_layer_norm: bool = False  # DDPG family: layer norm in the actor's hidden layers also when
-    #                                 agent.layer_norm (both networks) is off (seeds/002: the actor only)
-    obs_features: int = 0  # the learner reads only the first k observation features (0 = all): the
-    #                        networks' weights on the rest start at 0 and stay there, so a sweep may
-    #                        vary k in one program (seeds/002 Table 3: 36 + 2n features for n points)
-    action_mask: bool = False  # DQN: choose only among the actions the env's action_mask(obs) allows
-    #                            (greedy, exploring and bootstrap actions); the env must have one
 
-    @property
-    def actor_widths(self) -> tuple:
-        """The actor's hidden widths: `actor_hidden`, or `hidden` when that is empty."""
-        return self.actor_hidden or self.hidden
 
-    @property
-    def critic_widths(self) -> tuple:
-        """The critic's hidden widths: `critic_hidden`, or `hidden` when that is empty."""
-        return self.critic_hidden or self.hidden
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """What the DQN family (agent.algo = "dqn") reads."""
+
+    double: bool = True  # Double DQN target (online argmax, target value) instead of max
+    dueling: bool = False  # value and advantage streams, Q = V + A - mean(A) (Wang et al. 2016); each
+    #   stream has its own last hidden layer of width agent.hidden[-1]
+    distributional: bool = False  # C51: a categorical return distribution per action (Bellemare et al. 2017)
+    advantage_alpha: float = field(0.0, within(0, 1, "[)", " (0 = off)"))  # advantage learning (Bellemare
+    #   et al. 2016): the target minus alpha (max_b Q(s, b) - Q(s, a)) of the target net; 0 = off
+    action_mask: bool = False  # choose only among the actions the env's action_mask(obs) allows
+    #   (greedy, exploring and bootstrap actions); the env must have one
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig:
+    """What the DDPG family (agent.algo = "ddpg", "td3", "d4pg") reads."""
+
+    actor_lr: float = field(1e-3, above(0), traced=True)  # the actor's Adam learning rate
+    actor_preact_l2: float = field(0.0, at_least_value(0, " (0 = off)"), traced=True)  # weight of the mean
+    #   squared pre-tanh output in the actor's loss, which keeps tanh off its bounds, where its gradient
+    #   vanishes (0 = off)
+    policy_delay: int = field(2, at_least_value(1))  # TD3: critic updates per actor update
+    target_noise: float = field(0.2, at_least_value(0), traced=True)  # TD3: target-action noise std, in
+    #   action half-ranges
+    target_noise_clip: float = field(0.5, at_least_value(0), traced=True)  # TD3: clip of that noise, in
+    #   action half-ranges
+    critic_action_layer: int = field(0, Check(lambda v: v in (0, 1), "0 or 1"))  # 0 = action at the
+    #   critic's input, 1 = after its first hidden layer
+    actor_hidden: tuple = field((), widths("agent.hidden"))  # the actor's hidden widths; () = agent.hidden
+    critic_hidden: tuple = field((), widths("agent.hidden"))  # the critic's hidden widths; () = agent.hidden
+    actor_branch_layer: int = 0  # 0 = one actor MLP; k >= 1 = the first k hidden layers shared, then per
+    #   action dim its own remaining layers and scalar output (seeds/002 Fig. 6: 3)
+    actor_layer_norm: bool = False  # layer norm in the actor's hidden layers also when agent.layer_norm
+    #   (both networks) is off (seeds/002: the actor only)
+
+    def actor_widths(self, agent: AgentConfig) -> tuple:
+        """The actor's hidden widths: `actor_hidden`, or `agent.hidden` when that is empty."""
+        return self.actor_hidden or agent.hidden
+
+    def critic_widths(self, agent: AgentConfig) -> tuple:
+        """The critic's hidden widths: `critic_hidden`, or `agent.hidden` when that is empty."""
+        return self.critic_hidden or agent.hidden
 
 
 @dataclasses.dataclass(frozen=True)
 class ExploreConfig:
-    eps_start: float = 1.0  # epsilon at the first env step
-    eps_end: float = 0.05  # epsilon after the decay
-    eps_decay_steps: int = 1_000_000  # env steps (all envs together) over which epsilon falls
-    noise_std: float = 0.1  # DDPG family: the noise's per-step std (OU: its sigma; sinusoid: a factor on
-    #                         the paper's noise, 1 = seeds/002), in action half-ranges
-    noise: str = "gaussian"  # DDPG family: "gaussian" (independent per step), "ou" (Ornstein-Uhlenbeck) or
-    #                          "sinusoid" (seeds/002 eqs. 3.1-3.5: a sinusoid drawn per episode, plus Gaussian)
-    ou_theta: float = 0.15  # OU: mean reversion per env step (Lillicrap et al. 2016: 0.15)
-    sinusoid_dt: float = 0.05  # sinusoid: seconds per env step, the t of eq. 3.1 (t = steps in the episode * dt)
-    sinusoid_p_min: float = 0.25  # sinusoid: the probability p(n) that an episode is noisy, after the decay
-    sinusoid_decay_episodes: int = 4000  # sinusoid: episodes (all envs) over which p(n) falls from 1 to p_min.
-    #   Eq. 3.5 as printed, p = -18.75e-5 n + 1 for n < 1500 and 0.25 after, is inconsistent (the line
-    #   is at 0.72 at n = 1500 and reaches 0.25 at n = 4000); the default keeps the slope.
+    eps_start: float = field(1.0, within(0, 1), traced=True, algos=DQN_ALGOS)  # epsilon at the first env step
+    eps_end: float = field(0.05, within(0, 1), traced=True, algos=DQN_ALGOS)  # epsilon after the decay
+    eps_decay_steps: int = field(1_000_000, at_least_value(0), traced=True, algos=DQN_ALGOS)  # env steps (all
+    #   envs together) over which epsilon falls
+    noise_std: float = field(0.1, at_least_value(0), traced=True, algos=DDPG_ALGOS)  # DDPG family: the noise's
+    #   per-step std (OU: its sigma; sinusoid: a factor on the paper's noise, 1 = seeds/002), in action
+    #   half-ranges
+    noise: str = field("gaussian", one_of("gaussian", "ou", "sinusoid"))  # DDPG family: "gaussian"
+    #   (independent per step), "ou" (Ornstein-Uhlenbeck) or "sinusoid" (seeds/002 eqs. 3.1-3.5: a
+    #   sinusoid drawn per episode, plus Gaussian)
+    ou_theta: float = field(0.15, within(0, 1, "(]"))  # OU: mean reversion per env step (Lillicrap et al. 2016:
+    #   0.15)
+    sinusoid_dt: float = field(0.05, above(0, " (seconds per env step)"))  # sinusoid: seconds per env step,
+    #   the t of eq. 3.1 (t = steps in the episode * dt)
+    sinusoid_p_min: float = field(0.25, within(0, 1))  # sinusoid: the probability p(n) that an episode is
+    #   noisy, after the decay
+    sinusoid_decay_episodes: int = field(4000, at_least_value(1))  # sinusoid: episodes (all envs) over which
+    #   p(n) falls from 1 to p_min. Eq. 3.5 as printed, p = -18.75e-5 n + 1 for n < 1500 and 0.25 after,
+    #   is inconsistent (the line is at 0.72 at n = 1500 and reaches 0.25 at n = 4000); the default
+    #   keeps the slope.
 
 
 @dataclasses.dataclass(frozen=True)
 class ReplayConfig:
-    kind: str = "two_bucket"  # "uniform", "two_bucket" (win/lose, seeds/000 section II) or "prioritized"
+    kind: str = field("two_bucket", one_of("uniform", "two_bucket", "prioritized"))  # "uniform", "two_bucket"
+    #   (win/lose, seeds/000 section II) or "prioritized"
     capacity: int = 200_000  # transitions kept (the "lose" bucket for two_bucket)
-    win_capacity: int = 50_000  # transitions kept in the "win" bucket
-    batch_size: int = 256  # transitions per gradient update
-    n_step: int = 1  # n-step returns (1: the one-step target of DQN)
-    alpha: float = 0.6  # prioritized: priority exponent (0 = uniform)
-    beta_start: float = 0.4  # prioritized: importance-weight exponent at step 0, annealed linearly to 1
-    beta_steps: int = 0  # prioritized: env steps over which beta reaches 1; 0 = the whole run
-    priority_eps: float = 1e-6  # prioritized: added to |TD error| so no priority is zero
+    win_capacity: int = field(50_000, at_least_value(1))  # transitions kept in the "win" bucket
+    batch_size: int = field(256, at_least_value(2))  # transitions per gradient update
+    n_step: int = field(1, at_least_value(1))  # n-step returns (1: the one-step target of DQN)
+    alpha: float = field(0.6, at_least_value(0))  # prioritized: priority exponent (0 = uniform)
+    beta_start: float = field(0.4, within(0, 1))  # prioritized: importance-weight exponent at step 0, annealed
+    #   linearly to 1
+    beta_steps: int = field(0, at_least_value(0, " (0 = the whole run)"))  # prioritized: env steps over which
+    #   beta reaches 1; 0 = the whole run
+    priority_eps: float = field(1e-6, above(0))  # prioritized: added to |TD error| so no priority is zero
     # Hindsight relabelling (jaxrl_robots/hindsight.py, goal-reaching envs only): 0 = off; H > 0 also
     # stores each transition with its goal replaced by a place its env reached within the next H steps
-    hindsight_horizon: int = 0
+    hindsight_horizon: int = field(0, at_least_value(0, " (0 = off)"))
 
 
 def at_least(value, threshold: float) -> np.ndarray:
@@ -129,21 +215,25 @@ def at_least_in_run(value, threshold: float):
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     seed: int = 0  # PRNG seed of the run
-    num_envs: int = 64  # envs stepped in parallel (N)
+    num_envs: int = field(64, at_least_value(1))  # envs stepped in parallel (N)
     total_env_steps: int = 2_048_000  # env steps of the whole run, all envs together
     chunk_env_steps: int = 128_000  # env steps per compiled chunk (logging, checkpoint, eval)
-    learning_starts: int = 10_000  # env steps before the first gradient update
-    train_every: int = 1  # iterations (N env steps each) between update rounds
-    updates_per_train: int = 1  # gradient updates per round
-    eval_envs: int = 10  # parallel greedy evaluation envs after each chunk
-    eval_episodes: int = 10  # consecutive greedy episodes per evaluation env
-    stop_success: float = 0.0  # stop after a chunk whose greedy success is at least this; 0 never
-    stop_return: float = -math.inf  # ... or whose greedy mean return is at least this; -inf never
+    learning_starts: int = field(10_000, at_least_value(0))  # env steps before the first gradient update
+    train_every: int = field(1, at_least_value(1))  # iterations (N env steps each) between update rounds
+    updates_per_train: int = field(1, at_least_value(1))  # gradient updates per round
+    eval_envs: int = field(10, at_least_value(1))  # parallel greedy evaluation envs after each chunk
+    eval_episodes: int = field(10, at_least_value(1))  # consecutive greedy episodes per evaluation env
+    stop_success: float = field(0.0, within(0, 1))  # stop after a chunk whose greedy success is at least this;
+    #   0 never
+    stop_return: float = field(-math.inf, Check(lambda v: not math.isnan(v) and v < math.inf, "a number or -inf"))
+    #   ... or stop after a chunk whose greedy mean return is at least this; -inf never
     keep_best: bool = False  # policy.npz: the chunk with the best greedy check (success, then return), not the last
     shard_envs: bool = False  # lay the N envs over all devices (num_envs a multiple of the device count)
     policy_history: bool = False  # also keep every chunk's policy: policies/chunk_K.npz (figures through training)
-    train_window: int = 100  # K: training-window success is the share of the last K training episodes that succeeded
-    stop_train_success: float = 0.0  # ... or stop after a chunk whose training window reached this; 0 never
+    train_window: int = field(100, at_least_value(1))  # K: training-window success is the share of the last K
+    #   training episodes that succeeded
+    stop_train_success: float = field(0.0, within(0, 1, "[]", " (0 = never)"))  # ... or stop after a chunk
+    #   whose training window reached this; 0 never
 
     def reached_stop(self, eval_success_rate: float, eval_mean_return: float,
                      train_window_peak: float = -math.inf) -> bool:
@@ -173,25 +263,31 @@ class TrainConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    episodes: int = 100  # greedy episodes in all (consecutive per env, state carried over, as in seeds/000)
+    episodes: int = field(100, at_least_value(1))  # greedy episodes in all (consecutive per env, state carried
+    #   over, as in seeds/000)
     envs: int = 1  # envs sharing them, episodes / envs each; > 1 only where nothing carries over
     seed_offset: int = 1000  # evaluation seed = train.seed + this, so it differs from training's
 
 
 @dataclasses.dataclass(frozen=True)
 class ImitationConfig:
-    steps: int = 0  # gradient steps of imitation pre-training before Q-learning (DQN only); 0 = off
-    rollout_steps: int = 1_000  # iterations of the env's teacher in train.num_envs envs, the demonstrations
+    steps: int = field(0, at_least_value(0, " (0 = off)"))  # gradient steps of imitation pre-training before
+    #   Q-learning (DQN only); 0 = off
+    rollout_steps: int = field(1_000, at_least_value(1))  # iterations of the env's teacher in train.num_envs
+    #   envs, the demonstrations
     batch_size: int = 256  # demonstration (obs, action) pairs per gradient step
-    lr: float = 1e-3  # Adam learning rate of the pre-training
-    margin_weight: float = 0.0  # weight of DQfD's large-margin loss toward the teacher in Q-learning; 0 = off
-    margin: float = 0.05  # the Q lead that loss asks of the teacher's action over every other action
+    lr: float = field(1e-3, above(0))  # Adam learning rate of the pre-training
+    margin_weight: float = field(0.0, at_least_value(0, " (0 = off)"))  # weight of DQfD's large-margin loss
+    #   toward the teacher in Q-learning; 0 = off
+    margin: float = field(0.05, above(0))  # the Q lead that loss asks of the teacher's action over every other
 
 
 @dataclasses.dataclass(frozen=True)
 class Config:
     env: EnvConfig = EnvConfig()
     agent: AgentConfig = AgentConfig()
+    dqn: DQNConfig = DQNConfig()
+    ddpg: DDPGConfig = DDPGConfig()
     explore: ExploreConfig = ExploreConfig()
     replay: ReplayConfig = ReplayConfig()
     train: TrainConfig = TrainConfig()
@@ -203,14 +299,37 @@ class Config:
         return dict(self.env.params)
 
 
-# What each choice-valued field allows.
-CHOICES = {
-    "agent.algo": ("dqn", "ddpg", "td3", "d4pg"),
-    "agent.loss": ("huber", "mse"),
-    "agent.target_update": ("hard", "soft"),
-    "explore.noise": ("gaussian", "ou", "sinusoid"),
-    "replay.kind": ("uniform", "two_bucket", "prioritized"),
-}
+# The algorithms that read each agent-specific section (`traced_fields`, the sweep's per-algo fields).
+SECTION_ALGOS = {"dqn": DQN_ALGOS, "ddpg": DDPG_ALGOS}
+
+
+def _section_fields(cls: type = Config):
+    """(section name, section class, dataclasses.Field) for every field of every section."""
+    hints = typing.get_type_hints(cls)
+    for section in dataclasses.fields(cls):
+        for f in dataclasses.fields(hints[section.name]):
+            yield section.name, hints[section.name], f
+
+
+# What each choice-valued field allows (its `one_of` check).
+CHOICES = {f"{section}.{f.name}": f.metadata["check"].choices for section, _, f in _section_fields()
+           if f.metadata.get("check") is not None and f.metadata["check"].choices}
+
+# Where each field of an agent-specific section was declared before that section: written there, it
+# is refused with a message naming its section.
+MOVED = {f"agent.{f.name}": f"{section}.{f.name}" for section, _, f in _section_fields() if section in SECTION_ALGOS}
+
+
+def traced_fields(algo: str) -> dict[str, str]:
+    """Config field -> hyper-parameter name for the fields that agent `algo` reads as traced arrays
+    (the fields a sweep may vary in one program), in declaration order."""
+    out = {}
+    for section, _, f in _section_fields():
+        algos = f.metadata.get("algos") or SECTION_ALGOS.get(section)
+        if f.metadata.get("traced") and (algos is None or algo in algos):
+            out[f"{section}.{f.name}"] = f.name
+    assert len(set(out.values())) == len(out), f"two traced fields share a name: {out}"
+    return out
 
 
 def _toml_text(value: Any) -> str:
@@ -218,110 +337,62 @@ def _toml_text(value: Any) -> str:
     return str(value).lower() if isinstance(value, bool) else repr(value)
 
 
-def _range_errors(cfg: Config) -> list[str]:
-    """Messages for values of the right type but out of range."""
-    a, e, r, t, im = cfg.agent, cfg.explore, cfg.replay, cfg.train, cfg.imitation
-    checks = [
-        ("agent.hidden", len(a.hidden) >= 1 and all(h >= 1 for h in a.hidden), "a list of positive widths"),
-        ("agent.huber_delta", a.huber_delta > 0, "> 0"),
-        ("agent.advantage_alpha", 0 <= a.advantage_alpha < 1, "in [0, 1) (0 = off)"),
-        ("agent.advantage_alpha", a.advantage_alpha == 0 or not a.distributional,
-         "0 with agent.distributional (the gap is a scalar-Q correction)"),
-        ("agent.dueling", not a.dueling or a.algo == "dqn", 'false unless agent.algo = "dqn" (a Q-network head)'),
-        ("agent.dueling", not (a.dueling and a.distributional), "false with agent.distributional (scalar Q only)"),
-        ("agent.dueling", not (a.dueling and a.obs_features), "false when agent.obs_features is set"),
-        ("agent.action_mask", not a.action_mask or a.algo == "dqn",
+def _cross_field_checks(cfg: Config) -> list[tuple[str, bool, str]]:
+    """(field, ok, allowed) for the ranges that depend on more than the field itself."""
+    a, d, p, e, r, t, im = cfg.agent, cfg.dqn, cfg.ddpg, cfg.explore, cfg.replay, cfg.train, cfg.imitation
+    actor_widths = p.actor_widths(a)
+    return [
+        ("dqn.advantage_alpha", d.advantage_alpha == 0 or not d.distributional,
+         "0 with dqn.distributional (the gap is a scalar-Q correction)"),
+        ("dqn.dueling", not d.dueling or a.algo == "dqn", 'false unless agent.algo = "dqn" (a Q-network head)'),
+        ("dqn.dueling", not (d.dueling and d.distributional), "false with dqn.distributional (scalar Q only)"),
+        ("dqn.dueling", not (d.dueling and a.obs_features), "false when agent.obs_features is set"),
+        ("dqn.action_mask", not d.action_mask or a.algo == "dqn",
          'false unless agent.algo = "dqn" (a mask over discrete actions)'),
-        ("agent.action_mask", not (a.action_mask and a.obs_features),
+        ("dqn.action_mask", not (d.action_mask and a.obs_features),
          "false when agent.obs_features is set (the mask reads the whole observation)"),
-        ("agent.shaping", a.shaping >= 0, ">= 0 (0 = off)"),
-        ("agent.shaping", a.shaping == 0 or r.n_step == 1, "0 when replay.n_step > 1 (shaping one-step transitions)"),
-        ("agent.shaping", a.shaping == 0 or a.obs_features == 0,
-         "0 when agent.obs_features is set (the potential may read the hidden features)"),
-        ("agent.lr", a.lr > 0, "> 0"),
-        ("agent.gamma", 0 <= a.gamma <= 1, "in [0, 1]"),
-        ("agent.max_grad_norm", a.max_grad_norm >= 0, ">= 0 (0 = no clipping)"),
-        ("agent.target_period", a.target_period >= 1, ">= 1"),
-        ("agent.tau", 0 < a.tau <= 1, "in (0, 1]"),
-        ("agent.num_atoms", a.num_atoms >= 2, ">= 2"),
         ("agent.v_max", a.v_max > a.v_min, f"> agent.v_min ({a.v_min})"),
-        ("agent.actor_lr", a.actor_lr > 0, "> 0"),
-        ("agent.actor_preact_l2", a.actor_preact_l2 >= 0, ">= 0 (0 = off)"),
-        ("agent.policy_delay", a.policy_delay >= 1, ">= 1"),
-        ("agent.target_noise", a.target_noise >= 0, ">= 0"),
-        ("agent.target_noise_clip", a.target_noise_clip >= 0, ">= 0"),
-        ("agent.critic_action_layer", a.critic_action_layer in (0, 1), "0 or 1"),
-        ("agent.actor_hidden", all(h >= 1 for h in a.actor_hidden), "a list of positive widths (empty: agent.hidden)"),
-        ("agent.critic_hidden", all(h >= 1 for h in a.critic_hidden),
-         "a list of positive widths (empty: agent.hidden)"),
-        ("agent.actor_branch_layer", 0 <= a.actor_branch_layer <= len(a.actor_widths),
-         f"in [0, {len(a.actor_widths)}] (0 = no branching; at most the actor's {len(a.actor_widths)} hidden layers)"),
-        ("explore.noise_std", e.noise_std >= 0, ">= 0"),
-        ("explore.ou_theta", 0 < e.ou_theta <= 1, "in (0, 1]"),
+        ("ddpg.actor_branch_layer", 0 <= p.actor_branch_layer <= len(actor_widths),
+         f"in [0, {len(actor_widths)}] (0 = no branching; at most the actor's {len(actor_widths)} hidden layers)"),
         ("explore.noise", e.noise not in ("ou", "sinusoid") or a.algo != "dqn",
          '"gaussian" with agent.algo = "dqn" (DQN explores by epsilon)'),
-        ("explore.sinusoid_dt", e.sinusoid_dt > 0, "> 0 (seconds per env step)"),
-        ("explore.sinusoid_p_min", 0 <= e.sinusoid_p_min <= 1, "in [0, 1]"),
-        ("explore.sinusoid_decay_episodes", e.sinusoid_decay_episodes >= 1, ">= 1"),
-        ("explore.eps_start", 0 <= e.eps_start <= 1, "in [0, 1]"),
-        ("explore.eps_end", 0 <= e.eps_end <= 1, "in [0, 1]"),
-        ("explore.eps_decay_steps", e.eps_decay_steps >= 0, ">= 0"),
-        ("replay.batch_size", r.batch_size >= 2, ">= 2"),
         ("replay.capacity", r.capacity >= r.batch_size, f">= replay.batch_size ({r.batch_size})"),
-        ("replay.win_capacity", r.win_capacity >= 1, ">= 1"),
-        ("replay.n_step", r.n_step >= 1, ">= 1"),
-        ("replay.alpha", r.alpha >= 0, ">= 0"),
-        ("replay.beta_start", 0 <= r.beta_start <= 1, "in [0, 1]"),
-        ("replay.beta_steps", r.beta_steps >= 0, ">= 0 (0 = the whole run)"),
-        ("replay.priority_eps", r.priority_eps > 0, "> 0"),
-        ("replay.hindsight_horizon", r.hindsight_horizon >= 0, ">= 0 (0 = off)"),
         ("replay.hindsight_horizon", r.hindsight_horizon == 0 or r.n_step == 1,
          "0 when replay.n_step > 1 (relabelling works on one-step transitions)"),
         ("replay.hindsight_horizon", r.hindsight_horizon == 0 or a.obs_features == 0,
          "0 when agent.obs_features is set (the goal may sit in the hidden features)"),
-        ("train.num_envs", t.num_envs >= 1, ">= 1"),
         ("train.chunk_env_steps", t.num_envs >= 1 and t.chunk_env_steps >= t.num_envs
          and t.chunk_env_steps % t.num_envs == 0,
          f"a positive multiple of train.num_envs ({t.num_envs})"),
         ("train.total_env_steps", t.chunk_env_steps >= 1 and t.total_env_steps >= t.chunk_env_steps
          and t.total_env_steps % t.chunk_env_steps == 0,
          f"a positive multiple of train.chunk_env_steps ({t.chunk_env_steps})"),
-        ("train.learning_starts", t.learning_starts >= 0, ">= 0"),
-        ("train.train_every", t.train_every >= 1, ">= 1"),
-        ("train.updates_per_train", t.updates_per_train >= 1, ">= 1"),
-        ("train.eval_envs", t.eval_envs >= 1, ">= 1"),
-        ("train.eval_episodes", t.eval_episodes >= 1, ">= 1"),
-        ("train.stop_success", 0 <= t.stop_success <= 1, "in [0, 1]"),
-        ("train.train_window", t.train_window >= 1, ">= 1"),
-        ("train.stop_train_success", 0 <= t.stop_train_success <= 1, "in [0, 1] (0 = never)"),
-        ("train.stop_return", not math.isnan(t.stop_return) and t.stop_return < math.inf, "a number or -inf"),
-        ("eval.episodes", cfg.eval.episodes >= 1, ">= 1"),
-        ("agent.obs_features", a.obs_features >= 0, ">= 0 (0 = all of the observation)"),
-        ("imitation.steps", im.steps >= 0, ">= 0 (0 = off)"),
         ("imitation.steps", im.steps == 0 or a.obs_features == 0,
          "0 when agent.obs_features is set (imitation would train the hidden features' weights)"),
         ("imitation.steps", im.steps == 0 or a.algo == "dqn", '0 unless agent.algo = "dqn" (imitation fits Q-values)'),
-        ("imitation.rollout_steps", im.rollout_steps >= 1, ">= 1"),
         ("imitation.batch_size", 1 <= im.batch_size <= im.rollout_steps * t.num_envs,
          f"in [1, imitation.rollout_steps * train.num_envs] ({im.rollout_steps * t.num_envs})"),
-        ("imitation.lr", im.lr > 0, "> 0"),
-        ("imitation.margin_weight", im.margin_weight >= 0, ">= 0 (0 = off)"),
         ("imitation.margin_weight", im.margin_weight == 0 or a.algo == "dqn",
          '0 unless agent.algo = "dqn" (the loss ranks Q-values of discrete actions)'),
         ("imitation.margin_weight", im.margin_weight == 0 or a.obs_features == 0,
          "0 when agent.obs_features is set (the teacher reads the whole observation)"),
-        ("imitation.margin", im.margin > 0, "> 0"),
         ("eval.envs", cfg.eval.envs >= 1 and cfg.eval.episodes % cfg.eval.envs == 0,
          f"a divisor of eval.episodes ({cfg.eval.episodes})"),
     ]
+
+
+def _range_errors(cfg: Config) -> list[str]:
+    """Messages for values of the right type but out of range: each field's own `check`, then the
+    cross-field checks, then the int32 / seed bounds of every integer field."""
+    checks = []
+    for section, _, f in _section_fields():
+        check = f.metadata.get("check")
+        if check is not None:
+            name = f"{section}.{f.name}"
+            checks.append((name, check.ok(_value_of(cfg, name)), check.allowed))
+    checks += _cross_field_checks(cfg)
     checks += [(name, abs(_value_of(cfg, name)) <= limit, allowed) for name, limit, allowed in _int_limits(cfg)]
-    errors = [f"{name} = {_toml_text(_value_of(cfg, name))}: must be {allowed}"
-              for name, ok, allowed in checks if not ok]
-    for name, allowed in CHOICES.items():
-        value = _value_of(cfg, name)
-        if value not in allowed:
-            errors.append(f"{name} = {value!r}: must be one of {', '.join(map(repr, allowed))}")
-    return errors
+    return [f"{name} = {_toml_text(_value_of(cfg, name))}: must be {allowed}" for name, ok, allowed in checks if not ok]
 
 
 # Counts meet int32 counters and shapes in the programs; seeds are 64-bit (`jax.random.key`).
@@ -334,10 +405,10 @@ def _int_limits(cfg: Config) -> list[tuple[str, int, str]]:
     out = []
     for section in dataclasses.fields(cfg):
         hints = typing.get_type_hints(type(getattr(cfg, section.name)))
-        for field in dataclasses.fields(getattr(cfg, section.name)):
-            if hints[field.name] is not int:
+        for f in dataclasses.fields(getattr(cfg, section.name)):
+            if hints[f.name] is not int:
                 continue
-            name = f"{section.name}.{field.name}"
+            name = f"{section.name}.{f.name}"
             if name == "train.seed":
                 out.append((name, SEED_MAX - cfg.eval.seed_offset if cfg.eval.seed_offset > 0 else SEED_MAX,
                             f"at most {SEED_MAX} with eval.seed_offset added"))
@@ -349,8 +420,8 @@ def _int_limits(cfg: Config) -> list[tuple[str, int, str]]:
 
 
 def _value_of(cfg: Config, dotted: str) -> Any:
-    section, field = dotted.split(".")
-    return getattr(getattr(cfg, section), field)
+    section, name = dotted.split(".")
+    return getattr(getattr(cfg, section), name)
 
 
 def _coerce(value: Any, annotation: Any, name: str) -> Any:
@@ -389,6 +460,8 @@ def _section_from_dict(cls: type, table: Any, section: str):
     hints = typing.get_type_hints(cls)
     known = {f.name for f in dataclasses.fields(cls)}
     for key in table:
+        if f"{section}.{key}" in MOVED:
+            raise ConfigError(f"{section}.{key}: moved to {MOVED[f'{section}.{key}']}")
         if key not in known:
             raise ConfigError(f"{section}.{key}: unknown field; {section} has {', '.join(sorted(known))}")
     values = {k: _coerce(v, hints[k], f"{section}.{k}") for k, v in table.items()}

@@ -64,19 +64,20 @@ def head_meta(agent: DQN | DDPG) -> dict:
     """The output head: a DDPG-family actor, or a DQN's plain Q-values or C51 categorical distribution."""
     if isinstance(agent, DDPG):
         return {"type": "actor"}
-    if not getattr(agent, "distributional", False):
+    if not agent.options.distributional:
         return {"type": "q"}
-    return {"type": "c51", "num_atoms": int(agent.num_atoms), "v_min": float(agent.v_min),
-            "v_max": float(agent.v_max)}
+    return {"type": "c51", "num_atoms": int(agent.agent.num_atoms), "v_min": float(agent.agent.v_min),
+            "v_max": float(agent.agent.v_max)}
 
 
 def network_sizes(agent: DQN | DDPG) -> list[int]:
     """[obs_dim, hidden..., outputs] of the agent's policy network (a DDPG-family agent's actor)."""
     if isinstance(agent, DDPG):
         return [agent.obs_dim, *agent.actor_widths, agent.action_dim]
-    if getattr(agent, "dueling", False):  # exported folded (nets.fold_dueling): the streams side by side
-        return [agent.obs_dim, *agent.hidden[:-1], 2 * agent.hidden[-1], agent.num_actions]
-    return [agent.obs_dim, *agent.hidden, agent.num_actions * head_meta(agent).get("num_atoms", 1)]
+    hidden = agent.agent.hidden
+    if agent.options.dueling:  # exported folded (nets.fold_dueling): the streams side by side
+        return [agent.obs_dim, *hidden[:-1], 2 * hidden[-1], agent.num_actions]
+    return [agent.obs_dim, *hidden, agent.num_actions * head_meta(agent).get("num_atoms", 1)]
 
 
 def _runtime_layer(layer: Any, name: str, fan_in: int, fan_out: int, norm: bool) -> policy_runtime.Layer:
@@ -111,9 +112,9 @@ def network_layers(agent: Any, params: nets.Params) -> tuple[list[policy_runtime
         raise ExportError(f"cannot export a {type(agent).__name__} agent: the numpy runtime runs DQN Q networks "
                           f"and DDPG-family actors only")
     sizes = network_sizes(agent)
-    norm = agent.actor_norm if isinstance(agent, DDPG) else agent.layer_norm
-    branch_layer = agent.actor_branch_layer if isinstance(agent, DDPG) else 0
-    if getattr(agent, "dueling", False):
+    norm = agent.actor_norm if isinstance(agent, DDPG) else agent.agent.layer_norm
+    branch_layer = agent.options.actor_branch_layer if isinstance(agent, DDPG) else 0
+    if isinstance(agent, DQN) and agent.options.dueling:
         if norm:
             raise ExportError("cannot export a dueling network with layer norm: the numpy runtime runs plain "
                               "MLPs, and only a dueling network without layer norm folds into one")
@@ -151,11 +152,12 @@ def _obs_names(env: Any, obs_dim: int) -> list[str] | None:
 
 def policy_meta(cfg: Config, env: Any, agent: DQN | DDPG) -> dict:
     """The file's `meta` (without `check`) for an agent bound to `env` by `cfg`; see the module docstring."""
-    network = {"sizes": network_sizes(agent), "layer_norm": agent.layer_norm, "layer_norm_eps": nets.LAYER_NORM_EPS,
+    network = {"sizes": network_sizes(agent), "layer_norm": agent.agent.layer_norm,
+               "layer_norm_eps": nets.LAYER_NORM_EPS,
                "activation": "relu", "head": head_meta(agent)}
     if isinstance(agent, DDPG):
         action = {"type": "box", "low": list(agent.low), "high": list(agent.high)}
-        network = {**network, "layer_norm": agent.actor_norm, "branch_layer": agent.actor_branch_layer}
+        network = {**network, "layer_norm": agent.actor_norm, "branch_layer": agent.options.actor_branch_layer}
     else:
         action = {"type": "discrete", "num_actions": agent.num_actions}
     return {
@@ -226,7 +228,7 @@ def export_policy(path: str | Path, cfg: Config, env: Any, agent: Any, params: n
     """Check and write the greedy policy of `agent` with `params` to `path`; returns the written meta."""
     check_out_path(path)
     if getattr(agent, "action_mask", None) is not None:
-        raise ExportError("agent.action_mask = true: the exported runtime takes the argmax over all actions "
+        raise ExportError("dqn.action_mask = true: the exported runtime takes the argmax over all actions "
                           "and has no env to mask them; export a run trained without it")
     layers, branches = network_layers(agent, params)
     meta = policy_meta(cfg, env, agent)

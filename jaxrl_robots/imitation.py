@@ -86,7 +86,7 @@ def fit(
     (steps,) float32 loss of each minibatch before its step.
     """
     size = demos.action.shape[0]
-    clip = agent.max_grad_norm if agent.max_grad_norm > 0 else None
+    clip = agent.agent.max_grad_norm if agent.agent.max_grad_norm > 0 else None
 
     def loss_fn(p, obs, action):
         return imitation_loss(agent, p, obs, action)[0]

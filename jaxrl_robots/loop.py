@@ -248,8 +248,6 @@ class Trainer:
             agent_state, buffer, key, loss_sum = carry
             key, key_sample, key_update = jax.random.split(key, 3)
             batch, indices, weights = self.sample(buffer, key_sample, env_steps)
-            if self.cfg.agent.shaping > 0:  # static; when off, the program is as before
-                batch = self.shaped(batch, hparams)
             demo = {}
             if self.cfg.imitation.margin_weight > 0:  # static; when off, the program is as before
                 demo = {"demo_action": imitation.teacher_of(self.env)(batch.obs_tm1).astype(jnp.int32)}
@@ -261,16 +259,6 @@ class Trainer:
         carry = (state.agent, state.replay, state.key, jnp.zeros((), jnp.float32))
         agent_state, buffer, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
         return dataclasses.replace(state, agent=agent_state, replay=buffer, key=key), loss_sum
-
-    def shaped(self, batch: Transition, hparams: Any) -> Transition:
-        """The batch (leaves (B, ...)) with potential-based shaping added to its rewards:
-        r + gamma d_t Phi(s_t) - Phi(s_tm1), Phi = agent.shaping * env.potential. An ended
-        episode's last state counts as Phi = 0 (d_t = 0), so every episode's shaped return is its
-        return minus Phi of its first state and the optimal policy is unchanged (Ng et al. 1999)."""
-        potential = find_hook(self.env, "potential")
-        scale = self.cfg.agent.shaping
-        bonus = hparams.gamma * batch.discount_t * scale * potential(batch.obs_t) - scale * potential(batch.obs_tm1)
-        return dataclasses.replace(batch, reward_t=batch.reward_t + bonus.astype(batch.reward_t.dtype))
 
     def maybe_learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array, jax.Array]:
         t = self.cfg.train
@@ -400,7 +388,7 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`.
 
     With `imitation.steps > 0` or `imitation.margin_weight > 0` the env must offer a teacher
-    (`demonstration_policy()`), else a `ConfigError`; with `agent.action_mask` an `action_mask(obs)`,
+    (`demonstration_policy()`), else a `ConfigError`; with `dqn.action_mask` an `action_mask(obs)`,
     which is bound into the agent here."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
     for field, value in (("steps", cfg.imitation.steps), ("margin_weight", cfg.imitation.margin_weight)):
@@ -410,13 +398,10 @@ def make_train(env: Env, agent: Any, cfg: Config) -> Trainer:
     if cfg.replay.hindsight_horizon > 0 and hindsight.hindsight_of(wrapped) is None:
         raise ConfigError(f"replay.hindsight_horizon = {cfg.replay.hindsight_horizon}: env {cfg.env.name!r} has no "
                           f"goal to relabel (achieved_goal and relabel); set replay.hindsight_horizon = 0")
-    if cfg.agent.shaping > 0 and find_hook(wrapped, "potential") is None:
-        raise ConfigError(f"agent.shaping = {cfg.agent.shaping}: env {cfg.env.name!r} has no potential(obs) to "
-                          f"shape with; set agent.shaping = 0")
-    if cfg.agent.action_mask:
+    if cfg.dqn.action_mask:
         mask = find_hook(wrapped, "action_mask")
         if mask is None:
-            raise ConfigError(f"agent.action_mask = true: env {cfg.env.name!r} has no action_mask(obs); "
-                              f"set agent.action_mask = false")
+            raise ConfigError(f"dqn.action_mask = true: env {cfg.env.name!r} has no action_mask(obs); "
+                              f"set dqn.action_mask = false")
         agent = dataclasses.replace(agent, action_mask=mask)
     return Trainer(env=wrapped, agent=agent, cfg=cfg)

@@ -766,13 +766,13 @@ def _train_in(cfg: Config, run_dir: Path, trainer: Trainer, hparams: Any, templa
             from jaxrl_robots.plots import plot_learning_curve  # matplotlib only where a figure is drawn
 
             plot_learning_curve(rows, run_dir / CURVE_FILE, f"{cfg.env.name}: {cfg.agent.algo}"
-                                f"{' (double)' if cfg.agent.double else ''}")
+                                f"{' (double)' if cfg.dqn.double else ''}")
 
     last = rows[-1] if rows else {}
     summary = {
         "env": cfg.env.name,
         "algo": cfg.agent.algo,
-        "double": cfg.agent.double,
+        "double": cfg.dqn.double,
         "seed": t.seed,
         "device": jax.devices()[0].device_kind,
         "env_devices": jax.device_count() if t.shard_envs else 1,  # devices the N envs were laid over

@@ -66,31 +66,6 @@ FINAL_METRICS = ("eval_success_rate", "train_success_rate", "eval_mean_return")
 BOOTSTRAP_RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
 
-# Config field -> hparams attribute, per agent; anything else is static.
-TRACED_FIELDS = {
-    "dqn": {
-        "agent.lr": "lr",
-        "agent.gamma": "gamma",
-        "agent.tau": "tau",
-        "explore.eps_start": "eps_start",
-        "explore.eps_end": "eps_end",
-        "explore.eps_decay_steps": "eps_decay_steps",
-        "agent.obs_features": "obs_features",
-    },
-}
-TRACED_FIELDS["ddpg"] = TRACED_FIELDS["td3"] = TRACED_FIELDS["d4pg"] = {
-    "agent.lr": "critic_lr",
-    "agent.actor_lr": "actor_lr",
-    "agent.actor_preact_l2": "actor_preact_l2",
-    "agent.gamma": "gamma",
-    "agent.tau": "tau",
-    "explore.noise_std": "noise_std",
-    "agent.target_noise": "target_noise",
-    "agent.target_noise_clip": "target_noise_clip",
-    "agent.obs_features": "obs_features",
-}
-
-
 @dataclasses.dataclass(frozen=True)
 class Member:
     """One sweep member: its seed and the swept values (config field -> value)."""
@@ -121,8 +96,9 @@ def _field_value(cfg: Config, name: str, value: float) -> float | int:
 
 
 def members(cfg: Config, seeds: Sequence[int], grid: dict[str, Sequence[float]]) -> list[Member]:
-    """The cartesian product of seeds and grid values; refuses fields that are not traced."""
-    traced = TRACED_FIELDS.get(cfg.agent.algo, {})
+    """The cartesian product of seeds and grid values; refuses fields that are not traced
+    (`config.traced_fields` of the config's algo)."""
+    traced = config.traced_fields(cfg.agent.algo)
     for name, values in grid.items():
         if name not in traced:
             raise ConfigError(
@@ -152,14 +128,14 @@ def program_config(cfg: Config, sweep: Sequence[Member]) -> Config:
 def stack_inputs(cfg: Config, hparams: Any, sweep: Sequence[Member]) -> tuple[jax.Array, Any]:
     """Keys (K,) and hparams with leaves (K,) for the members of a program built from `cfg` (for a
     sweep over agent.obs_features, `program_config`'s)."""
-    traced = TRACED_FIELDS[cfg.agent.algo]
+    traced = config.traced_fields(cfg.agent.algo)
     if program_config(cfg, sweep) != cfg:
         raise ConfigError("the sweep varies agent.obs_features: build its program from sweep.program_config")
     keys = jnp.stack([jax.random.key(m.seed) for m in sweep])
 
     def member_hparams(m: Member):
         changes = {traced[name]: jnp.asarray(v, jnp.float32) for name, v in m.values}
-        return dataclasses.replace(hparams, **changes)
+        return hparams.replace(**changes)
 
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[member_hparams(m) for m in sweep])
     return keys, stacked
@@ -527,7 +503,7 @@ def train_sweep(cfg: Config, sweep: Sequence[Member], out_dir: Path | None,
     summary = {
         "env": cfg.env.name,
         "algo": cfg.agent.algo,
-        "double": cfg.agent.double,
+        "double": cfg.dqn.double,
         "num_members": len(sweep),
         "seeds": sorted({m.seed for m in sweep}),
         "grid": {name: sorted({v for m in sweep for n, v in m.values if n == name}) for name, _ in sweep[0].values},
@@ -600,7 +576,7 @@ def write_results(out_dir: Path, cfg: Config, sweep: Sequence[Member], result: S
         idx = [r["member"] for r in rows if r["values"] == p["values"]]
         curves[point_label(p["values"])] = result.metrics["eval_success_rate"][idx]
     env_steps = result.metrics["env_steps"][0]
-    title = (f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.agent.double else ''}, "
+    title = (f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.dqn.double else ''}, "
              f"{len(sweep) // len(points)} seeds per point")
     plot_sweep(env_steps, curves, out_dir / FIGURE_FILE, title)
     panels = sensitivity_panels(rows)

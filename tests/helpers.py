@@ -1,16 +1,34 @@
 """What several test modules share: the CLI called in-process and its one-line errors, the
-environment of a subprocess that sees forced host devices, and a tiny cartpole experiment.
+environment of a subprocess that sees forced host devices, a tiny cartpole experiment, and agents
+built from options by name.
 (`conftest.py` holds the shared fixtures; pytest puts this folder on `sys.path`, so tests import
 this as `helpers`.)"""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import os
 from types import SimpleNamespace
 
 from jaxrl_robots import cli
+
+
+def make_agent_of(cls: type, values: dict, **sections: type):
+    """An agent dataclass `cls` from `values` (option name -> value): a field of `cls` itself
+    (obs_dim, action_mask, ...) is set as it is; any other option goes into the first of `sections`
+    (field name of `cls` -> config class) that declares it."""
+    own = {f.name for f in dataclasses.fields(cls)} - set(sections)
+    grouped: dict[str, dict] = {name: {} for name in sections}
+    out = {}
+    for key, value in values.items():
+        if key in own:
+            out[key] = value
+            continue
+        owner = next(n for n, section in sections.items() if key in {f.name for f in dataclasses.fields(section)})
+        grouped[owner][key] = value
+    return cls(**out, **{name: sections[name](**fields) for name, fields in grouped.items()})
 
 
 def call(*argv: str) -> SimpleNamespace:

@@ -1,4 +1,4 @@
-"""`agent.action_mask`: epsilon-greedy among allowed actions, the DQN targets and losses with a
+"""`dqn.action_mask`: epsilon-greedy among allowed actions, the DQN targets and losses with a
 mask on hand-built arrays, the binding of the env's mask in `make_train` and its config errors,
 a short masked Panda run whose greedy choices never leave the workspace, and export's refusal.
 (The Panda's mask itself: tests/test_panda.py.)"""
@@ -13,10 +13,13 @@ import numpy as np
 import pytest
 
 from jaxrl_robots import config, explore, export
-from jaxrl_robots.agents.dqn import DQN, DQNHParams, masked
-from jaxrl_robots.config import ConfigError
+from jaxrl_robots.agents import HParams, hparams
+from jaxrl_robots.agents.dqn import DQN, masked
+from jaxrl_robots.config import AgentConfig, ConfigError, DQNConfig, ImitationConfig
 from jaxrl_robots.replay import Transition
 from jaxrl_robots.run import build
+
+import helpers
 
 
 def test_epsilon_greedy_picks_only_allowed_actions():
@@ -61,19 +64,21 @@ def _forbid_action_1(obs: jax.Array) -> jax.Array:
 
 
 def _agent(**changes) -> DQN:
-    base = DQN(obs_dim=3, num_actions=2, hidden=(), layer_norm=False, double=True, loss="mse", huber_delta=1.0,
-               max_grad_norm=0.0, target_update="hard", target_period=1000)
-    return dataclasses.replace(base, **changes)
+    """A DQN with these options, each in the config section that declares it (`helpers.make_agent_of`)."""
+    options = dict(obs_dim=3, num_actions=2, hidden=(), layer_norm=False, double=True, loss="mse", huber_delta=1.0,
+                   max_grad_norm=0.0, target_update="hard", target_period=1000)
+    options.update(changes)
+    return helpers.make_agent_of(DQN, options, agent=AgentConfig, options=DQNConfig, imitation=ImitationConfig)
 
 
 def _params(layer):  # the 2-feature weights above, the third feature's row 0
     return [{"w": jnp.concatenate([layer[0]["w"], jnp.zeros((1, 2))]), "b": layer[0]["b"]}]
 
 
-def _hparams() -> DQNHParams:
-    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    return DQNHParams(lr=f32(1e-2), gamma=f32(0.5), tau=f32(0.25), eps_start=f32(1.0), eps_end=f32(0.1),
-                      eps_decay_steps=f32(100.0), obs_features=f32(0))
+def _hparams() -> HParams:
+    """The default config's DQN hyper-parameters with these values, epsilon from 1 to 0.1 in 100 steps."""
+    values = dict(lr=1e-2, gamma=0.5, tau=0.25, eps_start=1.0, eps_end=0.1, eps_decay_steps=100.0)
+    return hparams(config.Config()).replace(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
 
 @pytest.mark.parametrize(
@@ -128,15 +133,15 @@ def test_masked_gradients_are_finite():
     ("agent.obs_features=4", "false when agent.obs_features is set"),
 ])
 def test_action_mask_needs_a_q_learner_that_reads_the_whole_observation(other, allowed):
-    with pytest.raises(ConfigError, match=r"^agent.action_mask = true: must be ") as err:
-        config.load(None, [other, "agent.action_mask=true"])
+    with pytest.raises(ConfigError, match=r"^dqn.action_mask = true: must be ") as err:
+        config.load(None, [other, "dqn.action_mask=true"])
     assert allowed in str(err.value)
-    assert config.load(None, ["agent.action_mask=true"]).agent.action_mask is True
+    assert config.load(None, ["dqn.action_mask=true"]).dqn.action_mask is True
 
 
 def test_action_mask_without_an_env_mask_is_a_config_error():
-    cfg = config.load("experiments/cartpole_dqn.toml", ["agent.action_mask=true"])
-    with pytest.raises(ConfigError, match=r"^agent.action_mask = true: env 'cartpole' has no action_mask"):
+    cfg = config.load("experiments/cartpole_dqn.toml", ["dqn.action_mask=true"])
+    with pytest.raises(ConfigError, match=r"^dqn.action_mask = true: env 'cartpole' has no action_mask"):
         build(cfg)
 
 
@@ -144,7 +149,7 @@ def test_a_masked_panda_run_never_chooses_to_leave_the_workspace(tmp_path):
     """A short run of the margin experiment with the mask bound in (64 envs, 4 800 env steps), then
     greedy and exploring choices on 512 poses within 1.5 steps of the limits: none forbidden, while
     the same network unmasked picks a forbidden action on some of them (so the check can fail)."""
-    overrides = ["agent.action_mask=true", "train.num_envs=64", "replay.capacity=8192", "replay.win_capacity=2048",
+    overrides = ["dqn.action_mask=true", "train.num_envs=64", "replay.capacity=8192", "replay.win_capacity=2048",
                  "train.chunk_env_steps=4800", "train.total_env_steps=4800", "train.learning_starts=640",
                  "train.eval_envs=2", "explore.eps_decay_steps=4800"]
     cfg = config.load("experiments/panda_ddqn_her_margin.toml", overrides)
@@ -171,9 +176,9 @@ def test_a_masked_panda_run_never_chooses_to_leave_the_workspace(tmp_path):
 
 
 def test_export_refuses_a_masked_agent(tmp_path):
-    cfg = config.load("experiments/panda_ddqn_her_margin.toml", ["agent.action_mask=true"])
+    cfg = config.load("experiments/panda_ddqn_her_margin.toml", ["dqn.action_mask=true"])
     trainer, _ = build(cfg)
     params = trainer.agent.init(jax.random.key(0)).params
-    with pytest.raises(export.ExportError, match=r"^agent.action_mask = true: the exported runtime"):
+    with pytest.raises(export.ExportError, match=r"^dqn.action_mask = true: the exported runtime"):
         export.export_policy(tmp_path / "p.npz", cfg, trainer.env, trainer.agent, params)
     assert not (tmp_path / "p.npz").exists()

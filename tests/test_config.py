@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
 
 import numpy as np
@@ -22,9 +23,11 @@ tolerance_m = 0.05
 
 [agent]
 hidden = [16, 8]
-double = false
 loss = "mse"
 lr = 3e-4
+
+[dqn]
+double = false
 
 [replay]
 kind = "uniform"
@@ -57,7 +60,7 @@ def test_load_reads_every_section_and_keeps_defaults_elsewhere(tmp_path):
     cfg = config.load(write(tmp_path, TINY_TOML))
     assert cfg.env.name == "panda_reach"
     assert cfg.env_params == {"tolerance_m": 0.05}
-    assert cfg.agent.hidden == (16, 8) and cfg.agent.double is False and cfg.agent.loss == "mse"
+    assert cfg.agent.hidden == (16, 8) and cfg.dqn.double is False and cfg.agent.loss == "mse"
     assert cfg.agent.lr == 3e-4
     assert cfg.replay == config.ReplayConfig(kind="uniform", capacity=2000, batch_size=32)
     assert (cfg.train.seed, cfg.train.num_envs, cfg.train.chunk_env_steps) == (7, 8, 800)
@@ -81,7 +84,7 @@ def test_int_is_accepted_for_a_float_field_and_stored_as_float():
     [
         ("agent.lr=2.5e-4", "agent", "lr", 2.5e-4),
         ("train.seed=12", "train", "seed", 12),
-        ("agent.double=false", "agent", "double", False),
+        ("dqn.double=false", "dqn", "double", False),
         ("agent.layer_norm=true", "agent", "layer_norm", True),
         ("agent.hidden=[32, 16]", "agent", "hidden", (32, 16)),
         ("agent.loss=mse", "agent", "loss", "mse"),  # a bare word is read as a string
@@ -132,8 +135,8 @@ BAD_OVERRIDES = [
     ("train.seed=true", "train.seed", "integer"),
     ("agent.lr=true", "agent.lr", "number"),
     ("agent.lr=fast", "agent.lr", "number"),
-    ("agent.double=1", "agent.double", "true or false"),
-    ("agent.double=yes", "agent.double", "true or false"),
+    ("dqn.double=1", "dqn.double", "true or false"),
+    ("dqn.double=yes", "dqn.double", "true or false"),
     ("agent.loss=1", "agent.loss", "string"),
     ("agent.hidden=16", "agent.hidden", "list of integers"),
     ("agent.hidden=[16.0]", "agent.hidden", "list of integers"),
@@ -144,7 +147,7 @@ BAD_OVERRIDES = [
     ("agent.lr=0", "agent.lr", "> 0"),
     ("agent.lr=nan", "agent.lr", "> 0"),
     ("agent.gamma=1.5", "agent.gamma", "[0, 1]"),
-    ("agent.actor_preact_l2=-0.1", "agent.actor_preact_l2", ">= 0"),
+    ("ddpg.actor_preact_l2=-0.1", "ddpg.actor_preact_l2", ">= 0"),
     ("agent.hidden=[]", "agent.hidden", "positive widths"),
     ("agent.hidden=[16, 0]", "agent.hidden", "positive widths"),
     ("replay.capacity=16", "replay.capacity", "replay.batch_size (256)"),
@@ -165,10 +168,10 @@ BAD_OVERRIDES = [
     ("explore.sinusoid_dt=0", "explore.sinusoid_dt", "> 0"),
     ("explore.sinusoid_p_min=1.5", "explore.sinusoid_p_min", "[0, 1]"),
     ("explore.sinusoid_decay_episodes=0", "explore.sinusoid_decay_episodes", ">= 1"),
-    ("agent.actor_hidden=[8, 0]", "agent.actor_hidden", "positive widths"),
-    ("agent.critic_hidden=[0]", "agent.critic_hidden", "positive widths"),
-    ("agent.actor_branch_layer=4", "agent.actor_branch_layer", "in [0, 3]"),
-    ("agent.actor_branch_layer=-1", "agent.actor_branch_layer", "in [0, 3]"),
+    ("ddpg.actor_hidden=[8, 0]", "ddpg.actor_hidden", "positive widths"),
+    ("ddpg.critic_hidden=[0]", "ddpg.critic_hidden", "positive widths"),
+    ("ddpg.actor_branch_layer=4", "ddpg.actor_branch_layer", "in [0, 3]"),
+    ("ddpg.actor_branch_layer=-1", "ddpg.actor_branch_layer", "in [0, 3]"),
     ("imitation.steps=-1", "imitation.steps", ">= 0"),
     ("imitation.steps=1.5", "imitation.steps", "integer"),
     ("imitation.rollout_steps=0", "imitation.rollout_steps", ">= 1"),
@@ -198,20 +201,20 @@ def test_bad_override_raises_config_error_naming_field(override, field, allowed)
 
 def test_actor_and_critic_widths_default_to_hidden_and_the_branch_fits_the_actor():
     cfg = config.load(None, ["agent.algo=ddpg", "agent.hidden=[32, 32]"])
-    assert (cfg.agent.actor_widths, cfg.agent.critic_widths) == ((32, 32), (32, 32))
-    assert (cfg.agent.actor_branch_layer, cfg.agent.actor_layer_norm) == (0, False)
-    cfg = config.load(None, ["agent.algo=ddpg", "agent.hidden=[32, 32]", "agent.actor_hidden=[8, 8, 8, 4]",
-                             "agent.critic_hidden=[16, 16, 16, 16, 16]", "agent.actor_branch_layer=4"])
-    assert (cfg.agent.actor_widths, cfg.agent.critic_widths) == ((8, 8, 8, 4), (16,) * 5)
-    with pytest.raises(ConfigError, match=r"^agent.actor_branch_layer = 3: must be in \[0, 2\]"):
-        config.load(None, ["agent.algo=ddpg", "agent.actor_hidden=[8, 8]", "agent.actor_branch_layer=3"])
+    assert (cfg.ddpg.actor_widths(cfg.agent), cfg.ddpg.critic_widths(cfg.agent)) == ((32, 32), (32, 32))
+    assert (cfg.ddpg.actor_branch_layer, cfg.ddpg.actor_layer_norm) == (0, False)
+    cfg = config.load(None, ["agent.algo=ddpg", "agent.hidden=[32, 32]", "ddpg.actor_hidden=[8, 8, 8, 4]",
+                             "ddpg.critic_hidden=[16, 16, 16, 16, 16]", "ddpg.actor_branch_layer=4"])
+    assert (cfg.ddpg.actor_widths(cfg.agent), cfg.ddpg.critic_widths(cfg.agent)) == ((8, 8, 8, 4), (16,) * 5)
+    with pytest.raises(ConfigError, match=r"^ddpg.actor_branch_layer = 3: must be in \[0, 2\]"):
+        config.load(None, ["agent.algo=ddpg", "ddpg.actor_hidden=[8, 8]", "ddpg.actor_branch_layer=3"])
 
 
-@pytest.mark.parametrize("other", ["agent.distributional=true", "agent.obs_features=4", "agent.algo=ddpg"])
+@pytest.mark.parametrize("other", ["dqn.distributional=true", "agent.obs_features=4", "agent.algo=ddpg"])
 def test_dueling_refuses_c51_and_hidden_features(other):
-    with pytest.raises(ConfigError, match=r"^agent.dueling = true: must be false"):
-        config.load(None, ["agent.dueling=true", other])
-    assert config.load(None, ["agent.dueling=true"]).agent.dueling
+    with pytest.raises(ConfigError, match=r"^dqn.dueling = true: must be false"):
+        config.load(None, ["dqn.dueling=true", other])
+    assert config.load(None, ["dqn.dueling=true"]).dqn.dueling
 
 
 def test_imitation_needs_a_q_learner():
@@ -250,6 +253,41 @@ def test_bad_toml_file_raises_config_error_naming_field(tmp_path, text, field):
     with pytest.raises(ConfigError) as err:
         config.load(write(tmp_path, text))
     assert str(err.value).startswith(field), str(err.value)
+
+
+MOVED = sorted(config.MOVED.items())
+
+
+@pytest.mark.parametrize(("old", "new"), MOVED, ids=[old for old, _ in MOVED])
+def test_a_field_in_its_old_section_names_the_section_it_moved_to(tmp_path, old, new):
+    value = config.to_dict(Config())[new.split(".")[0]][new.split(".")[1]]
+    text = f"[agent]\n{old.split('.')[1]} = {config._toml_text(value).replace('(', '[').replace(')', ']')}\n"
+    for load in (lambda: config.load(None, [f"{old}={value}"]), lambda: config.load(write(tmp_path, text))):
+        with pytest.raises(ConfigError, match=rf"^{re.escape(old)}: moved to {re.escape(new)}$"):
+            load()
+    assert new.split(".")[0] in ("dqn", "ddpg")
+
+
+def test_the_agent_options_are_split_by_agent():
+    common = {f.name for f in dataclasses.fields(config.AgentConfig)}
+    assert common == {"algo", "hidden", "layer_norm", "loss", "huber_delta", "lr", "gamma", "max_grad_norm",
+                      "target_update", "target_period", "tau", "obs_features", "num_atoms", "v_min", "v_max"}
+    assert {f.name for f in dataclasses.fields(config.DQNConfig)} == {
+        "double", "dueling", "distributional", "advantage_alpha", "action_mask"}
+    assert not common & {f.name for f in dataclasses.fields(config.DDPGConfig)}
+    with pytest.raises(ConfigError, match=r"^agent\.shaping: unknown field"):
+        config.load(None, ["agent.shaping=0.0"])
+
+
+def test_a_fields_declaration_carries_its_range_and_whether_it_is_traced():
+    lr = {f.name: f for f in dataclasses.fields(config.AgentConfig)}["lr"]
+    assert lr.default == 1e-3 and lr.metadata["traced"] and lr.metadata["check"].allowed == "> 0"
+    assert not lr.metadata["check"].ok(0.0) and lr.metadata["check"].ok(1e-9)
+    alpha = {f.name: f for f in dataclasses.fields(config.DQNConfig)}["advantage_alpha"]
+    assert not alpha.metadata["traced"] and alpha.metadata["check"].allowed == "in [0, 1) (0 = off)"
+    assert [alpha.metadata["check"].ok(v) for v in (-0.1, 0.0, 0.99, 1.0)] == [False, True, True, False]
+    cfg = dataclasses.replace(Config(), ddpg=dataclasses.replace(Config().ddpg, actor_lr=-1.0))
+    assert config._range_errors(cfg) == ["ddpg.actor_lr = -1.0: must be > 0"]
 
 
 def test_set_env_param_over_a_non_table_env_params_raises_config_error(tmp_path):
@@ -335,7 +373,8 @@ def test_dump_toml_round_trip_is_exact(tmp_path, lr, gamma, double, loss, hidden
     cfg = config.replace(
         Config(),
         env={"name": name, "params": params},
-        agent={"lr": lr, "gamma": gamma, "double": double, "loss": loss, "hidden": hidden},
+        agent={"lr": lr, "gamma": gamma, "loss": loss, "hidden": hidden},
+        dqn={"double": double},
         train={"seed": seed},
     )
     assert roundtrip(tmp_path, cfg) == cfg

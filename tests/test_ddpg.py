@@ -21,24 +21,29 @@ import pytest
 
 from envs_mjx.core import Box, Discrete, EnvSpec, State, pytree_dataclass
 from jaxrl_robots import config, explore, nets
-from jaxrl_robots.agents import make_agent
-from jaxrl_robots.agents.ddpg import DDPG, DDPGHParams, make_ddpg
-from jaxrl_robots.config import ConfigError
+from jaxrl_robots.agents import HParams, hparams, make_agent
+from jaxrl_robots.agents.ddpg import DDPG, make_ddpg
+from jaxrl_robots.config import AgentConfig, ConfigError, DDPGConfig
 from jaxrl_robots.loop import make_train
 from jaxrl_robots.replay import Transition
 
+import helpers
 
-def _hparams(**changes) -> DDPGHParams:
-    values = dict(critic_lr=1e-3, actor_lr=1e-3, actor_preact_l2=0.0, gamma=0.5, tau=0.25, noise_std=0.1,
-                  target_noise=0.2, target_noise_clip=0.5, obs_features=0)
-    values.update(changes)
-    return DDPGHParams(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+def _hparams(**changes) -> HParams:
+    """The default DDPG config's hyper-parameters with gamma 0.5, tau 0.25 and these values."""
+    values = {"gamma": 0.5, "tau": 0.25, **changes}
+    default = hparams(config.load(None, ["agent.algo=ddpg"]))
+    return default.replace(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
 
 def _agent(**changes) -> DDPG:
-    base = DDPG(obs_dim=2, low=(-2.0, 0.0), high=(2.0, 1.0), hidden=(8,), layer_norm=False, twin=False,
-                policy_delay=1, smooth_target=False, max_grad_norm=0.0)
-    return dataclasses.replace(base, **changes)
+    """A DDPG-family agent (`algo` "ddpg" unless changed) with these options, each in the config
+    section that declares it (`helpers.make_agent_of`)."""
+    options = dict(obs_dim=2, low=(-2.0, 0.0), high=(2.0, 1.0), algo="ddpg", hidden=(8,), layer_norm=False,
+                   max_grad_norm=0.0)
+    options.update(changes)
+    return helpers.make_agent_of(DDPG, options, agent=AgentConfig, options=DDPGConfig)
 
 
 # ---- the policy and exploration --------------------------------------------------------------
@@ -83,7 +88,7 @@ BATCH = Transition(
 
 @pytest.mark.parametrize("twin", [False, True], ids=["ddpg", "td3"])
 def test_critic_target_takes_the_twin_minimum_and_ignores_terminal_rows(twin):
-    agent = _agent(twin=twin)
+    agent = _agent(algo="td3" if twin else "ddpg")  # constant critics: the smoothing noise changes nothing
     state = agent.init(jax.random.key(0))
     targets = (_constant_critic(3.0), _constant_critic(-1.0))[: 2 if twin else 1]
     state = dataclasses.replace(state, target_critics=targets)
@@ -93,7 +98,7 @@ def test_critic_target_takes_the_twin_minimum_and_ignores_terminal_rows(twin):
 
 
 def test_target_smoothing_noise_is_clipped_and_absent_without_td3():
-    plain, smooth = _agent(), _agent(smooth_target=True)
+    plain, smooth = _agent(), _agent(algo="td3")
     state = plain.init(jax.random.key(0))
     obs = jnp.zeros((4096, 2))
     base = np.asarray(plain.target_action(state.target_actor, jax.random.key(1), obs, _hparams()))
@@ -107,14 +112,14 @@ def test_target_smoothing_noise_is_clipped_and_absent_without_td3():
 
 
 def test_actor_moves_only_every_policy_delay_updates_and_critic_every_update():
-    agent = _agent(twin=True, policy_delay=3, smooth_target=True)
+    agent = _agent(algo="td3", policy_delay=3)
     state = agent.init(jax.random.key(0))
     batch = dataclasses.replace(BATCH, obs_tm1=jnp.asarray([[1.0, -1.0], [0.5, 2.0]]),
                                 action=jnp.asarray([[0.5, 0.2], [-1.0, 0.9]]))
     update = jax.jit(agent.update)
     actors, critics = [state.actor], [state.critics]
     for i in range(6):
-        state, info = update(state, jax.random.key(i), batch, _hparams(actor_lr=0.1, critic_lr=0.1))
+        state, info = update(state, jax.random.key(i), batch, _hparams(actor_lr=0.1, lr=0.1))
         actors.append(state.actor)
         critics.append(state.critics)
     changed = lambda a, b: any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b),  # noqa: E731
@@ -160,7 +165,7 @@ def test_preact_penalty_pulls_a_saturated_actor_back_and_is_nothing_at_zero():
 def test_d4pg_target_is_the_projected_shifted_distribution():
     """Support (0, 1, 2); the target critic puts all mass on atom 2 (value 2). Row 0: 0.5 + 0.25 * 2
     = 1, exactly atom 1. Row 1 is terminal: its reward 2 (atom 2), whatever the critic says."""
-    agent = _agent(distributional=True, num_atoms=3, v_min=0.0, v_max=2.0)
+    agent = _agent(algo="d4pg", num_atoms=3, v_min=0.0, v_max=2.0)
     state = agent.init(jax.random.key(0))
     peaked = [{"w": jnp.zeros((4, 3)), "b": jnp.asarray([-30.0, -30.0, 30.0])}]
     state = dataclasses.replace(state, target_critics=(peaked,))
@@ -204,9 +209,9 @@ def test_the_default_config_builds_the_same_params_as_before():
 
 
 def test_the_spherical_papers_networks_a_branched_normed_actor_and_a_five_layer_critic():
-    cfg = config.load(None, ["agent.algo=ddpg", "agent.actor_hidden=[32, 32, 32, 16]", "agent.actor_branch_layer=3",
-                             "agent.actor_layer_norm=true", "agent.critic_hidden=[24, 24, 24, 24, 24]",
-                             "agent.critic_action_layer=1"])
+    cfg = config.load(None, ["agent.algo=ddpg", "ddpg.actor_hidden=[32, 32, 32, 16]", "ddpg.actor_branch_layer=3",
+                             "ddpg.actor_layer_norm=true", "ddpg.critic_hidden=[24, 24, 24, 24, 24]",
+                             "ddpg.critic_action_layer=1"])
     agent = make_ddpg(cfg, SPEC_2D)
     state = agent.init(jax.random.key(0))
     trunk, heads = state.actor["trunk"], state.actor["heads"]
@@ -224,7 +229,7 @@ def test_the_spherical_papers_networks_a_branched_normed_actor_and_a_five_layer_
 def test_a_zero_low_bound_makes_tanh_the_papers_sigmoid_wheel_output():
     """tanh onto [0, high] is high (1 + tanh(x)) / 2 = high sigmoid(2x): the paper's sigmoid output
     for the non-negative wheel torque, with no activation option."""
-    agent = make_ddpg(config.load(None, ["agent.algo=ddpg", "agent.hidden=[8]", "agent.actor_branch_layer=1"]),
+    agent = make_ddpg(config.load(None, ["agent.algo=ddpg", "agent.hidden=[8]", "ddpg.actor_branch_layer=1"]),
                       SPEC_2D)
     actor = agent.init(jax.random.key(0)).actor
     obs = 3 * jax.random.normal(jax.random.key(1), (256, 6))
@@ -239,12 +244,12 @@ def test_make_ddpg_refuses_discrete_actions_and_builds_td3_from_config():
     with pytest.raises(ConfigError, match="continuous"):
         make_ddpg(config.load(None, ["agent.algo=ddpg"]), discrete)
     box = EnvSpec(obs_shape=(3,), action=Box(low=(-1.0,), high=(1.0,)), max_steps=10)
-    td3 = make_ddpg(config.load(None, ["agent.algo=td3", "agent.policy_delay=3"]), box)
+    td3 = make_ddpg(config.load(None, ["agent.algo=td3", "ddpg.policy_delay=3"]), box)
     assert (td3.twin, td3.policy_delay, td3.smooth_target, td3.low, td3.high) == (True, 3, True, (-1.0,), (1.0,))
-    ddpg = make_ddpg(config.load(None, ["agent.algo=ddpg", "agent.policy_delay=3"]), box)
+    ddpg = make_ddpg(config.load(None, ["agent.algo=ddpg", "ddpg.policy_delay=3"]), box)
     assert (ddpg.twin, ddpg.policy_delay, ddpg.smooth_target, ddpg.distributional) == (False, 1, False, False)
     d4pg = make_ddpg(config.load(None, ["agent.algo=d4pg", "agent.num_atoms=11"]), box)
-    assert (d4pg.twin, d4pg.distributional, d4pg.num_atoms) == (False, True, 11)
+    assert (d4pg.twin, d4pg.distributional, d4pg.agent.num_atoms) == (False, True, 11)
     assert d4pg.init(jax.random.key(0)).critics[0][-1]["w"].shape[-1] == 11
     with pytest.raises(ConfigError, match="discrete"):
         make_agent(config.load(None, ["agent.algo=dqn"]), box)
@@ -289,7 +294,7 @@ class ContinuousProbe:
 
 
 PROBE = (
-    "agent.hidden=[32, 32]", "agent.lr=3e-3", "agent.actor_lr=1e-3", "agent.tau=0.05", "agent.gamma=0.5",
+    "agent.hidden=[32, 32]", "agent.lr=3e-3", "ddpg.actor_lr=1e-3", "agent.tau=0.05", "agent.gamma=0.5",
     "explore.noise_std=0.3", "replay.kind=uniform", "replay.capacity=8192", "replay.batch_size=64",
     "train.num_envs=8", "train.total_env_steps=8192", "train.chunk_env_steps=2048", "train.learning_starts=256",
     "train.updates_per_train=4",
@@ -314,15 +319,15 @@ BANDIT_VARIANTS = {
     "td3": ("agent.algo=td3",),
     "d4pg": ("agent.algo=d4pg",),
     # The action entering after a ReLU layer learns the parabola more slowly: twice the steps.
-    "ddpg_action_at_layer_1": ("agent.algo=ddpg", "agent.critic_action_layer=1", "train.total_env_steps=16384"),
+    "ddpg_action_at_layer_1": ("agent.algo=ddpg", "ddpg.critic_action_layer=1", "train.total_env_steps=16384"),
     # One-step episodes restart the OU process every step: it explores as Gaussian noise does.
     "ddpg_ou": ("agent.algo=ddpg", "explore.noise=ou"),
     # One-step episodes: t = 0, noise N(A sin(phi), sigma^2) per episode, on in p(n) of them
     # (1 down to 0.25 over the first 4000 of the run's 8192 episodes).
     "ddpg_sinusoid": ("agent.algo=ddpg", "explore.noise=sinusoid"),
     # The branched, layer-normed actor (one branch for the one action) on its own widths.
-    "ddpg_branched_actor": ("agent.algo=ddpg", "agent.actor_hidden=[32, 32]", "agent.actor_branch_layer=1",
-                            "agent.actor_layer_norm=true", "agent.critic_hidden=[32, 32, 32]"),
+    "ddpg_branched_actor": ("agent.algo=ddpg", "ddpg.actor_hidden=[32, 32]", "ddpg.actor_branch_layer=1",
+                            "ddpg.actor_layer_norm=true", "ddpg.critic_hidden=[32, 32, 32]"),
 }
 
 
@@ -356,8 +361,8 @@ def test_a_td3_run_writes_its_branched_actor_as_the_policy_evaluates_and_exports
     from jaxrl_robots import checkpoint, export, run
     from jaxrl_robots.policy_runtime import Policy
 
-    cfg = config.load(None, ["env.name=pendulum", "agent.algo=td3", "agent.hidden=[16]", "agent.actor_hidden=[16, 8]",
-                             "agent.actor_branch_layer=1", "agent.actor_layer_norm=true", "train.num_envs=4",
+    cfg = config.load(None, ["env.name=pendulum", "agent.algo=td3", "agent.hidden=[16]", "ddpg.actor_hidden=[16, 8]",
+                             "ddpg.actor_branch_layer=1", "ddpg.actor_layer_norm=true", "train.num_envs=4",
                              "train.total_env_steps=512", "train.chunk_env_steps=256", "train.learning_starts=128",
                              "replay.kind=uniform", "replay.capacity=1024", "replay.batch_size=32",
                              "train.eval_envs=2", "train.eval_episodes=1", "eval.episodes=2"])

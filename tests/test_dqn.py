@@ -20,10 +20,9 @@ from hypothesis import strategies as st
 
 from envs_mjx.core import Box, Discrete, EnvSpec
 from jaxrl_robots import config
-from jaxrl_robots.agents import make_agent
+from jaxrl_robots.agents import HParams, hparams, make_agent
 from jaxrl_robots.agents.dqn import (
     DQN,
-    DQNHParams,
     action_gap,
     categorical_projection,
     double_q_learning_target,
@@ -32,20 +31,24 @@ from jaxrl_robots.agents.dqn import (
     q_learning_target,
     td_loss,
 )
-from jaxrl_robots.config import ConfigError
+from jaxrl_robots.config import AgentConfig, ConfigError, DQNConfig, ImitationConfig
 from jaxrl_robots.replay import Transition
 
+import helpers
 
-def _hparams(lr: float = 1e-2, gamma: float = 0.5, tau: float = 0.25) -> DQNHParams:
-    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    return DQNHParams(lr=f32(lr), gamma=f32(gamma), tau=f32(tau), eps_start=f32(1.0), eps_end=f32(0.1),
-                      eps_decay_steps=f32(100.0), obs_features=f32(0))
+
+def _hparams(lr: float = 1e-2, gamma: float = 0.5, tau: float = 0.25) -> HParams:
+    """The default config's DQN hyper-parameters with these values, epsilon from 1 to 0.1 in 100 steps."""
+    values = dict(lr=lr, gamma=gamma, tau=tau, eps_start=1.0, eps_end=0.1, eps_decay_steps=100.0)
+    return hparams(config.Config()).replace(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
 
 
 def _agent(**changes) -> DQN:
-    base = DQN(obs_dim=2, num_actions=2, hidden=(), layer_norm=False, double=False, loss="mse", huber_delta=1.0,
-               max_grad_norm=0.0, target_update="hard", target_period=1000)
-    return dataclasses.replace(base, **changes)
+    """A DQN with these options, each in the config section that declares it (`helpers.make_agent_of`)."""
+    options = dict(obs_dim=2, num_actions=2, hidden=(), layer_norm=False, double=False, loss="mse", huber_delta=1.0,
+                   max_grad_norm=0.0, target_update="hard", target_period=1000)
+    options.update(changes)
+    return helpers.make_agent_of(DQN, options, agent=AgentConfig, options=DQNConfig, imitation=ImitationConfig)
 
 
 # ---- targets -------------------------------------------------------------------------------
@@ -233,7 +236,7 @@ def test_updates_with_the_teachers_actions_make_them_greedy():
         state = jax.lax.fori_loop(0, 200, body, agent.init(jax.random.key(0)))
         return agent.greedy(state, batch.obs_tm1)
 
-    agent = dataclasses.replace(_mlp_agent(margin_weight=1.0, margin=0.5), hidden=(64,))
+    agent = _mlp_agent(margin_weight=1.0, margin=0.5, hidden=(64,))
     taught = jax.jit(lambda d: greedy_after(agent, d))(demo)
     untaught = jax.jit(lambda: greedy_after(agent, None))()
     assert np.array_equal(np.asarray(taught), np.asarray(demo))
@@ -257,7 +260,8 @@ def _random_batch(key: jax.Array) -> Transition:
 
 
 def _mlp_agent(**changes) -> DQN:
-    return _agent(obs_dim=3, num_actions=3, hidden=(16,), loss="huber", max_grad_norm=10.0, **changes)
+    return _agent(**{"obs_dim": 3, "num_actions": 3, "hidden": (16,), "loss": "huber", "max_grad_norm": 10.0,
+                     **changes})
 
 
 def test_update_decreases_the_loss_on_a_fixed_batch():
@@ -321,13 +325,15 @@ def test_make_dqn_refuses_a_box_action_space_naming_agent_algo():
 
 
 def test_make_dqn_binds_the_spec_and_the_agent_config():
-    overrides = ["agent.hidden=[8, 4]", "agent.double=false", "agent.loss=mse", "agent.target_period=7",
-                 "agent.advantage_alpha=0.5", "imitation.margin_weight=2.0", "imitation.margin=0.1"]
+    overrides = ["agent.hidden=[8, 4]", "dqn.double=false", "agent.loss=mse", "agent.target_period=7",
+                 "dqn.advantage_alpha=0.5", "imitation.margin_weight=2.0", "imitation.margin=0.1"]
     cfg = config.load(None, overrides)
     agent = make_dqn(cfg, EnvSpec(obs_shape=(5,), action=Discrete(3), max_steps=10))
-    assert (agent.obs_dim, agent.num_actions, agent.hidden) == (5, 3, (8, 4))
-    assert (agent.double, agent.loss, agent.target_period, agent.advantage_alpha) == (False, "mse", 7, 0.5)
-    assert (agent.margin_weight, agent.margin) == (2.0, 0.1)
+    assert (agent.obs_dim, agent.num_actions, agent.agent.hidden) == (5, 3, (8, 4))
+    assert (agent.options.double, agent.agent.loss, agent.agent.target_period, agent.options.advantage_alpha) == (
+        False, "mse", 7, 0.5)
+    assert (agent.imitation.margin_weight, agent.imitation.margin) == (2.0, 0.1)
+    assert (agent.agent, agent.options, agent.imitation) == (cfg.agent, cfg.dqn, cfg.imitation)
     q = jax.eval_shape(lambda key: agent.q_values(agent.init(key).params, jnp.zeros((6, 5))), jax.random.key(0))
     assert q.shape == (6, 3)
 
@@ -417,9 +423,10 @@ def test_c51_loss_is_the_cross_entropy_to_the_projected_target():
 
 
 def test_make_dqn_passes_the_c51_settings():
-    cfg = config.load(None, ["agent.distributional=true", "agent.num_atoms=21", "agent.v_min=0", "agent.v_max=100"])
+    cfg = config.load(None, ["dqn.distributional=true", "agent.num_atoms=21", "agent.v_min=0", "agent.v_max=100"])
     agent = make_dqn(cfg, EnvSpec(obs_shape=(4,), action=Discrete(2), max_steps=10))
-    assert (agent.distributional, agent.num_atoms, agent.v_min, agent.v_max) == (True, 21, 0.0, 100.0)
+    assert (agent.options.distributional, agent.agent.num_atoms, agent.agent.v_min, agent.agent.v_max) == (
+        True, 21, 0.0, 100.0)
     state = agent.init(jax.random.key(0))
     assert state.params[-1]["w"].shape == (64, 42)
     np.testing.assert_allclose(np.asarray(agent.support)[[0, 1, -1]], [0.0, 5.0, 100.0], rtol=1e-6)

@@ -42,20 +42,22 @@ Q_ATOL = 1e-5
 # Acrobot observation spread: cos/sin of uniform angles have std 1/sqrt(2); the angular velocities
 # are bounded by 4 pi and 9 pi rad/s, taken here as 3 standard deviations.
 ACROBOT_OBS_STD = np.array([0.71, 0.71, 0.71, 0.71, 4 * np.pi / 3, 9 * np.pi / 3], np.float32)
-HAS_C51 = hasattr(config.AgentConfig(), "distributional")
+C51_SUPPORT = {"num_atoms": 51, "v_min": -5.0, "v_max": 5.0}
 
+# Per variant, the config sections' changes.
 VARIANTS = {
     "q": {},
-    "q_layer_norm": {"layer_norm": True},
-    "c51": {"distributional": True, "num_atoms": 51, "v_min": -5.0, "v_max": 5.0},
-    "c51_layer_norm": {"distributional": True, "num_atoms": 51, "v_min": -5.0, "v_max": 5.0, "layer_norm": True},
-    "dueling": {"dueling": True},  # exported folded into a plain MLP (nets.fold_dueling)
+    "q_layer_norm": {"agent": {"layer_norm": True}},
+    "c51": {"agent": C51_SUPPORT, "dqn": {"distributional": True}},
+    "c51_layer_norm": {"agent": {**C51_SUPPORT, "layer_norm": True}, "dqn": {"distributional": True}},
+    "dueling": {"dqn": {"dueling": True}},  # exported folded into a plain MLP (nets.fold_dueling)
 }
 
 
 ACTOR_VARIANTS = {
     "actor": {},
-    "actor_branched_layer_norm": {"actor_hidden": (64, 64, 64, 32), "actor_branch_layer": 3, "actor_layer_norm": True},
+    "actor_branched_layer_norm": {"ddpg": {"actor_hidden": (64, 64, 64, 32), "actor_branch_layer": 3,
+                                           "actor_layer_norm": True}},
 }
 ACTOR_SPEC = EnvSpec(obs_shape=(6,), action=Box(low=(-1.0, 0.0), high=(1.0, 2.0)), max_steps=10)
 ACTION_ATOL = 1e-5
@@ -102,9 +104,8 @@ def observations() -> np.ndarray:
 def exported(request, tmp_path_factory, observations) -> SimpleNamespace:
     """A random-initialised Acrobot DQN 6-512-256-3 of one variant, exported, loaded, and its JAX outputs."""
     changes = VARIANTS[request.param]
-    if "distributional" in changes and not HAS_C51:
-        pytest.skip("the DQN agent has no `distributional` (C51) setting yet")
-    cfg = config.replace(config.load(), env={"name": "acrobot"}, agent={"hidden": (512, 256), **changes})
+    cfg = config.replace(config.load(), env={"name": "acrobot"},
+                         agent={"hidden": (512, 256), **changes.get("agent", {})}, dqn=changes.get("dqn", {}))
     env = envs_mjx.make(cfg.env.name)
     agent, _ = make_agent(cfg, env.spec)
     state = agent.init(jax.random.key(1))
@@ -122,7 +123,7 @@ def exported(request, tmp_path_factory, observations) -> SimpleNamespace:
 @pytest.fixture(scope="module", params=list(ACTOR_VARIANTS))
 def exported_actor(request, tmp_path_factory, observations) -> SimpleNamespace:
     """A random-initialised DDPG actor of one variant on ACTOR_SPEC, exported, loaded, and its JAX actions."""
-    cfg = config.replace(config.load(), agent={"algo": "ddpg", "hidden": (64, 64), **ACTOR_VARIANTS[request.param]})
+    cfg = config.replace(config.load(), agent={"algo": "ddpg", "hidden": (64, 64)}, **ACTOR_VARIANTS[request.param])
     agent = make_ddpg(cfg, ACTOR_SPEC)
     state = agent.init(jax.random.key(1))
     state = dataclasses.replace(state, actor=randomise_actor_layer_norm(state.actor, jax.random.key(2)))
@@ -333,7 +334,8 @@ def test_a_network_the_runtime_does_not_reproduce_is_refused(cartpole_run, tmp_p
 
 
 def test_a_dueling_network_with_layer_norm_is_refused(tmp_path):
-    cfg = config.replace(config.load(), env={"name": "cartpole"}, agent={"dueling": True, "layer_norm": True})
+    cfg = config.replace(config.load(), env={"name": "cartpole"}, agent={"layer_norm": True},
+                         dqn={"dueling": True})
     agent, _ = make_agent(cfg, envs_mjx.make("cartpole").spec)
     params = agent.init(jax.random.key(0)).params
     with pytest.raises(export.ExportError, match="dueling network with layer norm"):

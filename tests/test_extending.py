@@ -20,7 +20,8 @@ from toy_env import PointInfo, PointLine, PointLineConfig
 import envs_mjx
 from envs_mjx.core import AutoReset, Discrete, EnvSpec
 from jaxrl_robots import config, run, sweep
-from jaxrl_robots.agents.dqn import dqn_hparams, make_dqn
+from jaxrl_robots.agents import hparams
+from jaxrl_robots.agents.dqn import make_dqn
 from jaxrl_robots.config import ConfigError
 
 import helpers
@@ -207,25 +208,29 @@ def test_the_guides_excerpt_is_in_the_code(path, dotted, shown):
 
 def test_the_guide_shows_every_place_an_agent_option_touches():
     places = {(p, d) for p, d, _ in EXCERPTS}
-    assert {("tests/toy_env.py", ""), ("tests/toy_env.toml", ""), ("jaxrl_robots/config.py", "AgentConfig"),
-            ("jaxrl_robots/config.py", "_range_errors"), ("jaxrl_robots/agents/dqn.py", "DQN"),
-            ("jaxrl_robots/agents/dqn.py", "make_dqn"), ("jaxrl_robots/agents/dqn.py", "DQN.scalar_errors"),
-            ("jaxrl_robots/agents/dqn.py", "DQNHParams"), ("jaxrl_robots/agents/dqn.py", "dqn_hparams"),
-            ("jaxrl_robots/sweep.py", "TRACED_FIELDS")} <= places
+    assert {("tests/toy_env.py", ""), ("tests/toy_env.toml", ""), ("jaxrl_robots/config.py", "DQNConfig"),
+            ("jaxrl_robots/config.py", "AgentConfig"), ("jaxrl_robots/config.py", "_cross_field_checks"),
+            ("jaxrl_robots/agents/dqn.py", "action_gap"), ("jaxrl_robots/agents/dqn.py", "DQN.scalar_errors")} <= places
+    # An option is one field plus its logic: no copy into the agent, the hparams or the sweep.
+    assert not {p for p, _ in places} & {"jaxrl_robots/agents/__init__.py", "jaxrl_robots/sweep.py"}
+    assert ("jaxrl_robots/agents/dqn.py", "make_dqn") not in places
 
 
 def test_the_guides_agent_option_reaches_the_agent_and_is_range_checked():
-    field = {f.name: f for f in dataclasses.fields(config.AgentConfig)}["advantage_alpha"]
-    assert field.type == "float" and field.default == 0.0
-    with pytest.raises(ConfigError, match=r"^agent\.advantage_alpha = 1\.0: must be in \[0, 1\) \(0 = off\)$"):
-        config.load(None, ["agent.advantage_alpha=1.0"])
-    with pytest.raises(ConfigError, match=r"^agent\.advantage_alpha = 0\.5: must be 0 with agent\.distributional"):
-        config.load(None, ["agent.advantage_alpha=0.5", "agent.distributional=true"])
+    field = {f.name: f for f in dataclasses.fields(config.DQNConfig)}["advantage_alpha"]
+    assert field.type == "float" and field.default == 0.0 and not field.metadata["traced"]
+    with pytest.raises(ConfigError, match=r"^dqn\.advantage_alpha = 1\.0: must be in \[0, 1\) \(0 = off\)$"):
+        config.load(None, ["dqn.advantage_alpha=1.0"])
+    with pytest.raises(ConfigError, match=r"^dqn\.advantage_alpha = 0\.5: must be 0 with dqn\.distributional"):
+        config.load(None, ["dqn.advantage_alpha=0.5", "dqn.distributional=true"])
     spec = EnvSpec(obs_shape=(2,), action=Discrete(3), max_steps=10)
-    assert make_dqn(config.load(None, ["agent.advantage_alpha=0.5"]), spec).advantage_alpha == 0.5
-    assert "agent.advantage_alpha" not in sweep.TRACED_FIELDS["dqn"]  # static: a value per program
+    assert make_dqn(config.load(None, ["dqn.advantage_alpha=0.5"]), spec).options.advantage_alpha == 0.5
+    assert "dqn.advantage_alpha" not in config.traced_fields("dqn")  # static: a value per program
+    assert "advantage_alpha" not in hparams(config.load(None, ["dqn.advantage_alpha=0.5"])).names
 
 
 def test_the_guides_swept_option_reaches_the_hparams_and_the_sweep():
-    assert sweep.TRACED_FIELDS["dqn"]["agent.gamma"] == "gamma"
-    assert float(dqn_hparams(config.load(None, ["agent.gamma=0.5"])).gamma) == 0.5
+    assert config.traced_fields("dqn")["agent.gamma"] == "gamma"
+    assert float(hparams(config.load(None, ["agent.gamma=0.5"])).gamma) == 0.5
+    members = sweep.members(config.load(None), [0], {"agent.gamma": [0.9, 0.99]})
+    assert [dict(m.values) for m in members] == [{"agent.gamma": 0.9}, {"agent.gamma": 0.99}]

@@ -366,13 +366,13 @@ def test_n_step_fixed_point_is_the_closed_form_at_one_step_and_lower_at_three():
     assert three[6] == pytest.approx(1.0) and np.all(three[:6] < one[:6, RIGHT] - 0.01)
 
 
-C51 = ("agent.distributional=true", "agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
+C51 = ("dqn.distributional=true", "agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
 PER = ("replay.kind=prioritized", "replay.alpha=0.6", "replay.beta_start=0.4")
 FAMILY = {
     "c51": C51,
     "per": PER,
-    "double_per_nstep3_c51": (*C51, *PER, "agent.double=true", "replay.n_step=3"),
-    "dueling": ("agent.dueling=true",),
+    "double_per_nstep3_c51": (*C51, *PER, "dqn.double=true", "replay.n_step=3"),
+    "dueling": ("dqn.dueling=true",),
 }
 
 

@@ -24,9 +24,9 @@ TINY = ["replay.capacity=2000", "replay.batch_size=32", "train.num_envs=4", "tra
 # (name, overrides, features kept): every first-layer shape the agents have, each in one run.
 CASES = {
     "td3_branched_actor_joint_critic": (["env.name=pendulum", "agent.algo=td3", "agent.hidden=[16, 16]",
-                                         "agent.actor_branch_layer=1", "agent.critic_action_layer=0"], 2),
+                                         "ddpg.actor_branch_layer=1", "ddpg.critic_action_layer=0"], 2),
     "ddpg_split_critic": (["env.name=pendulum", "agent.algo=ddpg", "agent.hidden=[16, 16]",
-                           "agent.critic_action_layer=1"], 1),
+                           "ddpg.critic_action_layer=1"], 1),
     "dqn": (["env.name=cartpole", "agent.algo=dqn", "agent.hidden=[16]"], 3),
     # the other replay paths (an n-step window, priorities) and layer norm after the first layer
     "d4pg_nstep_prioritized_layer_norm": (["env.name=pendulum", "agent.algo=d4pg", "agent.hidden=[16, 16]",

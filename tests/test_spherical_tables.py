@@ -17,7 +17,7 @@ from envs_mjx.spherical import Spherical
 from experiments import spherical_fig11, spherical_table3, spherical_tables
 from jaxrl_robots import checkpoint, run
 
-TINY = ["agent.actor_hidden=[8,8,8,8]", "agent.critic_hidden=[8,8,8,8,8]", "replay.capacity=64",
+TINY = ["ddpg.actor_hidden=[8,8,8,8]", "ddpg.critic_hidden=[8,8,8,8,8]", "replay.capacity=64",
         "replay.batch_size=4", "train.num_envs=2", "train.total_env_steps=8", "train.chunk_env_steps=4",
         "train.learning_starts=4", "train.eval_envs=1", "train.stop_success=0", "env.params.max_steps=5",
         "env.params.curve_bank=4", "train.policy_history=true"]

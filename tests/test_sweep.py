@@ -239,8 +239,10 @@ def test_aggregate_groups_members_by_grid_point():
 # ---- refusals: before anything compiles --------------------------------------------------------
 
 
-@pytest.mark.parametrize("grid", ["agent.target_period=100,200", "replay.capacity=1000,4000", "train.num_envs=4,8"])
+@pytest.mark.parametrize("grid", ["agent.target_period=100,200", "replay.capacity=1000,4000", "train.num_envs=4,8",
+                                  "dqn.advantage_alpha=0,0.5", "ddpg.actor_lr=1e-3,1e-4", "explore.noise_std=0.1,0.2"])
 def test_sweep_refuses_a_shape_or_code_path_field(tiny_toml, tmp_path, grid):
+    # ddpg.actor_lr and explore.noise_std are traced, but DQN (the tiny config's agent) reads neither.
     result = call("sweep", str(tiny_toml), "--grid", grid, "--out", str(tmp_path / "out"))
     field = grid.split("=")[0]
     assert result.rc == 2
@@ -255,6 +257,30 @@ def test_sweep_refuses_partial_multihost_flags(tiny_toml, tmp_path, given):
     assert result.rc == 2 and result.stderr.count("\n") == 1
     assert "together" in result.stderr and "missing" in result.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_the_sweepable_fields_are_the_traced_ones_that_the_algo_reads():
+    assert config.traced_fields("dqn") == {
+        "agent.lr": "lr", "agent.gamma": "gamma", "agent.tau": "tau", "agent.obs_features": "obs_features",
+        "explore.eps_start": "eps_start", "explore.eps_end": "eps_end", "explore.eps_decay_steps": "eps_decay_steps"}
+    for algo in ("ddpg", "td3", "d4pg"):
+        assert config.traced_fields(algo) == {
+            "agent.lr": "lr", "agent.gamma": "gamma", "agent.tau": "tau", "agent.obs_features": "obs_features",
+            "ddpg.actor_lr": "actor_lr", "ddpg.actor_preact_l2": "actor_preact_l2", "ddpg.target_noise": "target_noise",
+            "ddpg.target_noise_clip": "target_noise_clip", "explore.noise_std": "noise_std"}
+
+
+def test_a_grid_over_a_ddpg_section_field_reaches_each_members_hparams():
+    cfg = config.load(None, ["env.name=pendulum", "agent.algo=td3", "ddpg.actor_lr=1e-3"])
+    trainer, hparams = build(cfg)
+    del trainer
+    grid = sweep.members(cfg, [0, 1], {"ddpg.actor_lr": [1e-4, 3e-4], "agent.lr": [2e-3]})
+    keys, stacked = sweep.stack_inputs(cfg, hparams, grid)
+    assert keys.shape == (4,) and set(stacked.names) == set(config.traced_fields("td3").values())
+    np.testing.assert_array_equal(stacked.actor_lr, np.float32([1e-4, 1e-4, 3e-4, 3e-4]))
+    np.testing.assert_array_equal(stacked.lr, np.float32([2e-3] * 4))
+    np.testing.assert_array_equal(stacked.noise_std, np.float32([cfg.explore.noise_std] * 4))
+    assert sweep.member_config(cfg, grid[2]).ddpg.actor_lr == 3e-4
 
 
 # ---- a member is a single run ------------------------------------------------------------------

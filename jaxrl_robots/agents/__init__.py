@@ -1,4 +1,5 @@
-"""Agents by name: `make_agent(cfg, spec) -> (agent, hparams)`."""
+"""Agents by name: `make_agent(cfg, spec) -> (agent, hparams)`; `HParams`, the traced
+hyper-parameters an agent reads (the config fields declared `traced`, `config.traced_fields`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,57 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import EnvSpec
-from jaxrl_robots.config import Config, ConfigError
+from jaxrl_robots.config import Config, ConfigError, traced_fields
+
+
+@jax.tree_util.register_pytree_with_keys_class
+class HParams:
+    """Hyper-parameters a sweep may vary, by name (`hp.lr`, `hp.gamma`, `hp.eps_start`, ...): each a
+    () float32 array (a batch of them under vmap). A pytree whose leaves are the values, in the
+    order given."""
+
+    def __init__(self, **values: Any):
+        object.__setattr__(self, "_values", dict(values))
+
+    def __getattr__(self, name: str) -> Any:
+        values = self.__dict__.get("_values", {})
+        if name not in values:
+            raise AttributeError(f"no hyper-parameter {name!r}; these are traced: {', '.join(values)}")
+        return values[name]
+
+    def __setattr__(self, name: str, value: Any):
+        raise AttributeError("HParams is immutable; use replace")
+
+    def __repr__(self) -> str:
+        return f"HParams({', '.join(f'{k}={v!r}' for k, v in self._values.items())})"
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._values)
+
+    def replace(self, **changes: Any) -> HParams:
+        """A copy with the values of `changes` (names it already has) in place of its own."""
+        unknown = set(changes) - set(self._values)
+        if unknown:
+            raise AttributeError(f"no hyper-parameter {', '.join(sorted(unknown))}; these are traced: "
+                                 f"{', '.join(self._values)}")
+        return HParams(**{**self._values, **changes})
+
+    def tree_flatten_with_keys(self):
+        return [(jax.tree_util.GetAttrKey(k), v) for k, v in self._values.items()], tuple(self._values)
+
+    @classmethod
+    def tree_unflatten(cls, names: tuple, leaves: Any) -> HParams:
+        return cls(**dict(zip(names, leaves, strict=True)))
+
+
+def hparams(cfg: Config) -> HParams:
+    """The traced fields of `cfg` that its agent (`agent.algo`) reads, as () float32 arrays."""
+    values = {}
+    for dotted, name in traced_fields(cfg.agent.algo).items():
+        section, field = dotted.split(".")
+        values[name] = jnp.asarray(getattr(getattr(cfg, section), field), jnp.float32)
+    return HParams(**values)
 
 
 def flat_obs_dim(cfg: Config, spec: EnvSpec, action_type: type, other: str, use: str) -> int:
@@ -45,11 +96,11 @@ def mask_obs(obs: jax.Array, visible: jax.Array) -> jax.Array:
 def make_agent(cfg: Config, spec: EnvSpec) -> tuple[Any, Any]:
     """The agent of `cfg.agent.algo` bound to `spec`, and its swept hyper-parameters from `cfg`."""
     if cfg.agent.algo == "dqn":
-        from jaxrl_robots.agents.dqn import dqn_hparams, make_dqn
+        from jaxrl_robots.agents.dqn import make_dqn
 
-        return make_dqn(cfg, spec), dqn_hparams(cfg)
+        return make_dqn(cfg, spec), hparams(cfg)
     if cfg.agent.algo in ("ddpg", "td3", "d4pg"):
-        from jaxrl_robots.agents.ddpg import ddpg_hparams, make_ddpg
+        from jaxrl_robots.agents.ddpg import make_ddpg
 
-        return make_ddpg(cfg, spec), ddpg_hparams(cfg)
+        return make_ddpg(cfg, spec), hparams(cfg)
     raise ValueError(f"agent.algo = {cfg.agent.algo!r}: unknown")

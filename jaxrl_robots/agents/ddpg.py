@@ -16,7 +16,7 @@ high sigmoid(2 x), the paper's non-negative wheel torque. One update:
     y    = r + gamma d min_i Q_target_i(s', a')   (DDPG: one critic, so no min)
     critic loss  sum_i mean_b w_b 0.5 (Q_i(s, a) - y)^2
     actor loss   -mean_b Q_1(s, mu(s)) + l2 mean_b x(s)^2   every `policy_delay` updates (DDPG: every
-                 update); x the pre-tanh output, l2 = `agent.actor_preact_l2` (default 0)
+                 update); x the pre-tanh output, l2 = `ddpg.actor_preact_l2` (default 0)
     targets      Polyak with tau, after each critic update (the actor target with the actor)
 
 (Lillicrap et al. 2016; Fujimoto et al. 2018: twin critics, delayed actor, target smoothing.)
@@ -38,25 +38,10 @@ import jax.numpy as jnp
 
 from envs_mjx.core import Box, EnvSpec, pytree_dataclass
 from jaxrl_robots import nets, optim
-from jaxrl_robots.agents import check_obs_features, flat_obs_dim
+from jaxrl_robots.agents import HParams, check_obs_features, flat_obs_dim
 from jaxrl_robots.agents.dqn import categorical_projection
-from jaxrl_robots.config import Config
+from jaxrl_robots.config import AgentConfig, Config, DDPGConfig
 from jaxrl_robots.replay import Transition
-
-
-@pytree_dataclass
-class DDPGHParams:
-    """Hyper-parameters a sweep may vary: each a () float32 array (or a batch of them under vmap)."""
-
-    critic_lr: jax.Array
-    actor_lr: jax.Array
-    actor_preact_l2: jax.Array  # weight of mean(pre-tanh output^2) in the actor's loss
-    gamma: jax.Array
-    tau: jax.Array
-    noise_std: jax.Array  # exploration noise, fraction of the action half-range
-    target_noise: jax.Array  # TD3 target smoothing noise, same units
-    target_noise_clip: jax.Array  # TD3 clip of that noise, same units
-    obs_features: jax.Array  # leading observation features the learner reads, 0 = all (agent.obs_features)
 
 
 @pytree_dataclass
@@ -79,40 +64,46 @@ class DDPG:
     obs_dim: int
     low: tuple[float, ...]
     high: tuple[float, ...]
-    hidden: tuple[int, ...]
-    layer_norm: bool
-    twin: bool  # TD3: two critics, the target takes their minimum
-    policy_delay: int  # critic updates per actor update (TD3: 2)
-    smooth_target: bool  # TD3: noise on the target action
-    max_grad_norm: float
-    distributional: bool = False  # D4PG: a categorical critic
-    critic_action_layer: int = 0  # 0: the action joins the observation at the input; 1: after
-    #                               the critic's first hidden layer (the DDPG paper, thesis 2.3.3)
-    num_atoms: int = 51
-    v_min: float = -10.0
-    v_max: float = 10.0
-    actor_hidden: tuple[int, ...] = ()  # the actor's hidden widths; () = hidden
-    critic_hidden: tuple[int, ...] = ()  # the critic's hidden widths; () = hidden
-    actor_branch_layer: int = 0  # 0: one MLP; k >= 1: k shared hidden layers, then one sub-network per action dim
-    actor_layer_norm: bool = False  # layer norm in the actor's hidden layers even when layer_norm is off
+    agent: AgentConfig  # the options every agent reads (algo, hidden widths, target updates, D4PG's support)
+    options: DDPGConfig = DDPGConfig()  # the DDPG family's own options (actor, critic, TD3's)
+
+    @property
+    def twin(self) -> bool:
+        """TD3: two critics, the target takes their minimum."""
+        return self.agent.algo == "td3"
+
+    @property
+    def smooth_target(self) -> bool:
+        """TD3: noise on the target action."""
+        return self.agent.algo == "td3"
+
+    @property
+    def distributional(self) -> bool:
+        """D4PG: a categorical critic."""
+        return self.agent.algo == "d4pg"
+
+    @property
+    def policy_delay(self) -> int:
+        """Critic updates per actor update: `ddpg.policy_delay` for TD3, else 1."""
+        return self.options.policy_delay if self.agent.algo == "td3" else 1
 
     @property
     def actor_widths(self) -> tuple[int, ...]:
-        return self.actor_hidden or self.hidden
+        return self.options.actor_widths(self.agent)
 
     @property
     def critic_widths(self) -> tuple[int, ...]:
-        return self.critic_hidden or self.hidden
+        return self.options.critic_widths(self.agent)
 
     @property
     def actor_norm(self) -> bool:
         """Whether the actor's hidden layers have layer norm."""
-        return self.layer_norm or self.actor_layer_norm
+        return self.agent.layer_norm or self.options.actor_layer_norm
 
     @property
     def support(self) -> jax.Array:
         """(num_atoms,) float32 returns of the categorical critic's atoms."""
-        return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
+        return jnp.linspace(self.agent.v_min, self.agent.v_max, self.agent.num_atoms, dtype=jnp.float32)
 
     @property
     def action_dim(self) -> int:
@@ -142,11 +133,11 @@ class DDPG:
         def first(layers: list) -> list:
             return [nets.restrict_inputs(layers[0], visible, self.obs_dim), *layers[1:]]
 
-        if self.actor_branch_layer == 0:
+        if self.options.actor_branch_layer == 0:
             actor = first(state.actor)
         else:
             actor = {**state.actor, "trunk": first(state.actor["trunk"])}
-        if self.critic_action_layer == 0:
+        if self.options.critic_action_layer == 0:
             critics = tuple(first(c) for c in state.critics)
         else:
             critics = tuple({**c, "obs": nets.restrict_inputs(c["obs"], visible, self.obs_dim)} for c in state.critics)
@@ -155,26 +146,26 @@ class DDPG:
     def init_actor(self, key: jax.Array) -> nets.Params:
         """An MLP obs -> action_dim (`actor_branch_layer` 0), or a branched one with a scalar head per action dim."""
         sizes = (self.obs_dim, *self.actor_widths, self.action_dim)
-        if self.actor_branch_layer == 0:
+        if self.options.actor_branch_layer == 0:
             return nets.init_mlp(key, sizes, self.actor_norm)
-        return nets.init_branched(key, sizes, self.actor_branch_layer, self.actor_norm)
+        return nets.init_branched(key, sizes, self.options.actor_branch_layer, self.actor_norm)
 
     def init_critic(self, key: jax.Array) -> nets.Params:
         """An MLP on (obs, action) (`critic_action_layer` 0), or {"obs": the first hidden layer on
         obs alone, "joint": an MLP on (its output, action)} (1)."""
-        out = self.num_atoms if self.distributional else 1
-        widths = self.critic_widths
-        if self.critic_action_layer == 0:
-            return nets.init_mlp(key, (self.obs_dim + self.action_dim, *widths, out), self.layer_norm)
+        out = self.agent.num_atoms if self.distributional else 1
+        widths, norm = self.critic_widths, self.agent.layer_norm
+        if self.options.critic_action_layer == 0:
+            return nets.init_mlp(key, (self.obs_dim + self.action_dim, *widths, out), norm)
         key_obs, key_joint = jax.random.split(key)
-        first = nets.init_mlp(key_obs, (self.obs_dim, widths[0], 1), self.layer_norm)[0]
-        joint = nets.init_mlp(key_joint, (widths[0] + self.action_dim, *widths[1:], out), self.layer_norm)
+        first = nets.init_mlp(key_obs, (self.obs_dim, widths[0], 1), norm)[0]
+        joint = nets.init_mlp(key_joint, (widths[0] + self.action_dim, *widths[1:], out), norm)
         return {"obs": first, "joint": joint}
 
     # ---- networks --------------------------------------------------------------------------
     def actor_out(self, actor: nets.Params, obs: jax.Array) -> jax.Array:
         """The actor's pre-squash outputs: (..., obs_dim) -> (..., action_dim)."""
-        if self.actor_branch_layer == 0:
+        if self.options.actor_branch_layer == 0:
             return nets.apply_mlp(actor, obs)
         return nets.apply_branched(actor, obs)
 
@@ -191,7 +182,7 @@ class DDPG:
         """The critic on (obs, action in [-1, 1]): (..., 1), or (..., num_atoms) logits (D4PG)."""
         centre, half = self._bounds()
         scaled = (action - centre) / half
-        if self.critic_action_layer == 0:
+        if self.options.critic_action_layer == 0:
             return nets.apply_mlp(critic, jnp.concatenate([obs, scaled], axis=-1))
         hidden = nets.apply_hidden(critic["obs"], obs)
         return nets.apply_mlp(critic["joint"], jnp.concatenate([hidden, scaled], axis=-1))
@@ -207,7 +198,7 @@ class DDPG:
         """Noise-free actions: (N, obs_dim) -> (N, action_dim) float32."""
         return self.policy(state.actor, obs)
 
-    def act(self, state: DDPGState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: DDPGHParams,
+    def act(self, state: DDPGState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: HParams,
             noise: jax.Array | None = None) -> jax.Array:
         """mu(s) plus noise, clipped to the bounds: (N, action_dim).
 
@@ -222,7 +213,7 @@ class DDPG:
         return jnp.clip(action + noise * half, centre - half, centre + half)
 
     # ---- losses ----------------------------------------------------------------------------
-    def target_action(self, target_actor: nets.Params, key: jax.Array, obs_t: jax.Array, hp: DDPGHParams):
+    def target_action(self, target_actor: nets.Params, key: jax.Array, obs_t: jax.Array, hp: HParams):
         """a' = mu_target(s'), with TD3's clipped smoothing noise when `smooth_target`."""
         action = self.policy(target_actor, obs_t)
         if not self.smooth_target:
@@ -232,13 +223,13 @@ class DDPG:
                          hp.target_noise_clip)
         return jnp.clip(action + noise * half, centre - half, centre + half)
 
-    def critic_target(self, state: DDPGState, key: jax.Array, batch: Transition, hp: DDPGHParams) -> jax.Array:
+    def critic_target(self, state: DDPGState, key: jax.Array, batch: Transition, hp: HParams) -> jax.Array:
         """y = r + gamma d min_i Q_target_i(s', a'): (B,)."""
         a_t = self.target_action(state.target_actor, key, batch.obs_t, hp)
         q_t = jnp.min(jnp.stack([self.q(c, batch.obs_t, a_t) for c in state.target_critics]), axis=0)
         return batch.reward_t + hp.gamma * batch.discount_t * q_t
 
-    def categorical_target(self, state: DDPGState, key: jax.Array, batch: Transition, hp: DDPGHParams):
+    def categorical_target(self, state: DDPGState, key: jax.Array, batch: Transition, hp: HParams):
         """D4PG: the target distribution (B, num_atoms) of r + gamma d Z_target(s', a') on the support."""
         a_t = self.target_action(state.target_actor, key, batch.obs_t, hp)
         probs_t = jax.nn.softmax(self.critic_out(state.target_critics[0], batch.obs_t, a_t), axis=-1)
@@ -270,19 +261,19 @@ class DDPG:
 
     # ---- the update --------------------------------------------------------------------------
     def update(
-        self, state: DDPGState, key: jax.Array, batch: Transition, hp: DDPGHParams, weights: jax.Array | None = None
+        self, state: DDPGState, key: jax.Array, batch: Transition, hp: HParams, weights: jax.Array | None = None
     ) -> tuple[DDPGState, dict]:
         """One critic update, the actor update when due, the target updates. Info: "loss" (the
         critic's), "actor_loss", "errors" (B,): |TD error| of the first critic, or D4PG's
         cross-entropy."""
         if weights is None:
             weights = jnp.ones(batch.reward_t.shape, jnp.float32)
-        clip = self.max_grad_norm if self.max_grad_norm > 0 else None
+        clip = self.agent.max_grad_norm if self.agent.max_grad_norm > 0 else None
         target_fn = self.categorical_target if self.distributional else self.critic_target
         target = target_fn(state, key, batch, hp)
         (critic_loss, errors), grads = jax.value_and_grad(self.critic_loss, has_aux=True)(
             state.critics, target, batch, weights)
-        critics, critic_opt = optim.adam_update(grads, state.critic_opt, state.critics, hp.critic_lr,
+        critics, critic_opt = optim.adam_update(grads, state.critic_opt, state.critics, hp.lr,
                                                 max_grad_norm=clip)
         updates = state.updates + 1
 
@@ -302,45 +293,8 @@ class DDPG:
 
 
 def make_ddpg(cfg: Config, spec: EnvSpec) -> DDPG:
-    """Bind the agent section of a config ("ddpg", "td3" or "d4pg") to an env's spec; refuses discrete actions."""
+    """Bind the agent's config sections ("ddpg", "td3" or "d4pg") to an env's spec; refuses discrete actions."""
     obs_dim = flat_obs_dim(cfg, spec, Box, "discrete", "'dqn'")
     check_obs_features(cfg, obs_dim)
-    a = cfg.agent
-    td3 = a.algo == "td3"
-    return DDPG(
-        obs_dim=obs_dim,
-        low=tuple(float(x) for x in spec.action.low),
-        high=tuple(float(x) for x in spec.action.high),
-        hidden=tuple(a.hidden),
-        layer_norm=a.layer_norm,
-        twin=td3,
-        policy_delay=a.policy_delay if td3 else 1,
-        smooth_target=td3,
-        max_grad_norm=a.max_grad_norm,
-        distributional=a.algo == "d4pg",
-        critic_action_layer=a.critic_action_layer,
-        num_atoms=a.num_atoms,
-        v_min=a.v_min,
-        v_max=a.v_max,
-        actor_hidden=tuple(a.actor_hidden),
-        critic_hidden=tuple(a.critic_hidden),
-        actor_branch_layer=a.actor_branch_layer,
-        actor_layer_norm=a.actor_layer_norm,
-    )
-
-
-def ddpg_hparams(cfg: Config) -> DDPGHParams:
-    """The swept hyper-parameters of a config as () float32 arrays."""
-    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    a = cfg.agent
-    return DDPGHParams(
-        critic_lr=f32(a.lr),
-        actor_lr=f32(a.actor_lr),
-        actor_preact_l2=f32(a.actor_preact_l2),
-        gamma=f32(a.gamma),
-        tau=f32(a.tau),
-        noise_std=f32(cfg.explore.noise_std),
-        target_noise=f32(a.target_noise),
-        target_noise_clip=f32(a.target_noise_clip),
-        obs_features=f32(a.obs_features),
-    )
+    return DDPG(obs_dim=obs_dim, low=tuple(float(x) for x in spec.action.low),
+                high=tuple(float(x) for x in spec.action.high), agent=cfg.agent, options=cfg.ddpg)

@@ -11,7 +11,7 @@ against a target network, then updates the target (hard copy every `target_perio
 Polyak averaging with `tau`). It returns the per-transition errors that prioritised replay uses
 as new priorities.
 
-With an action mask (`agent.action_mask`: the env's `action_mask(obs)`, (..., A) bool) every
+With an action mask (`dqn.action_mask`: the env's `action_mask(obs)`, (..., A) bool) every
 choice the agent makes is among the allowed actions only: the greedy and exploring actions, the
 bootstrap action of the target, the max of advantage learning's gap and of the large-margin loss.
 The values of forbidden actions are never fitted (no transition takes them) and never read.
@@ -27,22 +27,9 @@ import jax.numpy as jnp
 
 from envs_mjx.core import Discrete, EnvSpec, pytree_dataclass
 from jaxrl_robots import explore, nets, optim
-from jaxrl_robots.agents import check_obs_features, flat_obs_dim
-from jaxrl_robots.config import Config
+from jaxrl_robots.agents import HParams, check_obs_features, flat_obs_dim
+from jaxrl_robots.config import AgentConfig, Config, DQNConfig, ImitationConfig
 from jaxrl_robots.replay import Transition
-
-
-@pytree_dataclass
-class DQNHParams:
-    """Hyper-parameters a sweep may vary: each a () float32 array (or a batch of them under vmap)."""
-
-    lr: jax.Array
-    gamma: jax.Array
-    tau: jax.Array
-    eps_start: jax.Array
-    eps_end: jax.Array
-    eps_decay_steps: jax.Array
-    obs_features: jax.Array  # leading observation features the learner reads, 0 = all (agent.obs_features)
 
 
 @pytree_dataclass
@@ -131,36 +118,23 @@ class DQN:
 
     obs_dim: int
     num_actions: int
-    hidden: tuple[int, ...]
-    layer_norm: bool
-    double: bool
-    loss: str
-    huber_delta: float
-    max_grad_norm: float
-    target_update: str
-    target_period: int
-    distributional: bool = False
-    num_atoms: int = 51
-    v_min: float = -10.0
-    v_max: float = 10.0
-    advantage_alpha: float = 0.0
-    dueling: bool = False
-    margin_weight: float = 0.0  # imitation.margin_weight: the large-margin loss's weight, 0 = off
-    margin: float = 0.05
-    action_mask: Callable | None = None  # agent.action_mask: the env's obs (..., obs_dim) -> (..., A) bool
+    agent: AgentConfig  # the options every agent reads (hidden widths, loss, target updates, C51's support)
+    options: DQNConfig = DQNConfig()  # the DQN family's own options (double, dueling, C51, ...)
+    imitation: ImitationConfig = ImitationConfig()  # its large-margin loss (margin_weight 0 = off)
+    action_mask: Callable | None = None  # dqn.action_mask: the env's obs (..., obs_dim) -> (..., A) bool
 
     @property
     def output_dim(self) -> int:
-        return self.num_actions * (self.num_atoms if self.distributional else 1)
+        return self.num_actions * (self.agent.num_atoms if self.options.distributional else 1)
 
     @property
     def support(self) -> jax.Array:
         """(num_atoms,) float32 return values of the C51 atoms."""
-        return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
+        return jnp.linspace(self.agent.v_min, self.agent.v_max, self.agent.num_atoms, dtype=jnp.float32)
 
     def init(self, key: jax.Array) -> DQNState:
-        sizes = (self.obs_dim, *self.hidden, self.output_dim)
-        params = (nets.init_dueling if self.dueling else nets.init_mlp)(key, sizes, self.layer_norm)
+        sizes = (self.obs_dim, *self.agent.hidden, self.output_dim)
+        params = (nets.init_dueling if self.options.dueling else nets.init_mlp)(key, sizes, self.agent.layer_norm)
         return DQNState(
             params=params,
             target_params=params,
@@ -177,13 +151,13 @@ class DQN:
     def logits(self, params: nets.Params, obs: jax.Array) -> jax.Array:
         """C51 logits: (..., obs_dim) -> (..., num_actions, num_atoms)."""
         out = nets.apply_mlp(params, obs)
-        return out.reshape(out.shape[:-1] + (self.num_actions, self.num_atoms))
+        return out.reshape(out.shape[:-1] + (self.num_actions, self.agent.num_atoms))
 
     def q_values(self, params: nets.Params, obs: jax.Array) -> jax.Array:
         """(..., obs_dim) -> (..., num_actions); C51: the means of the return distributions."""
-        if self.distributional:
+        if self.options.distributional:
             return jnp.sum(jax.nn.softmax(self.logits(params, obs), axis=-1) * self.support, axis=-1)
-        return (nets.apply_dueling if self.dueling else nets.apply_mlp)(params, obs)
+        return (nets.apply_dueling if self.options.dueling else nets.apply_mlp)(params, obs)
 
     def allowed(self, obs: jax.Array) -> jax.Array | None:
         """(..., obs_dim) -> (..., A) bool, the actions the env's mask allows; None without a mask."""
@@ -193,34 +167,34 @@ class DQN:
         """Greedy actions: (N, obs_dim) -> (N,) int32."""
         return jnp.argmax(masked(self.q_values(state.params, obs), self.allowed(obs)), axis=-1).astype(jnp.int32)
 
-    def act(self, state: DQNState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: DQNHParams) -> jax.Array:
+    def act(self, state: DQNState, key: jax.Array, obs: jax.Array, env_steps: jax.Array, hp: HParams) -> jax.Array:
         """Epsilon-greedy actions for a batch: obs (N, obs_dim) -> (N,) int32."""
         epsilon = explore.linear_epsilon(env_steps, hp.eps_start, hp.eps_end, hp.eps_decay_steps)
         return explore.epsilon_greedy(key, self.q_values(state.params, obs), epsilon, self.allowed(obs))
 
     def bootstrap_action(self, params: nets.Params, target_params: nets.Params, obs_t: jax.Array) -> jax.Array:
         """(B,) int32 a' of the target: argmax of the online net (Double) or of the target net."""
-        q_t = self.q_values(params if self.double else target_params, obs_t)
+        q_t = self.q_values(params if self.options.double else target_params, obs_t)
         return jnp.argmax(masked(q_t, self.allowed(obs_t)), axis=-1)
 
-    def scalar_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams):
+    def scalar_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: HParams):
         """Per-transition (loss, |TD error|), each (B,), of the scalar Q head."""
         q_tm1 = self.q_values(params, batch.obs_tm1)
         q_tm1_a = jnp.take_along_axis(q_tm1, batch.action[:, None], axis=-1)[:, 0]
         allowed_t = self.allowed(batch.obs_t)
         q_t_target = masked(self.q_values(target_params, batch.obs_t), allowed_t)
-        if self.double:
+        if self.options.double:
             q_t_online = masked(self.q_values(params, batch.obs_t), allowed_t)
             target = double_q_learning_target(q_t_target, q_t_online, batch.reward_t, batch.discount_t, hp.gamma)
         else:
             target = q_learning_target(q_t_target, batch.reward_t, batch.discount_t, hp.gamma)
-        if self.advantage_alpha > 0:  # static; when off, the program has no such term
+        if self.options.advantage_alpha > 0:  # static; when off, the program has no such term
             q_tm1_target = masked(self.q_values(target_params, batch.obs_tm1), self.allowed(batch.obs_tm1))
-            target = target - self.advantage_alpha * action_gap(q_tm1_target, batch.action)
+            target = target - self.options.advantage_alpha * action_gap(q_tm1_target, batch.action)
         td = jax.lax.stop_gradient(target) - q_tm1_a
-        return td_loss(td, self.loss, self.huber_delta), jnp.abs(td)
+        return td_loss(td, self.agent.loss, self.agent.huber_delta), jnp.abs(td)
 
-    def categorical_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams):
+    def categorical_errors(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: HParams):
         """Per-transition (cross-entropy, cross-entropy), each (B,), of the C51 head: the target is
         the distribution of r + gamma d Z_target(s', a') projected onto the support."""
         a_t = self.bootstrap_action(params, target_params, batch.obs_t)
@@ -231,20 +205,21 @@ class DQN:
         cross_entropy = -jnp.sum(target * jax.nn.log_softmax(logits_tm1), axis=-1)
         return cross_entropy, cross_entropy
 
-    def loss_fn(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: DQNHParams, weights,
+    def loss_fn(self, params: nets.Params, target_params: nets.Params, batch: Transition, hp: HParams, weights,
                 demo_action=None):
-        """Weighted mean loss of a batch (leaves (B, ...)), plus `margin_weight` times the mean
+        """Weighted mean loss of a batch (leaves (B, ...)), plus `imitation.margin_weight` times the mean
         large-margin loss toward `demo_action` (B,) where given; aux: the per-transition errors (B,)."""
-        errors_fn = self.categorical_errors if self.distributional else self.scalar_errors
+        errors_fn = self.categorical_errors if self.options.distributional else self.scalar_errors
         per_transition, errors = errors_fn(params, target_params, batch, hp)
         loss = jnp.mean(weights * per_transition)
         if demo_action is not None:  # static: only with imitation.margin_weight > 0
             q_tm1 = masked(self.q_values(params, batch.obs_tm1), self.allowed(batch.obs_tm1))
-            loss = loss + self.margin_weight * jnp.mean(large_margin_loss(q_tm1, demo_action, self.margin))
+            loss = loss + self.imitation.margin_weight * jnp.mean(large_margin_loss(q_tm1, demo_action,
+                                                                                  self.imitation.margin))
         return loss, jax.lax.stop_gradient(errors)
 
     def update(
-        self, state: DQNState, key: jax.Array, batch: Transition, hp: DQNHParams, weights: jax.Array | None = None,
+        self, state: DQNState, key: jax.Array, batch: Transition, hp: HParams, weights: jax.Array | None = None,
         demo_action: jax.Array | None = None,
     ) -> tuple[DQNState, dict]:
         """One gradient update and the target update; `weights` (B,) are importance weights (all 1
@@ -257,53 +232,19 @@ class DQN:
             weights = jnp.ones(batch.reward_t.shape, jnp.float32)
         grad_fn = jax.value_and_grad(self.loss_fn, has_aux=True)
         (loss, errors), grads = grad_fn(state.params, state.target_params, batch, hp, weights, demo_action)
-        clip = self.max_grad_norm if self.max_grad_norm > 0 else None
+        clip = self.agent.max_grad_norm if self.agent.max_grad_norm > 0 else None
         params, opt_state = optim.adam_update(grads, state.opt_state, state.params, hp.lr, max_grad_norm=clip)
         updates = state.updates + 1
-        if self.target_update == "soft":
+        if self.agent.target_update == "soft":
             target_params = optim.soft_update(state.target_params, params, hp.tau)
         else:
-            target_params = optim.periodic_update(state.target_params, params, updates, self.target_period)
+            target_params = optim.periodic_update(state.target_params, params, updates, self.agent.target_period)
         new_state = DQNState(params=params, target_params=target_params, opt_state=opt_state, updates=updates)
         return new_state, {"loss": loss, "abs_td": jnp.mean(errors), "errors": errors}
 
 
 def make_dqn(cfg: Config, spec: EnvSpec) -> DQN:
-    """Bind the agent section of a config to an env's spec; refuses continuous action spaces."""
+    """Bind the agent's config sections to an env's spec; refuses continuous action spaces."""
     obs_dim = flat_obs_dim(cfg, spec, Discrete, "continuous", "'ddpg', 'td3' or 'd4pg'")
     check_obs_features(cfg, obs_dim)
-    a = cfg.agent
-    return DQN(
-        obs_dim=obs_dim,
-        num_actions=spec.action.n,
-        hidden=tuple(a.hidden),
-        layer_norm=a.layer_norm,
-        double=a.double,
-        loss=a.loss,
-        huber_delta=a.huber_delta,
-        max_grad_norm=a.max_grad_norm,
-        target_update=a.target_update,
-        target_period=a.target_period,
-        distributional=a.distributional,
-        num_atoms=a.num_atoms,
-        v_min=a.v_min,
-        v_max=a.v_max,
-        advantage_alpha=a.advantage_alpha,
-        dueling=a.dueling,
-        margin_weight=cfg.imitation.margin_weight,
-        margin=cfg.imitation.margin,
-    )
-
-
-def dqn_hparams(cfg: Config) -> DQNHParams:
-    """The swept hyper-parameters of a config as () float32 arrays."""
-    f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    return DQNHParams(
-        lr=f32(cfg.agent.lr),
-        gamma=f32(cfg.agent.gamma),
-        tau=f32(cfg.agent.tau),
-        eps_start=f32(cfg.explore.eps_start),
-        eps_end=f32(cfg.explore.eps_end),
-        eps_decay_steps=f32(cfg.explore.eps_decay_steps),
-        obs_features=f32(cfg.agent.obs_features),
-    )
+    return DQN(obs_dim=obs_dim, num_actions=spec.action.n, agent=cfg.agent, options=cfg.dqn, imitation=cfg.imitation)
