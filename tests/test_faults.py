@@ -224,20 +224,22 @@ def test_version_prints_one_line_and_exits_0(proc_env):
 
 # ---- export for every agent kind; non-finite policies refused --------------------------------
 
+# Per kind: the env and the config sections' changes.
 EXPORT_KINDS = {
-    "dqn": ("cartpole", {"hidden": [16]}),
-    "ddpg": ("pendulum", {"algo": "ddpg", "hidden": [16, 16]}),
-    "td3": ("pendulum", {"algo": "td3", "hidden": [16, 16]}),
-    "d4pg": ("pendulum", {"algo": "d4pg", "hidden": [16, 16]}),
-    "branched": ("pendulum", {"algo": "ddpg", "hidden": [16, 16], "actor_branch_layer": 1}),
-    "layer-norm-actor": ("pendulum", {"algo": "td3", "hidden": [16, 16], "actor_layer_norm": True}),
+    "dqn": ("cartpole", {"agent": {"hidden": [16]}}),
+    "ddpg": ("pendulum", {"agent": {"algo": "ddpg", "hidden": [16, 16]}}),
+    "td3": ("pendulum", {"agent": {"algo": "td3", "hidden": [16, 16]}}),
+    "d4pg": ("pendulum", {"agent": {"algo": "d4pg", "hidden": [16, 16]}}),
+    "branched": ("pendulum", {"agent": {"algo": "ddpg", "hidden": [16, 16]}, "ddpg": {"actor_branch_layer": 1}}),
+    "layer-norm-actor": ("pendulum", {"agent": {"algo": "td3", "hidden": [16, 16]},
+                                      "ddpg": {"actor_layer_norm": True}}),
 }
 
 
-def policy_dir(path: Path, env_name: str, agent: dict, poison: bool = False) -> Path:
+def policy_dir(path: Path, env_name: str, sections: dict, poison: bool = False) -> Path:
     """A run directory as `run.train` leaves it for export and eval (config.toml, policy.npz), with
-    initial params (or, with `poison`, a NaN in them)."""
-    cfg = config.replace(config.load(), env={"name": env_name}, agent=agent)
+    initial params (or, with `poison`, a NaN in them); `sections`: the config's changes per section."""
+    cfg = config.replace(config.load(), env={"name": env_name}, **sections)
     path.mkdir(parents=True)
     (path / run.CONFIG_FILE).write_text(run.dump_toml(cfg))
     trainer, _ = run.build(cfg)
@@ -252,9 +254,9 @@ def policy_dir(path: Path, env_name: str, agent: dict, poison: bool = False) -> 
 
 @pytest.mark.parametrize("kind", list(EXPORT_KINDS))
 def test_export_works_for_every_agent_kind_and_prints_its_parity(tmp_path, kind):
-    env_name, agent = EXPORT_KINDS[kind]
+    env_name, sections = EXPORT_KINDS[kind]
     out = tmp_path / "policy.npz"
-    result = call("export", str(policy_dir(tmp_path / "run", env_name, agent)), "--out", str(out))
+    result = call("export", str(policy_dir(tmp_path / "run", env_name, sections)), "--out", str(out))
     assert result.rc == 0, result.stderr
     printed = json.loads(result.stdout)
     error_name = "max_abs_q_error" if kind == "dqn" else "max_abs_action_error"
@@ -271,7 +273,7 @@ def test_export_works_for_every_agent_kind_and_prints_its_parity(tmp_path, kind)
 
 @pytest.mark.parametrize("command", ["eval", "export"])
 def test_eval_and_export_refuse_non_finite_params_with_exit_3(tmp_path, command):
-    run_dir = policy_dir(tmp_path / "run", "pendulum", {"algo": "ddpg", "hidden": [16]}, poison=True)
+    run_dir = policy_dir(tmp_path / "run", "pendulum", {"agent": {"algo": "ddpg", "hidden": [16]}}, poison=True)
     args = ("--out", str(tmp_path / "p.npz")) if command == "export" else ()
     assert_one_line(call(command, str(run_dir), *args), 3, "non-finite params")
     assert not (tmp_path / "p.npz").exists()
@@ -279,7 +281,8 @@ def test_eval_and_export_refuse_non_finite_params_with_exit_3(tmp_path, command)
 
 def test_the_runtime_refuses_a_file_with_non_finite_weights(tmp_path):
     out = tmp_path / "policy.npz"
-    assert call("export", str(policy_dir(tmp_path / "run", "cartpole", {"hidden": [8]})), "--out", str(out)).rc == 0
+    run_dir = policy_dir(tmp_path / "run", "cartpole", {"agent": {"hidden": [8]}})
+    assert call("export", str(run_dir), "--out", str(out)).rc == 0
     with np.load(out) as data:
         arrays = {name: data[name] for name in data.files}
     arrays["layer0/w"] = arrays["layer0/w"].copy()
