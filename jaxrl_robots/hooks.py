@@ -14,7 +14,7 @@ the training loop calls records and names none of them.
 
 `make_hooks` checks the env and the agent against what the config asks for (`protocols`) and
 refuses a missing method with a one-line `ConfigError`; it also binds the env's action mask into
-the agent (agent.action_mask). A hook that draws keys declares how many (`keys`); the loop draws
+the agent (dqn.action_mask). A hook that draws keys declares how many (`keys`); the loop draws
 them from the run's key as it draws every component's (`loop.draw_keys`).
 """
 
@@ -143,8 +143,8 @@ def margin_inputs(env: Any) -> Callable[[Transition], dict]:
 
 
 def action_mask_asked(cfg: Config) -> bool:
-    """agent.action_mask, read here only."""
-    return cfg.agent.action_mask
+    """dqn.action_mask, read here only."""
+    return cfg.dqn.action_mask
 
 
 def shown(value: Any) -> str:
@@ -160,7 +160,7 @@ def check(env: Any, agent: Any, cfg: Config) -> None:
         ("imitation.steps", cfg.imitation.steps, "0", TeacherEnv),
         ("imitation.margin_weight", cfg.imitation.margin_weight, "0", TeacherEnv),
         ("replay.hindsight_horizon", cfg.replay.hindsight_horizon, "0", GoalEnv),
-        ("agent.action_mask", action_mask_asked(cfg), "false", MaskedEnv),
+        ("dqn.action_mask", action_mask_asked(cfg), "false", MaskedEnv),
     ]
     of_agent = [
         ("agent.obs_features", cfg.agent.obs_features, "0", RestrictableAgent),
@@ -176,7 +176,7 @@ def check(env: Any, agent: Any, cfg: Config) -> None:
 
 
 def make_hooks(env: Any, agent: Any, cfg: Config) -> tuple[Any, Hooks]:
-    """The agent (with the env's action mask bound where agent.action_mask is set) and the hooks
+    """The agent (with the env's action mask bound where dqn.action_mask is set) and the hooks
     of `cfg` for `env` (an `AutoReset`); `check` first."""
     check(env, agent, cfg)
     if action_mask_asked(cfg):

@@ -8,7 +8,7 @@ an env it wraps (through wrappers' `.env`):
 
     GoalEnv      achieved_goal, relabel   replay.hindsight_horizon > 0 (hindsight.py)
     TeacherEnv   demonstration_policy     imitation.steps > 0, imitation.margin_weight > 0 (imitation.py)
-    MaskedEnv    action_mask              agent.action_mask (the DQN agent masks its own choices)
+    MaskedEnv    action_mask              dqn.action_mask (the DQN agent masks its own choices)
 
 `make_train` checks the env and the agent against what the config asks for (`hooks.make_hooks`)
 and refuses a missing method with a one-line `ConfigError` naming it (`missing`).
@@ -105,7 +105,7 @@ class TeacherEnv(Protocol):
 
 
 class MaskedEnv(Protocol):
-    """An env that forbids some discrete actions in some states: agent.action_mask."""
+    """An env that forbids some discrete actions in some states: dqn.action_mask."""
 
     def action_mask(self, obs: jax.Array) -> jax.Array:
         """(..., obs_dim) -> (..., A) bool, the allowed actions (at least one per row)."""

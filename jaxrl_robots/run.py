@@ -615,7 +615,7 @@ def _train_in(cfg: Config, rd: RunDir, trainer: Trainer, hparams: Any, template:
                 logger.close()
             bar.close()
         if done.rows:
-            rd.plot(done.rows, f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.agent.double else ''}")
+            rd.plot(done.rows, f"{cfg.env.name}: {cfg.agent.algo}{' (double)' if cfg.dqn.double else ''}")
 
     summary = run_summary(cfg, done, stopped_early, wall_before + time.perf_counter() - start, compile_summary)
     if failure is not None:
@@ -667,7 +667,7 @@ def run_summary(cfg: Config, done: FinishedChunks, stopped_early: bool, wall_s: 
     return {
         "env": cfg.env.name,
         "algo": cfg.agent.algo,
-        "double": cfg.agent.double,
+        "double": cfg.dqn.double,
         "seed": t.seed,
         "device": jax.devices()[0].device_kind,
         "env_devices": jax.device_count() if t.shard_envs else 1,  # devices the N envs were laid over

@@ -179,8 +179,8 @@ def test_find_env_looks_through_wrappers_for_the_whole_protocol():
                                       "(demonstration_policy); set imitation.margin_weight = 0"),
     (["replay.hindsight_horizon=4"], "replay.hindsight_horizon = 4: env 'point_line' has no goal to relabel "
                                      "(achieved_goal and relabel); set replay.hindsight_horizon = 0"),
-    (["agent.action_mask=true"], "agent.action_mask = true: env 'point_line' has no action_mask(obs); "
-                                 "set agent.action_mask = false"),
+    (["dqn.action_mask=true"], "dqn.action_mask = true: env 'point_line' has no action_mask(obs); "
+                                 "set dqn.action_mask = false"),
 ])
 def test_make_train_names_the_env_method_a_setting_needs_in_one_line(overrides, message):
     with pytest.raises(ConfigError) as err:
@@ -190,7 +190,7 @@ def test_make_train_names_the_env_method_a_setting_needs_in_one_line(overrides, 
 
 def test_make_train_binds_the_envs_mask_and_sets_up_only_the_asked_hooks():
     env = MaskedLine()
-    trainer = _build(env, "agent.action_mask=true", "replay.n_step=3")
+    trainer = _build(env, "dqn.action_mask=true", "replay.n_step=3")
     assert trainer.agent.action_mask == env.action_mask
     assert len(trainer.hooks.on_insert) == 1 and trainer.hooks.on_insert[0].keys == 0
     assert trainer.hooks.on_init == () and trainer.hooks.observe is hooks.as_observed
