@@ -86,11 +86,16 @@ def load_run_config(run_dir: str | Path) -> Config:
 
 
 def write_text(path: Path, text: str) -> None:
-    """Write a small text file atomically (a temporary file, then a rename): a kill leaves the old or the new."""
+    """Write a small text file atomically (a temporary file, fsynced, renamed, the folder fsynced):
+    a kill or a power cut leaves the old or the new."""
     tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(text, encoding="utf-8")
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        checkpoint.fsync_dir(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -125,6 +130,8 @@ def append_metrics(path: Path, row: dict) -> None:
     """One chunk's row at the end of a metrics.jsonl."""
     with open(path, "a", encoding="utf-8") as f:
         f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def history_file(run_dir: str | Path, chunk: int) -> Path:
