@@ -553,7 +553,9 @@ def kill_at(proc: subprocess.Popen, run_dir: Path, moment: tuple[str, float, int
 
 def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(tmp_path, tiny_toml, proc_env):
     reference = tmp_path / "reference"
-    result = run_cli(proc_env, "train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")
+    # In-process (the kills need processes, the reference does not): its programs go into the
+    # module's cache, which the killed processes load them from.
+    result = call("train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")
     assert result.rc == 0, result.stderr
     num_chunks = len(run.read_metrics(reference))
     probe = tmp_path / "probe"  # how long a process takes to its first checkpoint, its programs cached
@@ -641,7 +643,7 @@ def sweep_outputs(out: Path) -> tuple[dict, list]:
 
 def test_a_sweep_stopped_by_sigterm_resumes_to_the_uninterrupted_sweep_bitwise(tmp_path, tiny_toml, proc_env):
     whole = tmp_path / "whole"
-    result = run_cli(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(whole))
+    result = call("sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(whole))  # in-process, into the cache
     assert result.rc == 0, result.stderr
     stopped = tmp_path / "stopped"
     proc = spawn(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(stopped))

@@ -9,11 +9,11 @@ import json
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from envs_mjx import trajectories
-from envs_mjx.spherical import Spherical
 from experiments import spherical_fig11, spherical_table3, spherical_tables
 from jaxrl_robots import checkpoint, run
 
@@ -187,9 +187,16 @@ def test_fig11_laps_every_checkpoint_as_the_tables_lap_one_policy(table3_one_pro
     # policy.npz is the member's kept checkpoint: lapped alone, it gives that checkpoint's lap.
     kept = json.loads((out / spherical_table3.SWEEP_DIR / "members.json").read_text(encoding="utf-8"))[1]
     named, cfg = spherical_tables.policies([str(run_dir)], baseline=False)
-    env = Spherical(dataclasses.replace(cfg, curve="circle"))
-    circle = trajectories.classic_curves(cfg.curve_points)["circle"][None]
-    alone = spherical_tables.follow(env, named[str(run_dir)][1], circle)
+    env, policy = named[str(run_dir)]
+    assert env.config == dataclasses.replace(cfg, curve="random", curve_bank=0)
+    # Lapped as Table 3 laps a policy (`follow_greedy`, the program the fixture's scoring compiled:
+    # the same env and agent, two curves; the env's own curve setting is not read by a lap).
+    _, trainer, agent_state = run.load_policy(run_dir)
+    circle = trajectories.classic_curves(cfg.curve_points)["circle"]
+    obs = jax.random.normal(jax.random.key(0), (3, *env.spec.obs_shape))
+    np.testing.assert_array_equal(np.asarray(policy(obs)), np.asarray(trainer.agent.greedy(agent_state, obs)))
+    alone = spherical_tables.follow_greedy(spherical_tables.eval_env(trainer), trainer.agent, agent_state,
+                                           jnp.stack([circle, circle]))
     assert table[kept["policy_chunk"]]["path_pct"] == pytest.approx(float(alone["path_pct"][0]), abs=1e-6)
     # In float32, with a batch axis more in the vmapped program, MJX sums in another order.
     assert table[kept["policy_chunk"]]["error"] == pytest.approx(float(alone["error"][0]), rel=1e-3)
