@@ -553,9 +553,7 @@ def kill_at(proc: subprocess.Popen, run_dir: Path, moment: tuple[str, float, int
 
 def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(tmp_path, tiny_toml, proc_env):
     reference = tmp_path / "reference"
-    # In-process (the kills need processes, the reference does not): its programs go into the
-    # module's cache, which the killed processes load them from.
-    result = call("train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")
+    result = run_cli(proc_env, "train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")
     assert result.rc == 0, result.stderr
     num_chunks = len(run.read_metrics(reference))
     probe = tmp_path / "probe"  # how long a process takes to its first checkpoint, its programs cached
