@@ -641,7 +641,7 @@ def sweep_outputs(out: Path) -> tuple[dict, list]:
 
 def test_a_sweep_stopped_by_sigterm_resumes_to_the_uninterrupted_sweep_bitwise(tmp_path, tiny_toml, proc_env):
     whole = tmp_path / "whole"
-    result = run_cli(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(whole))
+    result = call("sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(whole))  # in-process, into the cache
     assert result.rc == 0, result.stderr
     stopped = tmp_path / "stopped"
     proc = spawn(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(stopped))
