@@ -20,11 +20,26 @@ SLOW_MODULES = frozenset({
 })
 
 
+# Modules that take longest, in that order. pytest-xdist (`-n auto --dist loadfile` in pyproject.toml)
+# hands each module whole to one worker in collection order, so these are collected first: started
+# last, one of them would keep a worker busy after the other has run out of modules.
+LONGEST_FIRST = (
+    "test_faults", "test_spherical_tables", "test_sweep", "test_results", "test_compile_cache", "test_brax_compat",
+    "test_ddpg", "test_learning", "test_run_programs", "test_explorer", "test_panda", "test_spherical",
+)
+
+
+def _module(item) -> str:
+    return item.module.__name__.rsplit(".", 1)[-1]
+
+
 def pytest_collection_modifyitems(config, items):
     del config
     for item in items:
-        if item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+        if _module(item) in SLOW_MODULES:
             item.add_marker(pytest.mark.slow)
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(_module(item), len(rank)))  # stable: a module keeps its order
 
 
 @pytest.fixture(scope="session", autouse=True)
