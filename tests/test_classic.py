@@ -398,12 +398,17 @@ def spread_actions(space, num: int) -> jax.Array:
 def test_vmapped_reset_and_step_match_per_example_calls(env_id):
     env = ENVS[env_id][0]
     keys = jax.random.split(jax.random.key(3), 8)
-    batch = jax.jit(jax.vmap(env.reset))(keys)
+    actions = spread_actions(env.spec.action, 8)
+
+    @jax.jit
+    def reset_and_step(keys, actions):
+        batch = jax.vmap(env.reset)(keys)
+        return batch, jax.vmap(env.step)(batch, actions)
+
+    batch, stepped = reset_and_step(keys, actions)
     assert batch.obs.shape == (8, *env.spec.obs_shape) and batch.obs.dtype == jnp.float32
     assert np.all(np.abs(np.asarray(batch.physics)) <= reset_bounds(env))
     assert len(np.unique(np.asarray(batch.physics)[:, 0])) == 8
-    actions = spread_actions(env.spec.action, 8)
-    stepped = jax.jit(jax.vmap(env.step))(batch, actions)
     step = jax.jit(env.step)
     for i in range(8):
         single = step(jax.tree.map(operator.itemgetter(i), batch), actions[i])
@@ -454,14 +459,15 @@ def test_autoreset_reports_cartpole_survival_of_the_time_limit_as_success():
     """The 500th step from upright ends the episode by truncation with done_success 1; a fall
     on the same step would be a termination without success."""
     env = AutoReset(CartPole())
+    step = jax.jit(env.step)
     state = env.reset(jax.random.key(0))
     upright = dataclasses.replace(state, physics=jnp.zeros((4,), physics_dtype()),
                                   info=dataclasses.replace(state.info, steps=jnp.int32(499)))
-    after = jax.jit(env.step)(upright, jnp.ones((), jnp.int32))
+    after = step(upright, jnp.ones((), jnp.int32))
     assert bool(after.truncated) and not bool(after.terminated)
     assert float(after.metrics["done_success"]) == 1.0
     falling = dataclasses.replace(upright, physics=jnp.asarray([0.0, 0.0, 0.25, 0.0], physics_dtype()))
-    after = jax.jit(env.step)(falling, jnp.ones((), jnp.int32))
+    after = step(falling, jnp.ones((), jnp.int32))
     assert bool(after.terminated) and float(after.metrics["done_success"]) == 0.0
 
 
@@ -583,7 +589,7 @@ def test_off_the_cpu_a_batch_step_has_no_loop(name):
     for the CPU it keeps computing only the ended envs' restarts in a loop."""
     env = AutoReset(envs_mjx.make(name))
     assert env.env.cheap_reset
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), 16))
+    state = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.key(0), 16))  # traced on, not run
     space = env.spec.action
     action = jnp.zeros((16,), jnp.int32) if isinstance(space, Discrete) else jnp.zeros((16, *space.shape))
     traced = jax.jit(env.step_batch).trace(state, action)

@@ -237,8 +237,7 @@ def test_updates_with_the_teachers_actions_make_them_greedy():
         return agent.greedy(state, batch.obs_tm1)
 
     agent = _mlp_agent(margin_weight=1.0, margin=0.5, hidden=(64,))
-    taught = jax.jit(lambda d: greedy_after(agent, d))(demo)
-    untaught = jax.jit(lambda: greedy_after(agent, None))()
+    taught, untaught = jax.jit(lambda d: (greedy_after(agent, d), greedy_after(agent, None)))(demo)
     assert np.array_equal(np.asarray(taught), np.asarray(demo))
     assert np.mean(np.asarray(untaught) == np.asarray(demo)) < 0.6
 
@@ -357,6 +356,10 @@ def project_reference(atoms: np.ndarray, probs: np.ndarray, v_min: float, v_max:
     return out
 
 
+# Every example projects 3 rows of 11 atoms: one compiled shape.
+jitted_projection = jax.jit(categorical_projection)
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     st.integers(0, 2**31 - 1),
@@ -369,8 +372,8 @@ def test_categorical_projection_matches_algorithm_one(seed, reward, scale):
     rng = np.random.default_rng(seed)
     probs = rng.dirichlet(np.ones(k), size=3)
     atoms = reward + scale * support[None, :].repeat(3, axis=0)
-    got = np.asarray(categorical_projection(jnp.asarray(atoms, jnp.float32), jnp.asarray(probs, jnp.float32),
-                                            jnp.asarray(support, jnp.float32)))
+    got = np.asarray(jitted_projection(jnp.asarray(atoms, jnp.float32), jnp.asarray(probs, jnp.float32),
+                                       jnp.asarray(support, jnp.float32)))
     expected = project_reference(atoms, probs, v_min, v_max, k)
     np.testing.assert_allclose(got, expected, atol=2e-5)
     np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-5)  # mass is conserved
@@ -381,7 +384,7 @@ def test_categorical_projection_on_support_points_and_outside_the_range():
     # Atoms on points 1 and 2 exactly, one beyond v_max (clipped to 2), one halfway 0..1.
     atoms = jnp.asarray([[1.0, 2.0, 5.0], [0.5, -4.0, 2.0]])
     probs = jnp.asarray([[0.2, 0.3, 0.5], [0.4, 0.5, 0.1]])
-    got = np.asarray(categorical_projection(atoms, probs, support))
+    got = np.asarray(jitted_projection(atoms, probs, support))
     np.testing.assert_allclose(got, [[0.0, 0.2, 0.8], [0.5 + 0.2, 0.2, 0.1]], atol=1e-6)
 
 
@@ -394,7 +397,7 @@ def test_c51_q_values_are_the_means_of_the_distributions():
     # hidden = (): logits = obs @ w + b with 2 actions x 3 atoms. Zero weights, bias sets logits.
     bias = jnp.log(jnp.asarray([[1.0, 1.0, 2.0], [3.0, 1.0, 0.0 + 1e-9]])).ravel()
     params = [{"w": jnp.zeros((2, 6)), "b": bias}]
-    q = np.asarray(agent.q_values(params, jnp.zeros((1, 2))))
+    q = np.asarray(jax.jit(agent.q_values)(params, jnp.zeros((1, 2))))
     # action 0: p = (.25, .25, .5) -> 0.25 + 1.0 = 1.25; action 1: p = (.75, .25, 0) -> 0.25.
     np.testing.assert_allclose(q, [[1.25, 0.25]], rtol=1e-5)
 
@@ -412,10 +415,10 @@ def test_c51_loss_is_the_cross_entropy_to_the_projected_target():
         obs_t=jnp.zeros((2, 2)), discount_t=jnp.asarray([1.0, 0.0]),
     )
     ones = jnp.ones((2,))
-    value, errors = agent.loss_fn(params, params, batch, _hparams(gamma=0.5), ones)
+    loss = lambda p: agent.loss_fn(p, p, batch, _hparams(gamma=0.5), ones)  # noqa: E731
+    (value, errors), grads = jax.jit(lambda p: (loss(p), jax.grad(lambda q: loss(q)[0])(p)))(params)
     np.testing.assert_allclose(float(value), np.log(3.0), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(errors), [np.log(3.0)] * 2, rtol=1e-6)
-    grads = jax.grad(lambda p: agent.loss_fn(p, p, batch, _hparams(gamma=0.5), ones)[0])(params)
     expected = np.zeros((2, 3))
     expected[1] = (np.full(3, 1 / 3) - [1 / 6, 2 / 3, 1 / 6]) / 2  # row 0 took action 1
     expected[0] = (np.full(3, 1 / 3) - [0.0, 1.0, 0.0]) / 2  # row 1 took action 0
@@ -427,6 +430,6 @@ def test_make_dqn_passes_the_c51_settings():
     agent = make_dqn(cfg, EnvSpec(obs_shape=(4,), action=Discrete(2), max_steps=10))
     assert (agent.options.distributional, agent.agent.num_atoms, agent.agent.v_min, agent.agent.v_max) == (
         True, 21, 0.0, 100.0)
-    state = agent.init(jax.random.key(0))
+    state = jax.jit(agent.init)(jax.random.key(0))
     assert state.params[-1]["w"].shape == (64, 42)
     np.testing.assert_allclose(np.asarray(agent.support)[[0, 1, -1]], [0.0, 5.0, 100.0], rtol=1e-6)

@@ -90,7 +90,8 @@ def test_one_episode_per_env_needs_no_restarts_and_gives_the_same_result(name):
             return jnp.floor((noise + 1.0) / 2.0 * space.n).astype(jnp.int32).clip(0, space.n - 1)
         return 2.0 * noise[:, None] * jnp.ones(space.shape)
 
-    results = [jax.device_get(jax.jit(make_evaluate(wrap(env), policy, 16, 1))(None, jax.random.key(3))).as_dict()
-               for wrap in (AutoReset, Restarting)]
+    evaluations = [make_evaluate(wrap(env), policy, 16, 1) for wrap in (AutoReset, Restarting)]
+    both = jax.jit(lambda key: [evaluate(None, key) for evaluate in evaluations])  # one compile for the pair
+    results = [result.as_dict() for result in jax.device_get(both(jax.random.key(3)))]
     assert results[0] == results[1]
     assert results[0]["episodes"] == 16.0

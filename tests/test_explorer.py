@@ -34,6 +34,11 @@ from envs_mjx.explorer import (
     reward_sum,
 )
 
+# The module's persistent compilation cache: a program equal to one compiled before (the default
+# reset of a config whose pocket settings are off, a reset_at of a config differing only in them)
+# is loaded, not compiled again.
+pytestmark = pytest.mark.usefixtures("jax_cache_dir")
+
 BASE = Explorer(ExplorerConfig())  # the issue's experiment: 10 Hz, action space 3, h = 4, sum reward
 DRIVE = Explorer(ExplorerConfig(action_space=0, control_hz=50.0, history=1))  # motor speeds set directly
 C = BASE.config
@@ -47,7 +52,15 @@ NO_BOXES = np.full((C.num_obstacles, 4), -H, np.float32)
 reset_at = jax.jit(BASE.reset_at)
 drive_reset_at = jax.jit(DRIVE.reset_at)
 step = jax.jit(BASE.step)
-batched_reset = jax.jit(jax.vmap(BASE.reset))
+drive_step = jax.jit(DRIVE.step)
+batched_reset = jax.jit(jax.vmap(BASE.reset))  # every batched reset below is of 256 keys: one compiled shape
+# reset_at drawing the room from the key (no boxes given).
+drawn_reset_at = jax.jit(lambda key, pose: BASE.reset_at(key, pose))
+POCKETS = Explorer(dataclasses.replace(C, pocket_prob=1.0))  # every reset starts in an alcove
+pocket_batched_reset = jax.jit(jax.vmap(POCKETS.reset))
+pocket_drawn_reset_at = jax.jit(lambda key, pose: POCKETS.reset_at(key, pose))
+# The disc's clearance at (N, 2) positions in (N, K, 4) rooms.
+batched_clearance = jax.jit(jax.vmap(lambda position, boxes: clearance(position, boxes, H, R)))
 true_readings = jax.jit(jax.vmap(BASE.true_readings))
 # Rays against the whole room: range 3 m exceeds the room's diagonal, so every distance is exact.
 long_rays = jax.jit(jax.vmap(lambda o, d, b: cast_rays(o, d, b, H, 3.0)))
@@ -274,7 +287,7 @@ def test_backing_off_and_hitting_again_counts_two_collisions():
 
 def test_collisions_are_counted_in_metrics_and_do_not_end_the_episode():
     state = drive_reset_at(jax.random.key(0), jnp.array([H - R - 0.01, 0.0, 0.0]), jnp.asarray(NO_BOXES))
-    state = DRIVE.step(state, jnp.ones(2))
+    state = drive_step(state, jnp.ones(2))
     assert float(state.metrics["collisions"]) == 1.0 and int(state.info.collisions) == 1
     assert not bool(state.terminated) and not bool(state.truncated)
 
@@ -284,13 +297,22 @@ def test_collision_penalty_is_taken_once_per_collision_started():
     pressing on (the same collision) pays nothing extra."""
     penalised = Explorer(dataclasses.replace(DRIVE.config, collision_penalty=5.0))
     start = jnp.array([H - R - 0.01, 0.0, 0.0])
-    plain_state = drive_reset_at(jax.random.key(0), start, jnp.asarray(NO_BOXES))
-    penal_state = penalised.reset_at(jax.random.key(0), start, jnp.asarray(NO_BOXES))
-    for k in range(3):
-        plain_state, penal_state = DRIVE.step(plain_state, jnp.ones(2)), penalised.step(penal_state, jnp.ones(2))
-        assert int(penal_state.info.collisions) == 1
-        want = float(plain_state.reward) - (5.0 if k == 0 else 0.0)
-        assert float(penal_state.reward) == pytest.approx(want, abs=1e-6)
+
+    @jax.jit
+    def three_steps(start):
+        """Both envs from `start` into the wall: per step the plain reward, the penalised one and its collisions."""
+        plain_state = DRIVE.reset_at(jax.random.key(0), start, jnp.asarray(NO_BOXES))
+        penal_state = penalised.reset_at(jax.random.key(0), start, jnp.asarray(NO_BOXES))
+        out = []
+        for _ in range(3):
+            plain_state, penal_state = DRIVE.step(plain_state, jnp.ones(2)), penalised.step(penal_state, jnp.ones(2))
+            out.append((plain_state.reward, penal_state.reward, penal_state.info.collisions))
+        return out
+
+    for k, (plain_reward, penal_reward, collisions) in enumerate(three_steps(start)):
+        assert int(collisions) == 1
+        want = float(plain_reward) - (5.0 if k == 0 else 0.0)
+        assert float(penal_reward) == pytest.approx(want, abs=1e-6)
 
 
 def test_collision_penalty_must_not_be_negative():
@@ -427,7 +449,7 @@ def test_rooms_are_drawn_from_the_key_clear_of_the_start():
     boxes, poses = np.asarray(states.info.boxes), np.asarray(states.info.pose)
     assert np.all(boxes[..., 0:2] >= -H) and np.all(boxes[..., 2:4] <= H)
     assert np.all(boxes[..., 2:4] >= boxes[..., 0:2])
-    gaps = np.asarray(jax.vmap(clearance, (0, 0, None, None))(jnp.asarray(poses[:, 0:2]), jnp.asarray(boxes), H, R))
+    gaps = np.asarray(batched_clearance(jnp.asarray(poses[:, 0:2]), jnp.asarray(boxes)))
     assert np.all(gaps >= C.start_clearance_m - 1e-6)
     real = np.any(boxes[..., 2:4] > boxes[..., 0:2], axis=-1)
     assert real.mean() > 0.99  # the empty fallback is rare
@@ -438,8 +460,8 @@ def test_rooms_are_drawn_from_the_key_clear_of_the_start():
 
 def test_reset_at_keeps_the_pose_and_draws_the_room_from_the_key():
     pose = jnp.array([0.3, -0.6, 2.0])
-    one = jax.jit(BASE.reset_at)(jax.random.key(10), pose)
-    two = jax.jit(BASE.reset_at)(jax.random.key(11), pose)
+    one = drawn_reset_at(jax.random.key(10), pose)
+    two = drawn_reset_at(jax.random.key(11), pose)
     np.testing.assert_allclose(np.asarray(one.info.pose), np.asarray(pose), atol=1e-6)
     assert not np.allclose(np.asarray(one.info.boxes), np.asarray(two.info.boxes))
     assert float(clearance(one.info.pose[0:2], one.info.boxes, H, R)) >= 0.0
@@ -477,27 +499,27 @@ def _dead_end(box, pose, c):
 
 
 def test_pocket_resets_start_the_robot_in_a_dead_end_alcove():
-    env = Explorer(dataclasses.replace(C, pocket_prob=1.0))
-    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(13), 256))
+    env = POCKETS
+    states = pocket_batched_reset(jax.random.split(jax.random.key(13), 256))
     boxes, poses = np.asarray(states.info.boxes), np.asarray(states.info.pose)
     assert all(_dead_end(boxes[i, 0], poses[i], env.config) for i in range(256))
-    gaps = np.asarray(jax.vmap(clearance, (0, 0, None, None))(jnp.asarray(poses[:, 0:2]), jnp.asarray(boxes), H, R))
+    gaps = np.asarray(batched_clearance(jnp.asarray(poses[:, 0:2]), jnp.asarray(boxes)))
     assert np.all(gaps >= env.config.pocket_margin_m - 1e-5)  # the start disc touches nothing
     assert np.all(np.abs(poses[:, 0:2]) <= H - R)
     assert len({(np.sign(x), np.sign(y)) for x, y, _ in poses}) == 4  # every corner occurs
 
 
 def test_pocket_prob_zero_keeps_the_default_draws_and_reset_at_ignores_pockets():
-    keys = jax.random.split(jax.random.key(14), 8)
-    default = jax.vmap(BASE.reset)(keys)
-    off = jax.vmap(Explorer(dataclasses.replace(C, pocket_prob=0.0, pocket_min_m=0.3)).reset)(keys)
+    keys = jax.random.split(jax.random.key(14), 256)
+    default = batched_reset(keys)
+    # The same program as batched_reset's: the module's compilation cache serves it.
+    off = jax.jit(jax.vmap(Explorer(dataclasses.replace(C, pocket_prob=0.0, pocket_min_m=0.3)).reset))(keys)
     for a, b in zip(jax.tree.leaves(default.info), jax.tree.leaves(off.info), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(jax.random.key_data(default.key), jax.random.key_data(off.key))
-    on = Explorer(dataclasses.replace(C, pocket_prob=1.0))
     pose = jnp.array([0.3, -0.6, 2.0])
-    np.testing.assert_array_equal(np.asarray(on.reset_at(keys[0], pose).info.boxes),
-                                  np.asarray(BASE.reset_at(keys[0], pose).info.boxes))
+    np.testing.assert_array_equal(np.asarray(pocket_drawn_reset_at(keys[0], pose).info.boxes),
+                                  np.asarray(drawn_reset_at(keys[0], pose).info.boxes))
     half = jax.jit(jax.vmap(Explorer(dataclasses.replace(C, pocket_prob=0.5)).reset))(jax.random.split(keys[1], 512))
     in_pocket = np.mean([_dead_end(b[0], p, C) for b, p in zip(np.asarray(half.info.boxes), np.asarray(half.info.pose),
                                                                 strict=True)])
@@ -675,8 +697,9 @@ def test_pockets_experiment_is_the_h16_headline_plus_pocket_rooms_and_the_last_c
 
 def test_demonstration_policy_is_the_hand_coded_policy_in_the_action_space():
     obs = jnp.asarray(np.random.default_rng(5).uniform(0, 1, (64, 24)), jnp.float32)
-    want = policies.make_hand_coded_policy(C)(policies.hand_coded_gains(), obs)
-    np.testing.assert_array_equal(np.asarray(BASE.demonstration_policy()(obs)), np.asarray(want))
+    hand_coded, demonstration = policies.make_hand_coded_policy(C), BASE.demonstration_policy()
+    want, got = jax.jit(lambda o: (hand_coded(policies.hand_coded_gains(), o), demonstration(o)))(obs)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
 def test_start_poses_leave_room_for_the_robot_and_its_clearance():
@@ -689,13 +712,24 @@ def test_start_poses_leave_room_for_the_robot_and_its_clearance():
 
 @pytest.fixture(scope="module")
 def small_protocol():
-    """The protocol on 2 rooms per start pose, half a minute each: hand-coded and random, key 20."""
+    """The protocol on 2 rooms per start pose, half a minute each: hand-coded and random, key 20.
+
+    Both policies run through one compiled trials program whose params carry a flag picking the
+    policy's action (the other's is computed and dropped), so the env's roll-out compiles once;
+    each policy's trials are the ones `run_trials` gives it alone."""
     from experiments import explorer_protocol as protocol
 
+    (hand, gains), (random, random_params) = protocol.hand_coded(BASE), protocol.random_policy(BASE)
+
+    def either(params, key, obs):
+        use_hand, hand_params = params
+        return jnp.where(use_hand, hand(hand_params, key, obs), random(random_params, key, obs))
+
+    trials = jax.jit(protocol.make_trials(BASE, either, rooms=2, minutes=0.5))
     out = {}
-    for name, (policy, params) in {"hand_coded": protocol.hand_coded(BASE),
-                                   "random": protocol.random_policy(BASE)}.items():
-        out[name] = protocol.run_trials(BASE, policy, params, jax.random.key(20), rooms=2, minutes=0.5)
+    for name, use_hand in (("hand_coded", True), ("random", False)):
+        got = jax.device_get(trials((jnp.asarray(use_hand), gains), jax.random.key(20)))
+        out[name] = protocol.Trials(**{k: np.asarray(v) for k, v in got.items()})
     return protocol, out
 
 

@@ -95,6 +95,13 @@ def assert_same_greedy_actions(actions: np.ndarray, q_jax: np.ndarray, greedy_ja
     assert np.all(top2[tie, 1] - picked[tie] <= Q_ATOL)
 
 
+def q_and_greedy(agent, agent_state, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`agent.q_values(agent_state.params, obs)` and `agent.greedy(agent_state, obs)`, both jitted
+    into one program (one compile per agent)."""
+    both = jax.jit(lambda s, o: (agent.q_values(s.params, o), agent.greedy(s, o)))
+    return tuple(np.asarray(x) for x in both(agent_state, obs))
+
+
 @pytest.fixture(scope="module")
 def observations() -> np.ndarray:
     return (np.random.default_rng(0).standard_normal((NUM_OBS, 6)) * ACROBOT_OBS_STD).astype(np.float32)
@@ -113,11 +120,9 @@ def exported(request, tmp_path_factory, observations) -> SimpleNamespace:
         state = dataclasses.replace(state, params=randomise_layer_norm(state.params, jax.random.key(2)))
     path = tmp_path_factory.mktemp(request.param) / "policy.npz"
     meta = export.export_policy(path, cfg, env, agent, state.params)
-    return SimpleNamespace(
-        name=request.param, cfg=cfg, agent=agent, path=path, meta=meta, policy=Policy.load(path),
-        q_jax=np.asarray(jax.jit(agent.q_values)(state.params, observations)),
-        greedy_jax=np.asarray(jax.jit(agent.greedy)(state, observations)),
-    )
+    q_jax, greedy_jax = q_and_greedy(agent, state, observations)
+    return SimpleNamespace(name=request.param, cfg=cfg, agent=agent, path=path, meta=meta, policy=Policy.load(path),
+                           q_jax=q_jax, greedy_jax=greedy_jax)
 
 
 @pytest.fixture(scope="module", params=list(ACTOR_VARIANTS))
@@ -429,9 +434,8 @@ def test_cli_export_of_a_run_acts_as_the_greedy_policy(tmp_path, cartpole_run, w
     assert policy.meta["config"] == json.loads(json.dumps(config.to_dict(cfg)))
     assert policy.meta["env"]["name"] == cfg.env.name and policy.meta["env"]["params"] == cfg.env_params
     obs = np.random.default_rng(1).standard_normal((NUM_OBS, policy.obs_dim)).astype(np.float32)
-    q_jax = np.asarray(jax.jit(trainer.agent.q_values)(agent_state.params, obs))
+    q_jax, greedy_jax = q_and_greedy(trainer.agent, agent_state, obs)
     np.testing.assert_allclose(policy.q_values(obs), q_jax, rtol=0, atol=Q_ATOL)
-    greedy_jax = np.asarray(jax.jit(trainer.agent.greedy)(agent_state, obs))
     assert_same_greedy_actions(policy.act(obs), q_jax, greedy_jax)
 
 

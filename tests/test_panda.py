@@ -41,6 +41,11 @@ wrapped_step = jax.jit(WRAPPED.step)
 batched_reset = jax.jit(jax.vmap(ENV.reset))
 batched_step = jax.jit(jax.vmap(ENV.step))
 batched_wrapped_step = jax.jit(jax.vmap(WRAPPED.step))
+batched_reset_from = jax.jit(jax.vmap(ENV.reset_from, in_axes=(None, 0)))
+teacher = jax.jit(ENV.demonstration_policy())
+# The batched resets below are of NUM_RESETS keys (the statistics) or NUM_ENVS (row by row checks):
+# two compiled shapes.
+NUM_RESETS = 2000
 
 # A pose well inside the workspace, away from singularities; the flange is ~0.6 m from joint 2.
 Q_MID = (0.3, -0.4, 0.2, -1.5, 0.1, 1.2)
@@ -281,7 +286,7 @@ def test_reset_observation_is_joints_1_to_6_then_target():
 
 
 def test_reset_pose_lies_in_workspace():
-    states = batched_reset(jax.random.split(jax.random.key(1), 256))
+    states = batched_reset(jax.random.split(jax.random.key(1), NUM_RESETS))
     assert np.all(np.abs(np.asarray(states.physics[:, :6])) <= LIMIT_RAD + 1e-6)
     np.testing.assert_array_equal(states.physics[:, 6], 0.0)
 
@@ -291,7 +296,7 @@ def test_reset_targets_lie_within_reach_sphere():
     # |(0.316, 0.0825)|, from joint 4 to joints 5/6 |(0.0825, 0.384)|, from joint 6 to the flange
     # |(0.088, 0.107)|, each pair perpendicular, so no flange position is farther than their sum.
     reach_m = np.hypot(0.316, 0.0825) + np.hypot(0.0825, 0.384) + np.hypot(0.088, 0.107)
-    states = batched_reset(jax.random.split(jax.random.key(2), 256))
+    states = batched_reset(jax.random.split(jax.random.key(2), NUM_RESETS))
     from_shoulder = np.linalg.norm(np.asarray(states.info.target) - [0.0, 0.0, 0.333], axis=-1)
     assert np.all(from_shoulder <= reach_m + 1e-5)
     assert np.ptp(from_shoulder) > 0.1  # the targets spread out rather than sitting at one point
@@ -304,8 +309,9 @@ def test_draw_target_is_flange_of_a_workspace_pose_near_q():
     # Near the workspace edge on joints 1, 2 and 6, so that clipping to +-120 deg matters.
     q = jnp.asarray(_q7((2.0, -2.0, 0.5, -1.0, 0.3, 2.09)))
     keys = jax.random.split(jax.random.key(3), 300)
-    q_cands = np.asarray(jax.vmap(ENV.target_candidates, in_axes=(0, None))(keys, q), np.float64)
-    targets = np.asarray(jax.vmap(ENV._draw_target, in_axes=(0, None))(keys, q), np.float64)
+    candidates_and_targets = jax.jit(lambda k, q: (jax.vmap(ENV.target_candidates, in_axes=(0, None))(k, q),
+                                                   jax.vmap(ENV._draw_target, in_axes=(0, None))(k, q)))
+    q_cands, targets = (np.asarray(x, np.float64) for x in candidates_and_targets(keys, q))
     span_rad = np.deg2rad(ENV.config.target_span_deg)
     assert q_cands.shape == (300, panda.TARGET_CANDIDATES, 7)
     np.testing.assert_array_equal(q_cands[..., 6], 0.0)
@@ -321,7 +327,7 @@ def test_draw_target_is_flange_of_a_workspace_pose_near_q():
 
 
 def test_reset_targets_are_not_within_tolerance_of_the_start():
-    states = batched_reset(jax.random.split(jax.random.key(4), 2000))
+    states = batched_reset(jax.random.split(jax.random.key(4), NUM_RESETS))
     start = np.asarray(forward_kinematics(states.physics))
     distance = np.linalg.norm(np.asarray(states.info.target) - start, axis=-1)
     assert np.mean(distance < ENV.config.tolerance_m) < 1e-3
@@ -360,7 +366,7 @@ def test_reset_from_outside_the_workspace_starts_from_a_random_pose():
     q_outside = _q7((LIMIT_RAD + OMEGA_RAD,) + Q_MID[1:])
     keys = jax.random.split(jax.random.key(18), 64)
     base = _state_at(reset(jax.random.key(17)), q_outside[:6], _far_target())
-    states = jax.vmap(ENV.reset_from, in_axes=(None, 0))(base, keys)
+    states = batched_reset_from(base, keys)
     q = np.asarray(states.physics)
     assert np.all(np.abs(q[:, :6]) <= LIMIT_RAD + 1e-6)
     np.testing.assert_array_equal(q[:, 6], 0.0)
@@ -574,15 +580,14 @@ def test_vmap_autoreset_step_matches_per_example_calls():
 
 
 def test_teacher_takes_the_step_that_brings_the_flange_closest():
-    env = PandaReach()
-    teacher = env.demonstration_policy()
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.key(3), 16))
+    env = ENV
+    states = batched_reset(jax.random.split(jax.random.key(3), NUM_ENVS))
     chosen = np.asarray(teacher(states.obs))
     for i, action in enumerate(chosen):
         q0 = np.asarray(states.physics[i])
         target = np.asarray(states.info.target[i])
         moves = [q0 + np.deg2rad(env.config.omega_deg) * (1 - 2 * (a % 2)) * np.eye(7)[a // 2] for a in range(12)]
-        distances = [np.linalg.norm(np.asarray(forward_kinematics(jnp.asarray(q))) - target) for q in moves]
+        distances = [np.linalg.norm(np.asarray(fk(jnp.asarray(q, jnp.float32))) - target) for q in moves]
         assert distances[action] <= min(distances) + 1e-5  # float32 FK
 
 
@@ -614,25 +619,34 @@ def test_teacher_reaches_nearly_every_target():
 def test_direction_observation_is_sin_cos_and_target_then_the_unit_offset_and_its_length_in_tolerances():
     plain, direction = PandaReach(), PandaReach(panda.PandaReachConfig(observation="direction"))
     assert direction.spec.obs_shape == (19,)
-    keys = jax.random.split(jax.random.key(6), 8)
-    a, b = jax.vmap(plain.reset)(keys), jax.vmap(direction.reset)(keys)
-    actions = jnp.arange(8) % 12
-    for _ in range(2):  # the reset's observation, then a step's
-        joints = np.asarray(a.obs[:, :6])
-        np.testing.assert_allclose(np.asarray(b.obs[:, :6]), np.sin(joints), atol=1e-6)
-        np.testing.assert_allclose(np.asarray(b.obs[:, 6:12]), np.cos(joints), atol=1e-6)
-        np.testing.assert_array_equal(np.asarray(b.obs[:, 12:15]), np.asarray(a.obs[:, 6:]))
-        q, target = direction.decode(b.obs)
-        np.testing.assert_allclose(np.asarray(q), joints, atol=1e-6)
-        np.testing.assert_array_equal(np.asarray(target), np.asarray(a.obs[:, 6:]))
-        np.testing.assert_array_equal(np.asarray(direction.demonstration_policy()(b.obs)),
-                                      np.asarray(plain.demonstration_policy()(a.obs)))
-        offset = np.asarray(b.info.target) - np.asarray(forward_kinematics(b.physics))
+
+    @jax.jit
+    def frames(keys, actions):
+        """Both envs' observations and what is read off them at the reset, then after a step."""
+        a, b = jax.vmap(plain.reset)(keys), jax.vmap(direction.reset)(keys)
+        out = []
+        for _ in range(2):  # the reset's observation, then a step's
+            q, target = direction.decode(b.obs)
+            frame = dict(a_obs=a.obs, b_obs=b.obs, q=q, target=target, b_target=b.info.target,
+                         b_flange=forward_kinematics(b.physics), b_teacher=direction.demonstration_policy()(b.obs),
+                         a_teacher=plain.demonstration_policy()(a.obs))
+            a, b = jax.vmap(plain.step)(a, actions), jax.vmap(direction.step)(b, actions)
+            out.append(dict(frame, a_reward=a.reward, b_reward=b.reward))
+        return out
+
+    for f in jax.device_get(frames(jax.random.split(jax.random.key(6), 8), jnp.arange(8) % 12)):
+        joints = np.asarray(f["a_obs"][:, :6])
+        np.testing.assert_allclose(np.asarray(f["b_obs"][:, :6]), np.sin(joints), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(f["b_obs"][:, 6:12]), np.cos(joints), atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(f["b_obs"][:, 12:15]), np.asarray(f["a_obs"][:, 6:]))
+        np.testing.assert_allclose(np.asarray(f["q"]), joints, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(f["target"]), np.asarray(f["a_obs"][:, 6:]))
+        np.testing.assert_array_equal(np.asarray(f["b_teacher"]), np.asarray(f["a_teacher"]))
+        offset = np.asarray(f["b_target"]) - np.asarray(f["b_flange"])
         length = np.linalg.norm(offset, axis=-1, keepdims=True)
-        np.testing.assert_allclose(np.asarray(b.obs[:, 15:18]), offset / length, atol=1e-5)
-        np.testing.assert_allclose(np.asarray(b.obs[:, 18:]), length / 0.02, rtol=1e-5)
-        a, b = jax.vmap(plain.step)(a, actions), jax.vmap(direction.step)(b, actions)
-        np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
+        np.testing.assert_allclose(np.asarray(f["b_obs"][:, 15:18]), offset / length, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(f["b_obs"][:, 18:]), length / 0.02, rtol=1e-5)
+        np.testing.assert_array_equal(np.asarray(f["a_reward"]), np.asarray(f["b_reward"]))
 
 
 def test_jacobian_observation_adds_each_joints_distance_change_per_step_in_tolerances():
@@ -641,8 +655,16 @@ def test_jacobian_observation_adds_each_joints_distance_change_per_step_in_toler
     scaled to one omega step and tolerances; and a real omega step moves the distance by about that."""
     direction, jacobian = (PandaReach(panda.PandaReachConfig(observation=o)) for o in ("direction", "jacobian"))
     assert jacobian.spec.obs_shape == (25,)
-    keys = jax.random.split(jax.random.key(7), 8)
-    a, b = jax.vmap(direction.reset)(keys), jax.vmap(jacobian.reset)(keys)
+
+    @jax.jit
+    def resets_and_step(keys, actions):
+        """Both envs' resets, then the jacobian env's step and its observation computed afresh."""
+        a, b = jax.vmap(direction.reset)(keys), jax.vmap(jacobian.reset)(keys)
+        stepped = jax.vmap(jacobian.step)(b, actions)
+        fresh = jax.vmap(jacobian._observe)(stepped.physics, stepped.info.target, forward_kinematics(stepped.physics))
+        return a, b, stepped, fresh
+
+    a, b, stepped, fresh = resets_and_step(jax.random.split(jax.random.key(7), 8), jnp.arange(8) % 12)
     np.testing.assert_array_equal(np.asarray(b.obs[:, :19]), np.asarray(a.obs))
     q, target = np.asarray(b.physics, np.float64), np.asarray(b.info.target, np.float64)
     h, per_step = 1e-4, OMEGA_RAD / TOL_M
@@ -655,8 +677,7 @@ def test_jacobian_observation_adds_each_joints_distance_change_per_step_in_toler
         dq[i] = OMEGA_RAD  # the first-order change is within a few percent of a tolerance of the real one
         moved = (distance(q + dq) - distance(q)) / TOL_M
         np.testing.assert_allclose(np.asarray(b.obs[:, 19 + i]), moved, atol=0.05)
-    stepped = jax.vmap(jacobian.step)(b, jnp.arange(8) % 12)  # a step's observation is the reset's layout
-    fresh = jax.vmap(jacobian._observe)(stepped.physics, stepped.info.target, forward_kinematics(stepped.physics))
+    # A step's observation is the reset's layout.
     np.testing.assert_allclose(np.asarray(stepped.obs), np.asarray(fresh), atol=1e-6)
 
 
@@ -673,19 +694,30 @@ def test_action_mask_allows_exactly_the_steps_that_stay_in_the_workspace():
     leaves one of each joint's two steps."""
     q = jnp.asarray([LIMIT_RAD, 0.3, -0.2, -LIMIT_RAD, 0.5, 1.0, 0.0])
     target = jnp.asarray([0.4, 0.1, 0.5])
-    for observation in panda.OBSERVATIONS:
-        env = PandaReach(panda.PandaReachConfig(observation=observation))
-        mask = np.asarray(env.action_mask(env._observe(q, target, forward_kinematics(q))))
+    layouts = [PandaReach(panda.PandaReachConfig(observation=observation)) for observation in panda.OBSERVATIONS]
+    masks = jax.jit(lambda q, target: [env.action_mask(env._observe(q, target, forward_kinematics(q)))
+                                       for env in layouts])(q, target)
+    for observation, mask in zip(panda.OBSERVATIONS, masks, strict=True):
+        mask = np.asarray(mask)
         assert mask.shape == (12,) and sorted(np.flatnonzero(~mask)) == [0, 7], observation
     env = PandaReach(panda.PandaReachConfig(observation="direction"))
     poses = jax.random.uniform(jax.random.key(8), (64, 7), minval=LIMIT_RAD - 1.5 * OMEGA_RAD, maxval=LIMIT_RAD)
     poses = (poses * jnp.sign(jax.random.normal(jax.random.key(9), (64, 7)))).at[:, 6].set(0.0)
-    starts = jax.vmap(lambda p: env._start(jax.random.key(0), p))(poses)
-    mask = np.asarray(env.action_mask(starts.obs))
+
+    @jax.jit
+    def mask_rewards_outside(poses):
+        """The mask at the poses, and per action (12, 64) the step's reward and whether the pose leaves."""
+        starts = jax.vmap(lambda p: env._start(jax.random.key(0), p))(poses)
+        actions = jnp.arange(12, dtype=jnp.int32)
+        rewards = jax.vmap(lambda a: jax.vmap(env.step, in_axes=(0, None))(starts, a).reward)(actions)
+        outside = jax.vmap(lambda a: jax.vmap(env._outside)(poses + env._increments()[a]))(actions)
+        return env.action_mask(starts.obs), rewards, outside
+
+    mask, rewards, outside = (np.asarray(x) for x in mask_rewards_outside(poses))
     assert 0 < (~mask).sum() < mask.size and np.all(mask.reshape(64, 6, 2).any(axis=-1))
     for action in range(12):
-        left = np.asarray(jax.vmap(env.step, in_axes=(0, None))(starts, jnp.int32(action)).reward) == -1.0
-        stays = ~np.asarray(jax.vmap(env._outside)(poses + env._increments()[action]))
+        left = rewards[action] == -1.0
+        stays = ~outside[action]
         np.testing.assert_array_equal(mask[:, action], stays)
         assert not np.any(left & mask[:, action])
 

@@ -86,7 +86,10 @@ def test_find_picks_the_interval_holding_the_mass_and_never_an_empty_leaf(values
     cumsum = np.cumsum(p.astype(np.float64))
     big = np.flatnonzero(p / total > 1e-3)
     mid = cumsum[big] - 0.5 * p[big]
-    np.testing.assert_array_equal(np.asarray(find(tree, jnp.asarray(mid, jnp.float32))), big)
+    # Padded with zero masses to max(SIZES) queries, so that `find` compiles once per tree size.
+    padded = np.zeros(max(SIZES), np.float32)
+    padded[:len(mid)] = mid
+    np.testing.assert_array_equal(np.asarray(find(tree, jnp.asarray(padded)))[:len(mid)], big)
     # Any mass, including the total itself and a little beyond (round-off), lands on a p > 0 leaf.
     masses = np.concatenate([np.linspace(0.0, total, 64), [total, total * (1 + 1e-6), 0.0]]).astype(np.float32)
     leaves = np.asarray(find(tree, jnp.asarray(masses)))
@@ -129,6 +132,7 @@ def _rows(values) -> dict:
 
 add = jax.jit(replay.add_prioritized, static_argnames="alpha")
 update_priorities = jax.jit(replay.update_priorities, static_argnames=("alpha", "eps"))
+importance_weights = jax.jit(replay.importance_weights)
 
 
 def test_new_rows_enter_at_the_largest_priority_and_wrap_around_resets_a_slot():
@@ -161,13 +165,13 @@ def test_importance_weights_match_the_formula_and_stay_finite_with_tiny_prioriti
     per = update_priorities(per, jnp.arange(4), jnp.asarray([1.0, 2.0, 3.0, 4.0]), alpha=1.0, eps=1e-6)
     idx = jnp.asarray([0, 1, 3])
     beta = 0.7
-    w = np.asarray(replay.importance_weights(per, idx, jnp.float32(beta)))
+    w = np.asarray(importance_weights(per, idx, jnp.float32(beta)))
     prob = (np.asarray([1.0, 2.0, 4.0]) + 1e-6) / (10 + 4e-6)
     expected = (4 * prob) ** -beta
     np.testing.assert_allclose(w, expected / expected.max(), rtol=1e-5)
     # A priority of 1e-30 next to ones of order 1: weights stay in (0, 1], no inf or nan.
     per = update_priorities(per, jnp.asarray([2]), jnp.asarray([0.0]), alpha=5.0, eps=1e-6)
-    w = np.asarray(replay.importance_weights(per, jnp.arange(4), jnp.float32(1.0)))
+    w = np.asarray(importance_weights(per, jnp.arange(4), jnp.float32(1.0)))
     assert np.all(np.isfinite(w)) and np.all(w > 0) and np.all(w <= 1) and w[2] == 1.0
 
 
