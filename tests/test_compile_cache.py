@@ -1,8 +1,11 @@
 """The CLI's persistent compilation cache: where it lives (`cli.cache_dir`), that a second run of
 the same config loads every program from it and a changed config compiles afresh, that
 `--no-cache` and JAXRL_ROBOTS_CACHE_DIR=off write nothing, and what summary.json's `compile`
-block reports. The runs are fresh subprocesses (a cache hit needs a process whose jit has not seen
-the program) on the CPU, each with its own cache folder and a tiny cartpole config.
+block reports. The runs that may hit the cache are fresh subprocesses (a cache hit needs a process
+whose jit has not seen the program) on the CPU with a tiny cartpole config; the runs with the cache
+off, which hit nothing, are the CLI in-process. Each way of naming the cache folder (the default,
+--cache-dir, JAXRL_ROBOTS_CACHE_DIR) names the folder of one module fixture's runs, so that each
+of those runs answers several tests.
 """
 
 from __future__ import annotations
@@ -52,7 +55,22 @@ def run_cli(env: dict, *args: str) -> SimpleNamespace:
 
 def train(env: dict, toml: Path, out: Path, *args: str) -> SimpleNamespace:
     """A `train` subprocess; its summary.json's `compile` block and its compile line on stderr."""
-    result = run_cli(env, "train", str(toml), "--out", str(out), "--no-progress", *args)
+    return compile_record(run_cli(env, "train", str(toml), "--out", str(out), "--no-progress", *args), out)
+
+
+def train_in_process(monkeypatch, env: dict, toml: Path, out: Path, *args: str) -> SimpleNamespace:
+    """`train` as `train` does it, but the CLI in this process with `env` as its environment."""
+    for name in set(os.environ) - set(env):
+        monkeypatch.delenv(name)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    result = call("train", str(toml), "--out", str(out), "--no-progress", *args)
+    assert result.rc == 0, result.stderr
+    return compile_record(result, out)
+
+
+def compile_record(result: SimpleNamespace, out: Path) -> SimpleNamespace:
+    """The `compile` block of a finished train's summary.json (also its stdout's) and its compile line."""
     lines = [line for line in result.stderr.splitlines() if line.startswith("jaxrl-robots: compiled ")]
     assert len(lines) == 1, result.stderr
     report = json.loads((out / run.SUMMARY_FILE).read_text())["compile"]
@@ -123,14 +141,22 @@ def test_importing_the_library_keeps_jax_s_cache_defaults():
 
 @pytest.fixture(scope="module")
 def cold_and_warm(tmp_path_factory, tiny_toml) -> SimpleNamespace:
-    """The tiny config trained twice, each in a fresh process, with one --cache-dir."""
+    """The tiny config trained in fresh processes into one cache folder, each naming it another
+    way: cold at the default place ($XDG_CACHE_HOME/jaxrl-robots/xla, nothing else set), then warm
+    with --cache-dir, then with a wider network through JAXRL_ROBOTS_CACHE_DIR. After the cold run,
+    XDG_CACHE_HOME is another folder (`elsewhere`), so that only the flag or the variable can point
+    a run at the cache; the later tests' runs keep that environment."""
     root = tmp_path_factory.mktemp("cache_runs")
-    cache = root / "cache"
-    env = clean_env()
-    cold = train(env, tiny_toml, root / "cold", "--cache-dir", str(cache))
+    xdg, elsewhere = root / "xdg", root / "elsewhere"
+    cache = xdg / "jaxrl-robots" / "xla"
+    cold = train(clean_env(XDG_CACHE_HOME=str(xdg)), tiny_toml, root / "cold")
     written = entries(cache)
+    env = clean_env(XDG_CACHE_HOME=str(elsewhere))
     warm = train(env, tiny_toml, root / "warm", "--cache-dir", str(cache))
-    return SimpleNamespace(root=root, cache=cache, env=env, cold=cold, warm=warm, written=written)
+    before_wider = entries(cache)
+    wider = train({**env, cli.CACHE_ENV: str(cache)}, tiny_toml, root / "wider", "--set", "agent.hidden=[24]")
+    return SimpleNamespace(root=root, xdg=xdg, elsewhere=elsewhere, cache=cache, env=env, cold=cold, warm=warm,
+                           wider=wider, written=written, before_wider=before_wider, after_wider=entries(cache))
 
 
 def test_a_cold_run_compiles_every_program_and_fills_the_cache(cold_and_warm):
@@ -154,10 +180,8 @@ def test_a_second_run_of_the_same_config_loads_every_program_from_the_cache(cold
     assert cold_and_warm.warm.line.endswith(f"({len(RUN_PROGRAMS)} from the cache)")
 
 
-def test_a_changed_network_width_compiles_afresh(cold_and_warm, tiny_toml):
-    changed = train(cold_and_warm.env, tiny_toml, cold_and_warm.root / "wider", "--cache-dir", str(cold_and_warm.cache),
-                    "--set", "agent.hidden=[24]")
-    assert hits(changed.compile) == dict.fromkeys(RUN_PROGRAMS, False)
+def test_a_changed_network_width_compiles_afresh(cold_and_warm):
+    assert hits(cold_and_warm.wider.compile) == dict.fromkeys(RUN_PROGRAMS, False)
 
 
 def test_a_changed_greedy_check_compiles_only_the_report_afresh(cold_and_warm, tiny_toml):
@@ -175,29 +199,29 @@ def test_resume_loads_the_chunk_programs_from_the_cache(cold_and_warm):
     assert hits(report) == dict.fromkeys(RUN_PROGRAMS[1:], True)  # no init on a resume
 
 
-def test_no_cache_writes_nothing_and_says_so(tmp_path, tiny_toml):
+def test_no_cache_writes_nothing_and_says_so(tmp_path, tiny_toml, monkeypatch):
     cache = tmp_path / "cache"
-    result = train(clean_env(**{cli.CACHE_ENV: str(cache)}), tiny_toml, tmp_path / "run", "--no-cache")
+    result = train_in_process(monkeypatch, clean_env(**{cli.CACHE_ENV: str(cache)}), tiny_toml, tmp_path / "run",
+                              "--no-cache")
     assert entries(cache) == []
     assert result.compile["cache_dir"] is None and result.compile["cache_hits"] == 0
     assert result.line.endswith("(no compilation cache)")
 
 
-def test_the_env_var_moves_the_cache_and_off_turns_it_off(tmp_path, tiny_toml):
-    xdg = tmp_path / "xdg"  # where the default would write
-    moved = tmp_path / "moved"
-    result = train(clean_env(**{cli.CACHE_ENV: str(moved)}, XDG_CACHE_HOME=str(xdg)), tiny_toml, tmp_path / "a")
-    assert result.compile["cache_dir"] == str(moved) and entries(moved)
-    result = train(clean_env(**{cli.CACHE_ENV: "off"}, XDG_CACHE_HOME=str(xdg)), tiny_toml, tmp_path / "b")
+def test_the_env_var_moves_the_cache_and_off_turns_it_off(cold_and_warm, tmp_path, tiny_toml, monkeypatch):
+    # The wider run: JAXRL_ROBOTS_CACHE_DIR named the cache, XDG_CACHE_HOME another folder.
+    assert cold_and_warm.wider.compile["cache_dir"] == str(cold_and_warm.cache)
+    assert set(cold_and_warm.before_wider) < set(cold_and_warm.after_wider)  # its programs went there
+    xdg = cold_and_warm.elsewhere  # where the default would write
+    result = train_in_process(monkeypatch, clean_env(**{cli.CACHE_ENV: "off"}, XDG_CACHE_HOME=str(xdg)), tiny_toml,
+                              tmp_path / "b")
     assert result.compile["cache_dir"] is None
     assert entries(xdg / "jaxrl-robots") == []  # (matplotlib keeps its font list in XDG_CACHE_HOME too)
 
 
-def test_the_default_cache_is_under_xdg_cache_home(tmp_path, tiny_toml):
-    xdg = tmp_path / "xdg"
-    result = train(clean_env(XDG_CACHE_HOME=str(xdg)), tiny_toml, tmp_path / "run")
-    assert result.compile["cache_dir"] == str(xdg / "jaxrl-robots" / "xla")
-    assert entries(xdg / "jaxrl-robots" / "xla")
+def test_the_default_cache_is_under_xdg_cache_home(cold_and_warm):
+    assert cold_and_warm.cold.compile["cache_dir"] == str(cold_and_warm.xdg / "jaxrl-robots" / "xla")
+    assert entries(cold_and_warm.xdg / "jaxrl-robots" / "xla")
 
 
 def test_eval_keeps_its_program_in_the_cache(cold_and_warm, tmp_path):
