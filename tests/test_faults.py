@@ -12,6 +12,7 @@ import errno
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -553,7 +554,7 @@ def kill_at(proc: subprocess.Popen, run_dir: Path, moment: tuple[str, float, int
 
 def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(tmp_path, tiny_toml, proc_env):
     reference = tmp_path / "reference"
-    result = run_cli(proc_env, "train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")
+    result = call("train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")  # into the cache
     assert result.rc == 0, result.stderr
     num_chunks = len(run.read_metrics(reference))
     probe = tmp_path / "probe"  # how long a process takes to its first checkpoint, its programs cached
@@ -569,6 +570,7 @@ def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(t
     fresh = ("train", str(tiny_toml), *KILL_SETS, "--out", str(run_dir), "--no-progress")
     rng = random.Random(43)
     seen = {"empty or absent": 0, "config only": 0, "checkpoint": 0}
+    compile_lines = []  # of every process that got past its compile
     for i in range(NUM_KILLS):
         resumable = (run_dir / run.CONFIG_FILE).is_file()
         proc = spawn(proc_env, *(("train", "--resume", str(run_dir), "--no-progress") if resumable else fresh))
@@ -579,6 +581,7 @@ def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(t
             moment = ("row", rng.choice([0.0, 0.0, 0.001, 0.005, 0.02, 0.05]), done_rows + rng.choice([1, 1, 2]))
         kill_at(proc, run_dir, moment)
         assert proc.returncode == -signal.SIGKILL, ("the run ended before its kill", i, moment, proc.communicate())
+        compile_lines += [line for line in proc.stderr.read().splitlines() if line.startswith(COMPILE_LINE)]
         if not run_dir.exists() or all(p.name.endswith(".tmp") for p in run_dir.iterdir()):
             seen["empty or absent"] += 1
         elif not (run_dir / run.CHECKPOINT_FILE).exists():
@@ -590,6 +593,11 @@ def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(t
     last = ("train", "--resume", str(run_dir), "--no-progress") if (run_dir / run.CONFIG_FILE).is_file() else fresh
     result = run_cli(proc_env, *last)
     assert result.rc == 0, result.stderr
+    # Every process loads the reference run's programs from the cache instead of compiling them.
+    compile_lines += [line for line in result.stderr.splitlines() if line.startswith(COMPILE_LINE)]
+    assert len(compile_lines) > NUM_KILLS // 2, compile_lines
+    for line in compile_lines:
+        assert re.search(r"compiled (\d+) programs in [\d.]+ s \(\1 from the cache\)$", line), line
     assert_bitwise_equal(final_files(run_dir), final_files(reference))
     assert rows_without_timing(run_dir) == rows_without_timing(reference)  # nothing lost, nothing twice
     assert len(rows_without_timing(run_dir)) == num_chunks
