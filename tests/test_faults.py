@@ -499,9 +499,23 @@ def test_a_signal_during_compile_and_init_is_one_line_and_leaves_no_folder(tmp_p
     assert not run_dir.exists()
 
 
+def wait_until_caught(proc: subprocess.Popen, signum: int, timeout: float = 60) -> None:
+    """Until `proc` has a handler of its own for `signum` (its SigCgt mask in /proc)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with open(f"/proc/{proc.pid}/status") as status:
+            caught = next(int(line.split()[1], 16) for line in status if line.startswith("SigCgt:"))
+        if caught >> (signum - 1) & 1:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.001)
+    raise AssertionError(f"no handler for signal {signum}")
+
+
 def test_sigint_while_the_modules_load_is_one_line(tmp_path, tiny_toml, proc_env):
     proc = spawn(proc_env, "train", str(tiny_toml), "--out", str(tmp_path / "run"), "--no-progress")
-    time.sleep(0.5)  # python is up (the handlers are in), jax is still importing
+    # The CLI's handlers are in (python's own catches SIGINT, not SIGTERM), jax is still importing.
+    wait_until_caught(proc, signal.SIGTERM)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert_one_line(SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr), 130, "interrupted")
