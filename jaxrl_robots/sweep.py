@@ -236,14 +236,16 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     # (what compile_s times); the calls below find them in jit's cache.
     init, step = jax.jit(init_members), jax.jit(chunk_members)
     init_lowered, init_lower_s = run.timed_lower(init, key_data, member_hparams)
-    _, init_record = run.timed_compile(init_lowered, init_lower_s)
+    init_compiled, init_record = run.timed_compile(init_lowered, init_lower_s)
     per_chunk, history = [], []
     resume = checkpoint_path is not None and checkpoint_path.is_file()
     init_s = time.perf_counter() - start
     if resume:
         chunk_info = jax.eval_shape(chunk_members, init_lowered.out_info, member_hparams, jnp.zeros((), jnp.int32))
+        # Placed as init places a fresh carry, so the chunk program below is the fresh sweep's (and
+        # a resumed sweep finds it in the compilation cache).
         carry, per_chunk, history = load_sweep_checkpoint(checkpoint_path, init_lowered.out_info, chunk_info[1],
-                                                          members_sharding)
+                                                          init_compiled.output_shardings)
     else:
         carry = init(key_data, member_hparams)
     compile_start = time.perf_counter()
@@ -296,7 +298,8 @@ def save_sweep_checkpoint(path: Path, carry: Any, per_chunk: list[dict], history
 
 
 def load_sweep_checkpoint(path: Path, carry_info: Any, chunk_out_info: Any, sharding: Any) -> tuple:
-    """`save_sweep_checkpoint`'s (carry on the members' devices, per-chunk metrics, history)."""
+    """`save_sweep_checkpoint`'s (carry on the members' devices, per-chunk metrics, history);
+    `sharding`: one for the whole carry, or a pytree of them matching it."""
     done = int(checkpoint.read_meta(path)["chunks_done"])
     metrics_info, history_info = chunk_out_info
     template = {"carry": carry_info, "metrics": [metrics_info] * done,

@@ -683,6 +683,8 @@ def test_a_sweep_stopped_by_sigterm_resumes_to_the_uninterrupted_sweep_bitwise(t
     assert_one_line(call("sweep", "--resume", str(stopped), "--seeds", "3"), 2, "--resume")
     resumed = run_cli(proc_env, "sweep", "--resume", str(stopped))
     assert resumed.rc == 0, resumed.stderr
+    # The resumed carry is placed as a fresh one, so both programs are the uninterrupted sweep's.
+    assert json.loads((stopped / "summary.json").read_text())["compile"]["cache_hits"] == 2
     assert {p.name for p in stopped.iterdir()} == {p.name for p in whole.iterdir()}  # checkpoint and spec gone
     (want_metrics, want_params), (got_metrics, got_params) = sweep_outputs(whole), sweep_outputs(stopped)
     assert got_metrics == want_metrics
