@@ -114,10 +114,26 @@ def _greedy_laps(env: Spherical, agent, agent_state, curves: jax.Array):
     return laps(env, lambda state, obs: agent.greedy(state, obs), agent_state, curves)
 
 
+def untraced(agent):
+    """`agent` with the traced fields of its config sections (`config.traced_fields`: the
+    hyper-parameters a sweep varies inside one program, such as agent.obs_features) at their
+    defaults. An agent reads those from its HParams, never from its static settings, and its greedy
+    policy reads no HParams: the greedy laps of agents that differ only in them are one program."""
+    changes = {}
+    for f in dataclasses.fields(agent):
+        section = getattr(agent, f.name)
+        if dataclasses.is_dataclass(section) and not isinstance(section, type):
+            traced = {g.name: g.default for g in dataclasses.fields(section) if g.metadata.get("traced")}
+            if traced:
+                changes[f.name] = dataclasses.replace(section, **traced)
+    return dataclasses.replace(agent, **changes)
+
+
 def follow_greedy(env: Spherical, agent, agent_state, curves: jax.Array) -> dict:
     """`follow` for an agent's greedy policy, its state an argument of the compiled program: runs of
-    the same env and agent settings (the members of a sweep) share one compile."""
-    return to_numpy(*jax.device_get(_greedy_laps(env, agent, agent_state, curves)))
+    the same env and agent settings (the members of a sweep, whatever traced fields they vary, see
+    `untraced`) share one compile."""
+    return to_numpy(*jax.device_get(_greedy_laps(env, untraced(agent), agent_state, curves)))
 
 
 def eval_env(trainer) -> Spherical:

@@ -227,7 +227,8 @@ def test_passive_robot_rolls_down_the_slope(scan_x64):
     data.qpos[ROOT_Z] = -(contact_x - 2.0) * math.tan(slope) + WHEEL_RADIUS_M * math.cos(slope) - WHEEL_RADIUS_M
     mujoco.mj_forward(passive, data)
     with jax.enable_x64(True):
-        qpos = np.asarray(scan_x64(mjx.put_model(passive), mjx.put_data(passive, data), jnp.zeros((100, 2))))
+        # 400 zero controls, the shape of the MuJoCo C comparison's (one compiled scan); the first 100 read.
+        qpos = np.asarray(scan_x64(mjx.put_model(passive), mjx.put_data(passive, data), jnp.zeros((400, 2))))[:100]
     travel = qpos[:, ROOT_X] - data.qpos[ROOT_X]
     drop = data.qpos[ROOT_Z] - qpos[:, ROOT_Z]
     assert np.all(np.diff(travel[5:]) > 0)

@@ -13,6 +13,11 @@ from jaxrl_robots import run
 RESULTS = Path(__file__).resolve().parent.parent / "experiments" / "results"
 COMMITTED = sorted(p.parent.name for p in RESULTS.glob("*/eval.json"))
 
+# `run.evaluate` compiles a fresh program per call; results of the same env, network shapes and
+# eval shape lower to the same XLA program, which this module's persistent compilation cache
+# compiles once and loads for the others (each result is still evaluated in full).
+pytestmark = pytest.mark.usefixtures("jax_cache_dir")
+
 
 def test_there_are_committed_results():
     assert {"panda_ddqn_paper", "panda_reach", "panda_ddqn_strict", "cartpole_dqn", "cartpole_per", "cartpole_c51",

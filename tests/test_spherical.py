@@ -1,8 +1,9 @@
 """The MJX spherical robot: the gear-contact drive (no slip, straight rolling, turning sign), its
 robustness to the timestep, MJX against MuJoCo C, and the curve-following env under vmap and jit.
 
-MJX compiles once per module-scoped fixture (10-20 s each on a 2-core CPU): a float64 scan of raw
-`mjx.step` and one float32 vmapped env rollout of N = 4 under a pure-pursuit controller.
+MJX compiles once per module-scoped fixture: a float64 scan of raw `mjx.step` and one float32
+vmapped env rollout of N = 6 under a pure-pursuit controller (one of them with scripted fork
+commands at first, for the rate limit), which every env test reads.
 """
 
 from __future__ import annotations
@@ -185,9 +186,12 @@ def test_mjx_matches_mujoco_c_in_float64(c_model):
 
 ENV_CONFIG = SphericalConfig(curve_bank=8)
 ROLLOUT_STEPS = 1200  # t_max, 60 s
-# Per env: the curve, and the Stanley gains (heading, offset, wheel); the last one steers away.
-CURVE_NAMES = ("circle", "lemniscate", "rectangle", "random", "random")
-GAINS = np.asarray([(0.5, 5.0, 0.3)] * 4 + [(0.0, -5.0, 0.5)], np.float32)
+# Per env: the curve, and the Stanley gains (heading, offset, wheel); env AWAY steers away, env
+# SCRIPTED takes the fork commands of SCRIPTED_FORK (wheel 0) for its first actions, Stanley's after.
+CURVE_NAMES = ("circle", "lemniscate", "rectangle", "random", "random", "circle")
+GAINS = np.asarray([(0.5, 5.0, 0.3)] * 4 + [(0.0, -5.0, 0.5)] + [(0.5, 5.0, 0.3)], np.float32)
+AWAY, SCRIPTED = 4, 5
+SCRIPTED_FORK = (1.0, -1.0)  # full left, then full right
 
 
 @pytest.fixture(scope="module")
@@ -197,27 +201,32 @@ def env():
 
 @pytest.fixture(scope="module")
 def rollout(env):
-    """Stanley rollouts of 1200 steps on CURVE_NAMES, float32, envs frozen once ended:
-    (start State, per-step records as numpy, final State as numpy)."""
+    """Stanley rollouts of 1200 steps on CURVE_NAMES (env SCRIPTED's first actions scripted),
+    float32, envs frozen once ended: (start State, per-step records as numpy, final State as numpy)."""
     classic = trajectories.classic_curves()
     bank = spherical.curve_bank(ENV_CONFIG.curve_bank, ENV_CONFIG.curve_seed, ENV_CONFIG.curve_points)
-    curves = jnp.stack([classic["circle"], classic["lemniscate"], classic["rectangle"], bank[0], bank[1]])
+    curves = jnp.stack([classic["circle"], classic["lemniscate"], classic["rectangle"], bank[0], bank[1],
+                        classic["circle"]])
+    scripted = jnp.asarray([(fork, 0.0) for fork in SCRIPTED_FORK], jnp.float32)
 
     def run(curves, keys, gains):
         start = jax.vmap(env.start_on)(curves, keys)
 
-        def body(state, _):
+        def body(state, t):
             action = jax.vmap(lambda o, g: spherical.stanley_policy(o, g[0], g[1], g[2]))(state.obs, gains)
+            script = scripted[jnp.minimum(t, len(SCRIPTED_FORK) - 1)]
+            action = action.at[SCRIPTED].set(jnp.where(t < len(SCRIPTED_FORK), script, action[SCRIPTED]))
             stepped = jax.vmap(env.step)(state, action)
             ended = state.terminated | state.truncated
             stepped = jax.tree.map(
                 lambda new, old: jnp.where(jnp.reshape(ended, ended.shape + (1,) * (new.ndim - 1)), old, new),
                 stepped, state)
             record = dict(obs=stepped.obs, reward=stepped.reward, deviation=stepped.metrics["deviation_m"],
-                          terminated=stepped.terminated, truncated=stepped.truncated, ended=ended)
+                          terminated=stepped.terminated, truncated=stepped.truncated, ended=ended,
+                          fork_ctrl=stepped.physics.ctrl[:, 0])
             return stepped, record
 
-        final, records = jax.lax.scan(body, start, None, length=ROLLOUT_STEPS)
+        final, records = jax.lax.scan(body, start, jnp.arange(ROLLOUT_STEPS))
         return start, records, final
 
     keys = jax.random.split(jax.random.key(3), len(CURVE_NAMES))
@@ -284,7 +293,7 @@ def test_the_hand_written_follower_laps_the_curves(rollout):
 
 def test_leaving_the_curve_ends_the_episode_with_the_penalty(rollout):
     _, records, final = rollout
-    i = len(CURVE_NAMES) - 1  # steers away from the curve
+    i = AWAY  # steers away from the curve
     assert final.terminated[i] and final.metrics["success"][i] == 0.0
     last = np.flatnonzero(~records["ended"][:, i])[-1]
     assert records["deviation"][last, i] >= ENV_CONFIG.lose_distance_m
@@ -306,10 +315,10 @@ def test_reward_reading_of_eqs_4_3_to_4_5():
     assert r(0.005, 0.4) > r(0.005, 0.2) > r(0.005, 0.05)  # and in the progress along the curve
 
 
-def test_fork_commands_are_rate_limited(env):
-    state = jax.jit(env.start_on)(trajectories.classic_curves()["circle"], jax.random.key(0))
-    step = jax.jit(env.step)
-    state = step(state, jnp.asarray([1.0, 0.0]))
-    assert float(state.physics.ctrl[0]) == pytest.approx(ENV_CONFIG.fork_slew)
-    state = step(state, jnp.asarray([-1.0, 0.0]))
-    assert float(state.physics.ctrl[0]) == pytest.approx(0.0, abs=1e-7)
+def test_fork_commands_are_rate_limited(rollout):
+    """Env SCRIPTED, at rest on the circle, asked for a full left fork and then a full right one."""
+    _, records, _ = rollout
+    fork = records["fork_ctrl"][:, SCRIPTED]
+    assert not records["ended"][:2, SCRIPTED].any()
+    assert float(fork[0]) == pytest.approx(ENV_CONFIG.fork_slew)
+    assert float(fork[1]) == pytest.approx(0.0, abs=1e-7)

@@ -157,6 +157,23 @@ def test_table3_in_one_program_trains_each_n_as_a_sweep_member(table3_one_progra
         assert json.loads((member / spherical_table3.ROW_FILE).read_text(encoding="utf-8")) == rows[i]
 
 
+def test_table3_in_one_program_laps_every_member_with_one_compiled_program(table3_one_program):
+    """The members' agents differ in agent.obs_features only, a traced field that the greedy policy
+    does not read: `untraced` makes them one static agent, with the same greedy actions, so the
+    scoring compiles `_greedy_laps` once for every n."""
+    out, _, _ = table3_one_program
+    loaded = [run.load_policy(out / spherical_table3.SWEEP_DIR / "members" / str(i)) for i in (0, 1)]
+    agents = [trainer.agent for _, trainer, _ in loaded]
+    assert agents[0] != agents[1]
+    assert spherical_tables.untraced(agents[0]) == spherical_tables.untraced(agents[1])
+    assert spherical_tables.untraced(agents[0]).agent.obs_features == 0
+    assert spherical_tables._greedy_laps._cache_size() == 1
+    obs = jax.random.normal(jax.random.key(1), (3, agents[0].obs_dim))
+    for (_, trainer, agent_state) in loaded:
+        np.testing.assert_array_equal(np.asarray(spherical_tables.untraced(trainer.agent).greedy(agent_state, obs)),
+                                      np.asarray(trainer.agent.greedy(agent_state, obs)))
+
+
 def test_table3_in_one_program_keeps_a_finished_sweep_and_refuses_another(table3_one_program, monkeypatch):
     out, argv, rows = table3_one_program
     monkeypatch.setattr(spherical_table3.sweep, "train_sweep", lambda *a, **k: pytest.fail("trained again"))

@@ -131,15 +131,27 @@ def test_random_curves_are_evenly_spaced_smooth_and_star_shaped(curves):
 
 
 def test_random_curve_is_a_function_of_its_key(curves):
-    key = jax.random.split(jax.random.key(0), NUM_CURVES)[3]
-    np.testing.assert_allclose(np.asarray(jax.jit(T.random_curve)(key)), curves[3], atol=1e-5)
+    """The same keys in another order give the same curves in that order (the module's one compiled
+    shape): a curve depends on its key, not on its place in the batch."""
+    order = np.roll(np.arange(NUM_CURVES), -3)
+    shuffled = np.asarray(random_curves(jax.random.split(jax.random.key(0), NUM_CURVES)[order]))
+    np.testing.assert_allclose(shuffled[0], curves[3], atol=1e-5)
+    np.testing.assert_allclose(shuffled, curves[order], atol=1e-5)
     assert np.abs(curves[0] - curves[1]).max() > 0.1
+
+
+@jax.jit
+def random_curves_within(keys, low_m, high_m, max_draws):
+    """`random_curve` of keys (6,) with the length bounds and the draw limit as arguments: the
+    rejection tests below share this one compiled program."""
+    config = dataclasses.replace(T.RandomCurveConfig(), length_bounds_m=(low_m, high_m), max_draws=max_draws)
+    return jax.vmap(lambda k: T.random_curve(k, N, config))(keys)
 
 
 def test_rejection_loop_matches_a_python_loop_over_draws():
     config = dataclasses.replace(T.RandomCurveConfig(), length_bounds_m=(13.8, 14.0))
     keys = jax.random.split(jax.random.key(2), 6)
-    got = np.asarray(jax.jit(jax.vmap(lambda k: T.random_curve(k, N, config)))(keys))
+    got = np.asarray(random_curves_within(keys, 13.8, 14.0, config.max_draws))
     draw = jax.jit(lambda k: (lambda c: (c, T.curve_accepted(c, config)))(T.draw_curve(k, N, config)))
     draws = []
     for i, key in enumerate(keys):
@@ -154,9 +166,8 @@ def test_rejection_loop_matches_a_python_loop_over_draws():
 
 
 def test_impossible_bounds_give_the_circle():
-    config = dataclasses.replace(T.RandomCurveConfig(), length_bounds_m=(1.0, 2.0), max_draws=3)
-    curve = jax.jit(lambda k: T.random_curve(k, N, config))(jax.random.key(3))
-    np.testing.assert_allclose(np.linalg.norm(np.asarray(curve), axis=-1), 2.0, rtol=1e-6)
+    curves = random_curves_within(jax.random.split(jax.random.key(3), 6), 1.0, 2.0, 3)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(curves), axis=-1), 2.0, rtol=1e-6)
 
 
 @pytest.mark.parametrize("name, length_m", [("rectangle", 7.0), ("circle", 12.564), ("lemniscate", 13.627)])
