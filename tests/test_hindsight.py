@@ -91,8 +91,7 @@ def test_loop_stores_the_relabelled_copies_and_their_successes():
     horizon = 10
     cfg = config.load("experiments/panda_ddqn_strict.toml", SHORT_PANDA + [f"replay.hindsight_horizon={horizon}"])
     trainer, hparams = build(cfg)
-    state = jax.jit(trainer.init)(jax.random.key(0), hparams)
-    state, _ = jax.jit(trainer.run_chunk)(state, hparams)
+    state, _ = jax.jit(lambda key, hp: trainer.run_chunk(trainer.init(key, hp), hp))(jax.random.key(0), hparams)
     iterations = 1600 // 16
     stored = int(state.replay.win.size) + int(state.replay.lose.size)
     assert stored == 16 * iterations + 16 * (iterations - horizon + 1)
@@ -119,6 +118,6 @@ def test_hindsight_refuses_what_it_cannot_relabel():
 def test_hindsight_off_leaves_the_replay_as_before():
     cfg = config.load("experiments/panda_ddqn_strict.toml", SHORT_PANDA)
     trainer, hparams = build(cfg)
-    state = jax.jit(trainer.init)(jax.random.key(0), hparams)
+    state = jax.eval_shape(trainer.init, jax.random.key(0), hparams)  # the initial state's structure
     assert state.inserts == ()  # no goal window
     assert isinstance(state.replay, replay.TwoBucket)

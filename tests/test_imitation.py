@@ -68,14 +68,16 @@ def test_pretrained_greedy_policy_matches_the_teacher_on_held_out_states():
 
 @pytest.fixture(scope="module")
 def initial_states():
-    """Trainer.init of the headline (small buffer) with imitation off and on (10 steps), same key."""
-    states = {}
+    """Trainer.init of the headline (small buffer) with imitation off and on (10 steps), same key,
+    both in one program (the two share everything but the pre-training)."""
+    built = {}
     for steps in (0, 10):
         cfg = config.load(EXPERIMENT, [*SMALL, f"imitation.steps={steps}", "imitation.rollout_steps=4",
                                        "imitation.batch_size=32"])
-        trainer, hparams = build(cfg)
-        states[steps] = (trainer, jax.device_get(jax.jit(trainer.init)(jax.random.key(7), hparams)))
-    return states
+        built[steps] = build(cfg)
+    init_both = jax.jit(lambda key, hps: {steps: built[steps][0].init(key, hp) for steps, hp in hps.items()})
+    states = jax.device_get(init_both(jax.random.key(7), {steps: hparams for steps, (_, hparams) in built.items()}))
+    return {steps: (trainer, states[steps]) for steps, (trainer, _) in built.items()}
 
 
 def _raw(x):
