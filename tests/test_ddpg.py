@@ -400,16 +400,17 @@ def test_ou_state_carries_within_an_episode_and_restarts_at_zero_after_it():
     cfg = config.load(None, [*PROBE, "agent.algo=ddpg", "explore.noise=ou"])
     agent, hparams = make_agent(cfg, env.spec)
     trainer = make_train(env, agent, cfg)
-    state = trainer.init(jax.random.key(0), hparams)
+    act_and_step = jax.jit(trainer.act_and_step)  # one program for the three steps below
+    state = jax.jit(trainer.init)(jax.random.key(0), hparams)
     assert state.noise.shape == (8, 1) and not np.any(np.asarray(state.noise))
-    first, _, done = trainer.act_and_step(state, hparams)
+    first, _, done = act_and_step(state, hparams)
     assert not np.any(np.asarray(done)) and np.all(np.asarray(first.noise) != 0)
     # The first step's action is mu(s) + noise * half-range (half-range 1 here).
     mu = agent.greedy(state.agent, state.env_state.obs)
     taken = np.clip(np.asarray(mu + first.noise), -1, 1)
-    _, batch, _ = trainer.act_and_step(state, hparams)
+    _, batch, _ = act_and_step(state, hparams)
     np.testing.assert_allclose(np.asarray(batch.action), taken, atol=1e-6)
-    second, _, done = trainer.act_and_step(first, hparams)
+    second, _, done = act_and_step(first, hparams)
     assert np.all(np.asarray(done)) and not np.any(np.asarray(second.noise))
 
 
@@ -418,11 +419,12 @@ def test_sinusoid_state_is_fixed_within_an_episode_and_redrawn_after_it():
     cfg = config.load(None, [*PROBE, "agent.algo=ddpg", "explore.noise=sinusoid", "explore.sinusoid_dt=0.1"])
     agent, hparams = make_agent(cfg, env.spec)
     trainer = make_train(env, agent, cfg)
-    state = trainer.init(jax.random.key(0), hparams)
+    act_and_step = jax.jit(trainer.act_and_step)  # one program for the two steps below
+    state = jax.jit(trainer.init)(jax.random.key(0), hparams)
     noise = state.noise
     assert isinstance(noise, explore.SinusoidNoise) and noise.phase.shape == (8, 1)
     assert np.all(np.asarray(noise.noisy)) and not np.any(np.asarray(noise.steps))
-    first, batch, done = trainer.act_and_step(state, hparams)
+    first, batch, done = act_and_step(state, hparams)
     assert not np.any(np.asarray(done))
     for name in ("amplitude", "omega", "sigma", "phase", "noisy"):
         np.testing.assert_array_equal(np.asarray(getattr(first.noise, name)), np.asarray(getattr(noise, name)))
@@ -432,7 +434,7 @@ def test_sinusoid_state_is_fixed_within_an_episode_and_redrawn_after_it():
     eps = explore.sinusoid_noise(noise, key_act, 0.1)
     mu = agent.greedy(state.agent, state.env_state.obs)
     np.testing.assert_allclose(np.asarray(batch.action), np.clip(np.asarray(mu + 0.3 * eps), -1, 1), atol=1e-6)
-    second, _, done = trainer.act_and_step(first, hparams)
+    second, _, done = act_and_step(first, hparams)
     assert np.all(np.asarray(done)) and int(second.noise.episodes) == 8 and not np.any(np.asarray(second.noise.steps))
     for name in ("amplitude", "omega", "sigma", "phase"):
         assert np.all(np.asarray(getattr(second.noise, name)) != np.asarray(getattr(noise, name))), name

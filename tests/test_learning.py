@@ -308,17 +308,26 @@ def test_same_seed_gives_bitwise_identical_params(corridor_run):
         np.testing.assert_array_equal(a, b)
 
 
-def test_different_seeds_give_different_params(corridor_run):
-    state, _ = corridor_run.train(jax.random.key(1), corridor_run.hparams)
+@pytest.fixture(scope="module")
+def corridor_seed_1(corridor_run) -> tuple:
+    """The corridor run's program at key 1: (final state, metrics). Shared by the seed and vmap
+    tests, which both compare against it."""
+    return corridor_run.train(jax.random.key(1), corridor_run.hparams)
+
+
+def test_different_seeds_give_different_params(corridor_run, corridor_seed_1):
+    state, _ = corridor_seed_1
     assert any(not np.array_equal(a, b) for a, b in zip(_leaves(state), _leaves(corridor_run.state), strict=True))
 
 
-def test_vmap_train_over_two_keys_matches_two_single_runs(corridor_run):
+def test_vmap_train_over_two_keys_matches_two_single_runs(corridor_run, corridor_seed_1):
+    """The single runs are the corridor fixture's own (key 0, the seed the run was trained with:
+    the same-seed test shows a rerun is bitwise the same) and key 1's."""
     keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
     train = jax.jit(jax.vmap(corridor_run.trainer.train, in_axes=(0, None)))
     batched, batched_metrics = train(keys, corridor_run.hparams)
-    for i, key in enumerate(keys):
-        single, single_metrics = corridor_run.train(key, corridor_run.hparams)
+    singles = [(corridor_run.state, corridor_run.metrics), corridor_seed_1]
+    for i, (single, single_metrics) in enumerate(singles):
         for a, b in zip(jax.tree.leaves(batched.agent.params), _leaves(single), strict=True):
             np.testing.assert_allclose(np.asarray(a)[i], b, atol=1e-5, rtol=1e-5)
         for name in ("episodes", "eval_mean_return", "env_steps"):

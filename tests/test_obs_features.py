@@ -55,9 +55,9 @@ def trained(request):
     overrides, k = CASES[request.param]
     cfg = config.load(None, [*TINY, *overrides, f"agent.obs_features={k}"])
     trainer, hparams = build(cfg)
-    key = jax.random.key(0)
-    start = jax.jit(trainer.init)(key, hparams)
-    state, _ = jax.jit(trainer.train)(key, hparams)
+    # The initial state and the trained one from one program (train starts from that same init).
+    start_and_train = jax.jit(lambda key, hp: (trainer.init(key, hp), trainer.train(key, hp)[0]))
+    start, state = start_and_train(jax.random.key(0), hparams)
     return cfg, trainer, k, start, state
 
 

@@ -22,8 +22,8 @@ EASY = [
     "env.params.timeout_steps=50",
     "env.params.min_target_distance_m=0.06",
     "train.num_envs=32",
-    "train.total_env_steps=96000",
-    "train.chunk_env_steps=96000",
+    "train.total_env_steps=72000",
+    "train.chunk_env_steps=72000",
     "train.learning_starts=3200",
     "replay.capacity=50000",
     "replay.win_capacity=10000",
@@ -31,7 +31,7 @@ EASY = [
     "agent.lr=1e-3",
     "agent.gamma=0.95",
     "agent.target_period=200",
-    "explore.eps_decay_steps=48000",
+    "explore.eps_decay_steps=36000",
     "train.eval_envs=200",
     "train.eval_episodes=2",
 ]
@@ -53,7 +53,7 @@ def before_and_after():
 def test_short_panda_run_raises_greedy_success(before_and_after):
     before, after, _ = before_and_after
     assert float(after.episodes) == float(before.episodes) == 400.0
-    # Measured, seeds 0-5 (vmapped): 0.11-0.21 before, 0.83-0.92 after (400 episodes each).
+    # Measured, seeds 0-3 (vmapped): 0.12-0.16 before, 0.80-0.85 after (400 episodes each).
     assert float(after.success_rate) >= 0.6
     assert float(after.success_rate) >= float(before.success_rate) + 0.4
 
