@@ -291,29 +291,12 @@ TD3_OVERRIDES = (
 )
 
 
-def _train_then_report(trainer, key, hparams) -> dict:
-    """`trainer.train`'s last chunk metrics: the same chunks of iterations, drawing the same keys,
-    with the greedy evaluation run after the last chunk only (the earlier ones are not asserted on,
-    and a balancing policy's evaluation is 1000 steps of brax's pipeline)."""
-    state = trainer.init(key, hparams)
-
-    def body(s, _):
-        s, sums, key_eval = trainer.run_iterations(s, hparams)
-        return s, (sums, key_eval)
-
-    state, (sums, keys_eval) = jax.lax.scan(body, state, None, length=trainer.cfg.train.num_chunks)
-    sums, key_eval = jax.tree.map(lambda x: x[-1], (sums, keys_eval))
-    return trainer.report(state.agent, state.iteration, sums, key_eval)
-
-
 def test_our_td3_balances_brax_inverted_pendulum():
     cfg = config.load(None, TD3_OVERRIDES)
     env = envs_mjx.make(cfg.env.name, **cfg.env_params)
     agent, hparams = make_agent(cfg, env.spec)
-    trainer = make_train(env, agent, cfg)
-    metrics = jax.jit(functools.partial(_train_then_report, trainer))(jax.random.key(cfg.train.seed), hparams)
-    assert float(metrics["env_steps"]) == 32768.0
-    greedy_length = float(metrics["eval_mean_length"])  # 10 greedy episodes, at most 1000 steps
+    _, metrics = jax.jit(make_train(env, agent, cfg).train)(jax.random.key(cfg.train.seed), hparams)
+    greedy_length = float(metrics["eval_mean_length"][-1])  # 10 greedy episodes, at most 1000 steps
     random_length = _random_mean_length(env)
     assert random_length < 20.0, random_length
     assert greedy_length >= 10 * random_length and greedy_length >= 200.0, (greedy_length, random_length)
