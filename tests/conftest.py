@@ -24,8 +24,9 @@ SLOW_MODULES = frozenset({
 # hands each module whole to one worker in collection order, so these are collected first: started
 # last, one of them would keep a worker busy after the other has run out of modules.
 LONGEST_FIRST = (
-    "test_faults", "test_spherical_tables", "test_sweep", "test_results", "test_compile_cache", "test_brax_compat",
-    "test_ddpg", "test_learning", "test_run_programs", "test_explorer", "test_panda", "test_spherical",
+    "test_spherical_tables", "test_faults", "test_results", "test_sweep", "test_run_programs", "test_ddpg",
+    "test_brax_compat", "test_learning", "test_compile_cache", "test_imitation", "test_render", "test_classic",
+    "test_spherical", "test_action_mask", "test_obs_features",
 )
 
 
