@@ -131,10 +131,12 @@ def test_random_curves_are_evenly_spaced_smooth_and_star_shaped(curves):
 
 
 def test_random_curve_is_a_function_of_its_key(curves):
-    """The same keys in another order give the same curves in that order (the module's one compiled
-    shape): a curve depends on its key, not on its place in the batch."""
+    """One key's curve drawn alone, and the same keys in another order, give the batch's curves: a
+    curve depends on its key, not on the batch (vmap's rejection loop) nor its place in it."""
+    keys = jax.random.split(jax.random.key(0), NUM_CURVES)
+    np.testing.assert_allclose(np.asarray(jax.jit(T.random_curve)(keys[3])), curves[3], atol=1e-5)
     order = np.roll(np.arange(NUM_CURVES), -3)
-    shuffled = np.asarray(random_curves(jax.random.split(jax.random.key(0), NUM_CURVES)[order]))
+    shuffled = np.asarray(random_curves(keys[order]))
     np.testing.assert_allclose(shuffled[0], curves[3], atol=1e-5)
     np.testing.assert_allclose(shuffled, curves[order], atol=1e-5)
     assert np.abs(curves[0] - curves[1]).max() > 0.1
