@@ -41,6 +41,15 @@ the wall uniform in the longer half of the box sides, [(`obstacle_min_m` + `obst
 It replaces the first box; the other boxes are drawn as above, clear of the start. The start disc
 is centred across the channel (w / 2 from the wall), along it uniform between `pocket_margin_m` =
 0.01 m clear of the closed end and the box's open end, with a uniform heading.
+A share `pocket_bay_share` of the pocket resets (default 0) starts in a bay instead: two boxes
+standing out from a random wall, a gap w uniform in [`pocket_min_m`, `pocket_max_m`] apart along
+it (the geometry of a trained policy's remaining wedged protocol minute, start 3 room 1: the
+bottom wall between boxes 0.42 m apart), each box a gap uniform in [0, 2 robot_radius_m) from the
+wall, which the disc cannot pass, its depth into the room uniform in [0.25, 0.4] m and its width
+along the wall in [`obstacle_min_m`, `obstacle_max_m`], the bay's centre uniform along the wall
+where both fit. They replace the first two boxes. The start disc is centred across the bay, its
+distance from the wall uniform between `pocket_margin_m` clear of the wall and the shallower box's
+depth, with a uniform heading (`bay_boxes`).
 
 Sensors ("an array of four time-of-flight (ToF) distance sensors on the front of the chassis,
 splayed out slightly such that the outer two sensors can detect objects diagonally in front of
@@ -187,7 +196,7 @@ class ExplorerConfig:
                                      "physics_dt_s episode_s pocket_min_m pocket_max_m",
                             non_negative="num_obstacles start_clearance_m sensor_noise_std contact_release_m "
                                          "collision_penalty pocket_margin_m",
-                            unit="dusty_episode_prob dusty_step_prob alpha pocket_prob",
+                            unit="dusty_episode_prob dusty_step_prob alpha pocket_prob pocket_bay_share",
                             action_space=Range(0, 3))
 
     room_size_m: float = 2.0  # side of the square walled room, m
@@ -218,6 +227,7 @@ class ExplorerConfig:
     pocket_min_m: float = 0.2  # narrowest alcove, wall to box, m
     pocket_max_m: float = 0.45  # widest alcove, m
     pocket_margin_m: float = 0.01  # least gap between the start disc and the alcove's closed end, m
+    pocket_bay_share: float = 0.0  # of the pocket resets, the share in a bay between two boxes at a wall
 
     def __post_init__(self):
         def check(ok: bool, field: str, allowed: str):
@@ -252,6 +262,8 @@ class ExplorerConfig:
         check(2 * self.robot_radius_m < self.pocket_min_m <= self.pocket_max_m
               and self.pocket_max_m + self.obstacle_max_m < self.room_size_m, "pocket_min_m",
               "above the robot's diameter, at most pocket_max_m, which with obstacle_max_m fits in the room")
+        check(0.0 <= self.pocket_bay_share <= 1.0 and (self.pocket_bay_share == 0.0 or self.num_obstacles >= 2),
+              "pocket_bay_share", "in [0, 1], and 0 unless num_obstacles >= 2 (a bay takes two boxes)")
         check(0.0 <= self.pocket_margin_m <= self.obstacle_min_m - self.robot_radius_m, "pocket_margin_m",
               "at least 0 and at most obstacle_min_m - robot_radius_m (a start disc beside the shortest box)")
 
@@ -372,6 +384,27 @@ def pocket_box(half_size_m: float, corner: Array, along_x: Array, width_m: Array
     point_y = jnp.stack([coord(corner[0], 0.5 * width_m), coord(corner[1], depth_m)])
     return (jnp.where(along_x, box_x, box_y).astype(jnp.float32),
             jnp.where(along_x, point_x, point_y).astype(jnp.float32))
+
+
+def bay_boxes(half_size_m: float, corner: Array, along_x: Array, centre_m: Array, width_m: Array,
+              sides_m: Array, gaps_m: Array, depths_m: Array, start_m: Array) -> tuple[Array, Array]:
+    """A bay between two boxes at a wall: the boxes (2, 4) x_min, y_min, x_max, y_max and a point (2,).
+    Per-example.
+
+    The wall and the frame are `pocket_box`'s: u along the wall from the corner's other wall, v
+    into the room from the wall (the horizontal wall y = corner_y L/2 if `along_x`, else the
+    vertical one). The bay is centred at u = centre_m, its boxes' facing sides width_m apart;
+    box i (i = 0 below u, 1 above) has width sides_m[i] along u and spans v in [gaps_m[i],
+    gaps_m[i] + depths_m[i]]; the point is (centre_m, start_m).
+    """
+    inner = jnp.stack([centre_m - 0.5 * width_m, centre_m + 0.5 * width_m])
+    outer = jnp.stack([inner[0] - sides_m[0], inner[1] + sides_m[1]])
+    boxes = [pocket_box(half_size_m, corner, along_x, gaps_m[i], jnp.abs(outer[i] - inner[i]), depths_m[i],
+                        jnp.minimum(inner[i], outer[i]), jnp.zeros(()))[0] for i in range(2)]
+    # pocket_box's point is (depth, width / 2) in (u, v): ask for (centre_m, start_m).
+    _, point = pocket_box(half_size_m, corner, along_x, 2.0 * start_m, jnp.zeros(()), jnp.zeros(()),
+                          jnp.zeros(()), centre_m)
+    return jnp.stack(boxes), point
 
 
 def delta_table(speed_delta: float) -> np.ndarray:
@@ -499,6 +532,15 @@ class Explorer:
         gains = explorer_policies.hand_coded_gains()
         return lambda obs: policy(gains, obs)
 
+    def _pocket_wall(self, keys: Array) -> tuple[Array, Array, Array]:
+        """From keys[0:3]: a corner's signs (2,), whether the wall is its horizontal one, and the
+        pocket's width w in [pocket_min_m, pocket_max_m] (the frame of `pocket_box`)."""
+        c = self.config
+        corner = jnp.where(jax.random.bernoulli(keys[0], 0.5, (2,)), 1.0, -1.0)
+        along_x = jax.random.bernoulli(keys[1], 0.5)
+        width = jax.random.uniform(keys[2], (), jnp.float32, c.pocket_min_m, c.pocket_max_m)
+        return corner, along_x, width
+
     def draw_pocket(self, key: Key) -> tuple[Array, Array]:
         """A dead-end alcove and a start pose inside it: box (4,) m and pose (3,). Per-example.
 
@@ -506,9 +548,7 @@ class Explorer:
         """
         c = self.config
         keys = jax.random.split(key, 8)
-        corner = jnp.where(jax.random.bernoulli(keys[0], 0.5, (2,)), 1.0, -1.0)
-        along_x = jax.random.bernoulli(keys[1], 0.5)
-        width = jax.random.uniform(keys[2], (), jnp.float32, c.pocket_min_m, c.pocket_max_m)
+        corner, along_x, width = self._pocket_wall(keys)
         longer = 0.5 * (c.obstacle_min_m + c.obstacle_max_m)
         length = jax.random.uniform(keys[3], (), jnp.float32, longer, c.obstacle_max_m)
         thickness = jax.random.uniform(keys[7], (), jnp.float32, c.obstacle_min_m, c.obstacle_max_m)
@@ -521,9 +561,31 @@ class Explorer:
         box, position = pocket_box(c.half_size_m, corner, along_x, width, length, thickness, end_gap, depth)
         return box, jnp.concatenate([position, heading[None]])
 
+    def draw_bay(self, key: Key) -> tuple[Array, Array]:
+        """A bay between two boxes at a wall and a start pose inside it: boxes (2, 4) m and pose (3,).
+        Per-example.
+
+        See the module docstring ("Pocket rooms"); `bay_boxes` is the geometry.
+        """
+        c = self.config
+        keys = jax.random.split(key, 8)
+        corner, along_x, width = self._pocket_wall(keys)
+        sides = jax.random.uniform(keys[3], (2,), jnp.float32, c.obstacle_min_m, c.obstacle_max_m)
+        longer = 0.5 * (c.obstacle_min_m + c.obstacle_max_m)
+        depths = jax.random.uniform(keys[4], (2,), jnp.float32, longer, c.obstacle_max_m)
+        gaps = jax.random.uniform(keys[5], (2,), jnp.float32, 0.0, 2 * c.robot_radius_m)
+        low, high = 0.5 * width + sides[0], c.room_size_m - 0.5 * width - sides[1]
+        centre = low + (high - low) * jax.random.uniform(keys[6], (), jnp.float32)
+        key_start, key_heading = jax.random.split(keys[7])
+        near = c.robot_radius_m + c.pocket_margin_m
+        start = jax.random.uniform(key_start, (), jnp.float32, near, jnp.minimum(gaps + depths, c.obstacle_max_m).min())
+        heading = jax.random.uniform(key_heading, (), jnp.float32, -math.pi, math.pi)
+        boxes, position = bay_boxes(c.half_size_m, corner, along_x, centre, width, sides, gaps, depths, start)
+        return boxes, jnp.concatenate([position, heading[None]])
+
     def reset(self, key: Key) -> State:
         """A random start pose and a new room drawn around it, or (`pocket_prob`) a start in an
-        alcove. Per-example."""
+        alcove or (`pocket_bay_share` of those) a bay. Per-example."""
         c = self.config
         if c.pocket_prob == 0.0:  # static config: the draws of the default, unchanged
             key_pose, key_start = jax.random.split(key)
@@ -532,9 +594,16 @@ class Explorer:
         key_room, key_start = jax.random.split(key_start)
         box, pocket_pose = self.draw_pocket(key_pocket)
         use = jax.random.bernoulli(key_use, c.pocket_prob)
+        if c.pocket_bay_share > 0.0:  # static: without bays, the draws above alone, unchanged
+            key_bay, key_kind = jax.random.split(jax.random.fold_in(key_pocket, 1))
+            bay, bay_pose = self.draw_bay(key_bay)
+            in_bay = use & jax.random.bernoulli(key_kind, c.pocket_bay_share)
+            pocket_pose = jnp.where(in_bay, bay_pose, pocket_pose)
         pose = jnp.where(use, pocket_pose, self.draw_pose(key_pose))
         boxes = self.draw_boxes(key_room, pose[0:2])
         boxes = boxes.at[0].set(jnp.where(use, box, boxes[0])) if c.num_obstacles else boxes
+        if c.pocket_bay_share > 0.0:
+            boxes = boxes.at[0:2].set(jnp.where(in_bay, bay, boxes[0:2]))
         return self.reset_at(key_start, pose, boxes)
 
     def _drive(self, info: ExplorerInfo, motors: Array) -> tuple[Array, Array, Array]:

@@ -29,6 +29,9 @@ A result.toml reads:
                                              # become each seed / its position in `seeds`
     # or, one source per seed:  sources = [{file = "...", key = [...]}, ...]
     # once = true: one value for all the seeds together (a sweep's wall time, a baseline policy)
+    # passes = {below = 0.05, what = "below the hand-coded 0.05"}: after the measure, how many
+    #   seeds pass, "9 of 10 seeds below the hand-coded 0.05"; `below`, `above` (strictly) or `at_least`, a
+    #   number or a source {file = "...", key = [...]} (the bound read from a committed file)
 
     [time]                                   # the same fields as one [[ours]] measure
     label = "to the stop, compile included"
@@ -114,6 +117,24 @@ def _values(measure: dict, directory: Path, seeds: list) -> list:
     return [v * float(measure.get("scale", 1.0)) for v in values]
 
 
+def _bound(bound, directory: Path) -> float:
+    """A `passes` bound: a number, or one value read like a measure's single source."""
+    if isinstance(bound, dict):
+        return _values({**bound, "once": True}, directory, [0])[0]
+    return float(bound)
+
+
+def _passing_text(values: list, passes: dict, directory: Path) -> str:
+    """How many of the seeds' values pass a measure's `passes`: "k of n seeds <what>"."""
+    tests = {"below": lambda v, b: v < b, "above": lambda v, b: v > b, "at_least": lambda v, b: v >= b}
+    given = [name for name in tests if name in passes]
+    if len(given) != 1:
+        raise ValueError(f"{directory.name}: passes needs one of below, above, at_least")
+    bound = _bound(passes[given[0]], directory)
+    passed = sum(tests[given[0]](v, bound) for v in values)
+    return f"{passed} of {len(values)} seeds {passes['what']}"
+
+
 def _measure_text(values: list, fmt: str, label: str) -> str:
     """A measure over seeds as text: the one value, "value label (every seed)", or
     "mean (min to max) label"."""
@@ -138,13 +159,19 @@ def _cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _ours_text(measure: dict, directory: Path, seeds: list) -> str:
+    values = _values(measure, directory, seeds)
+    text = _measure_text(values, measure.get("format", "{:.3g}"), measure["label"])
+    if "passes" in measure:
+        text += ", " + _passing_text(values, measure["passes"], directory)
+    return text
+
+
 def read_row(directory: Path) -> Row:
     """The row of one results directory, from its result.toml and the files it names."""
     spec = tomllib.loads((directory / "result.toml").read_text())
     seeds = [int(s) for s in spec["seeds"]]
-    ours = "; ".join(
-        _measure_text(_values(m, directory, seeds), m.get("format", "{:.3g}"), m["label"]) for m in spec["ours"]
-    )
+    ours = "; ".join(_ours_text(m, directory, seeds) for m in spec["ours"])
     timing = spec["time"]
     time_text = "; ".join(
         [_measure_text(_values(timing, directory, seeds), timing.get("format", "{:.0f} s"), timing["label"])]

@@ -26,6 +26,7 @@ from envs_mjx.explorer import (
     PRESETS,
     Explorer,
     ExplorerConfig,
+    bay_boxes,
     cast_rays,
     clearance,
     motor_command,
@@ -524,6 +525,58 @@ def test_pocket_prob_zero_keeps_the_default_draws_and_reset_at_ignores_pockets()
     in_pocket = np.mean([_dead_end(b[0], p, C) for b, p in zip(np.asarray(half.info.boxes), np.asarray(half.info.pose),
                                                                 strict=True)])
     assert 0.4 < in_pocket < 0.6
+
+
+def test_bay_boxes_by_hand():
+    # The bottom wall (corner (1, -1), along x): u = 1 - x from the right wall, v = y + 1 from the
+    # bottom wall. Centre u = 0.8 (x = 0.2), 0.3 wide: the boxes' facing sides at x = 0.35 and 0.05.
+    boxes, point = jax.jit(bay_boxes, static_argnums=0)(
+        1.0, jnp.array([1.0, -1.0]), True, 0.8, 0.3, jnp.array([0.2, 0.1]), jnp.array([0.05, 0.1]),
+        jnp.array([0.3, 0.35]), 0.12)
+    np.testing.assert_allclose(np.asarray(boxes), [[0.35, -0.95, 0.55, -0.65], [-0.05, -0.9, 0.05, -0.55]], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(point), [0.2, -0.88], atol=1e-6)
+
+
+BAYS = Explorer(dataclasses.replace(C, pocket_prob=1.0, pocket_bay_share=1.0))
+
+
+def _bay(boxes, pose, c):
+    """Whether boxes[0:2] and one wall close a bay round the disc at `pose` (numpy): both boxes less
+    than a diameter from the wall the disc faces out from, their facing sides in [pocket_min,
+    pocket_max] apart with the disc centred between them, and the disc no deeper than either box."""
+    h, r = c.half_size_m, c.robot_radius_m
+    for v_axis in (0, 1):
+        u_axis, sv = 1 - v_axis, np.sign(pose[v_axis])
+        near = h - sv * boxes[:2, [v_axis, v_axis + 2]]  # each box's distances from the wall
+        gap, depth = near.min(axis=1), near.max(axis=1)
+        lo, hi = sorted(boxes[:2, [u_axis, u_axis + 2]].tolist(), key=lambda s: s[0])
+        facing = hi[0] - lo[1]
+        disc_v = h - sv * pose[v_axis]
+        if (np.all(gap < 2 * r) and c.pocket_min_m - 1e-5 <= facing <= c.pocket_max_m + 1e-5
+                and abs(pose[u_axis] - 0.5 * (lo[1] + hi[0])) < 1e-5
+                and r + c.pocket_margin_m - 1e-5 <= disc_v <= depth.min() + gap.min() + 1e-5):
+            return True
+    return False
+
+
+def test_bay_resets_start_the_robot_between_two_boxes_at_a_wall():
+    states = jax.jit(jax.vmap(BAYS.reset))(jax.random.split(jax.random.key(15), 256))
+    boxes, poses = np.asarray(states.info.boxes), np.asarray(states.info.pose)
+    assert all(_bay(boxes[i], poses[i], BAYS.config) for i in range(256))
+    assert not any(_dead_end(boxes[i, 0], poses[i], BAYS.config) for i in range(256))
+    gaps = np.asarray(batched_clearance(jnp.asarray(poses[:, 0:2]), jnp.asarray(boxes)))
+    assert np.all(gaps >= BAYS.config.pocket_margin_m - 1e-5)  # the start disc touches nothing
+    walls = {(int(np.argmax(np.abs(p[0:2]))), int(np.sign(p[np.argmax(np.abs(p[0:2]))]))) for p in poses}
+    assert len(walls) == 4  # every wall occurs
+    # A share of one half: about half the pocket resets are bays, the rest the corner alcoves.
+    half = Explorer(dataclasses.replace(C, pocket_prob=1.0, pocket_bay_share=0.5))
+    mixed = jax.jit(jax.vmap(half.reset))(jax.random.split(jax.random.key(16), 512))
+    b, p = np.asarray(mixed.info.boxes), np.asarray(mixed.info.pose)
+    kinds = [(_bay(b[i], p[i], C), _dead_end(b[i, 0], p[i], C)) for i in range(512)]
+    assert all(bay != alcove for bay, alcove in kinds)
+    assert 0.4 < np.mean([bay for bay, _ in kinds]) < 0.6
+    with pytest.raises(ValueError, match="pocket_bay_share"):
+        ExplorerConfig(pocket_bay_share=0.5, num_obstacles=1)
 
 
 @pytest.fixture(scope="module")

@@ -40,21 +40,48 @@ def test_spread_over_seeds_is_mean_and_range():
     assert table._measure_text([1.0, 2.0, 6.0], "{:.1f}", "x") == "3.0 (1.0 to 6.0) x"
 
 
-def test_efficiency_measures_follow_the_time_and_scale_their_values(tmp_path, monkeypatch):
+def _results_dir(tmp_path, monkeypatch, data: str, spec: str):
+    """A results directory x in tmp_path with s.json = `data` and result.toml = `spec`, which the
+    table module reads as its only source root."""
     directory = tmp_path / "results" / "x"
     directory.mkdir(parents=True)
-    (directory / "s.json").write_text('{"wall_s": 12.0, "episodes": 340.0, "env_steps": 65536.0}')
-    (directory / "result.toml").write_text(
+    (directory / "s.json").write_text(data)
+    (directory / "result.toml").write_text(spec)
+    monkeypatch.setattr(table, "ROOT", tmp_path)
+    monkeypatch.setattr(table, "SOURCE_ROOTS", (tmp_path / "results",))
+    return directory
+
+
+def test_efficiency_measures_follow_the_time_and_scale_their_values(tmp_path, monkeypatch):
+    directory = _results_dir(
+        tmp_path, monkeypatch, '{"wall_s": 12.0, "episodes": 340.0, "env_steps": 65536.0}',
         'system = "s"\npaper = "p"\npaper_figure = "f"\nseeds = [0]\ndevice = "d"\ncommand = "c"\n'
         '[[ours]]\nlabel = "o"\nfile = "s.json"\nkey = ["wall_s"]\n'
         '[time]\nlabel = "to it"\nfile = "s.json"\nkey = ["wall_s"]\n'
         '[[efficiency]]\nlabel = "episodes"\nformat = "{:.0f}"\nfile = "s.json"\nkey = ["episodes"]\n'
         '[[efficiency]]\nlabel = "env steps"\nformat = "{:.0f} k"\nscale = 0.001\nfile = "s.json"\n'
         'key = ["env_steps"]\n')
-    monkeypatch.setattr(table, "ROOT", tmp_path)
-    monkeypatch.setattr(table, "SOURCE_ROOTS", (tmp_path / "results",))
     row = table.read_row(directory)
     assert row.cells[6] == "12 s to it; 340 episodes; 66 k env steps"
+
+
+def test_passes_counts_the_seeds_past_a_bound_read_from_a_file_or_given(tmp_path, monkeypatch):
+    directory = _results_dir(
+        tmp_path, monkeypatch, '{"c": [0.0, 0.05, 0.08, 0.01], "hand": 0.05, "n": [100, 97, 100, 100]}',
+        'system = "s"\npaper = "p"\npaper_figure = "f"\nseeds = [0, 1, 2, 3]\ndevice = "d"\ncommand = "c"\n'
+        '[[ours]]\nlabel = "per minute"\nformat = "{:.2f}"\nfile = "s.json"\nkey = ["c", "{i}"]\n'
+        'passes = {below = {file = "s.json", key = ["hand"]}, what = "below the hand-coded"}\n'
+        '[[ours]]\nlabel = "% path"\nformat = "{:.0f}"\nfile = "s.json"\nkey = ["n", "{i}"]\n'
+        'passes = {at_least = 100, what = "lap it"}\n'
+        '[time]\nlabel = "t"\nfile = "s.json"\nkey = ["hand"]\nonce = true\n')
+    row = table.read_row(directory)
+    # 0.05 is not below 0.05: strictly below, two of four.
+    assert row.cells[3].startswith("0.04 (0.00 to 0.08) per minute, 2 of 4 seeds below the hand-coded; "
+                                   "99 (97 to 100) % path, 3 of 4 seeds lap it")
+    bad = (directory / "result.toml").read_text().replace("at_least = 100, ", "")
+    (directory / "result.toml").write_text(bad)
+    with pytest.raises(ValueError, match="x: passes needs one of below, above, at_least"):
+        table.read_row(directory)
 
 
 def test_a_marker_with_a_group_takes_only_that_groups_rows():
