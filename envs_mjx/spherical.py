@@ -39,7 +39,9 @@ inside of the shell (R_in 0.145 m). A desk-sized robot of 2.05 kg. Model:
                 Drawing a random curve (rejection sampling) costs about 0.4 ms on a CPU, and the
                 auto-reset wrapper computes a reset at every step, so training draws from a bank
                 of `curve_bank` curves made once from `curve_seed`; held-out evaluation should
-                use fresh curves (curve_bank = 0) or another seed.
+                use fresh curves (curve_bank = 0) or another seed. `polygon_share` (ours) makes
+                that share of the bank random rectangles, whose 90 deg corners the paper's
+                random curves never have.
 
 Heading frame (a modelling choice): the paper expresses the points in "the frame attached to
 the platform". In this model the fork motor turns the fork against the platform's 30 times
@@ -113,6 +115,8 @@ class SphericalConfig:
     curve_bank: int = 0  # > 0: random curves come from a bank of this many, drawn once from
     #                      `curve_seed` (cheap resets for training); 0: a fresh curve each reset
     curve_seed: int = 0  # key of the bank's curves
+    polygon_share: float = 0.0  # ours: the share of the bank that is random rectangles (90 deg corners,
+    #                             `trajectories.random_rectangle`); the rest are eqs. (4.6)-(4.8)'s curves
     curve_points: int = 100  # points per curve (section 4)
     lose_distance_m: float = 0.1  # h_e that ends the episode, m (section 4)
     band_m: float = 0.01  # h_e below which the reward is the top one, m (eq. 4.3)
@@ -127,6 +131,11 @@ class SphericalConfig:
             raise ValueError(f"env.params.curve = {self.curve!r}: must be one of {', '.join(CURVES)}")
         if self.curve_bank < 0:
             raise ValueError(f"env.params.curve_bank = {self.curve_bank}: must be >= 0")
+        if not 0.0 <= self.polygon_share <= 1.0:
+            raise ValueError(f"env.params.polygon_share = {self.polygon_share}: must be in [0, 1]")
+        if self.polygon_share > 0 and self.curve == "random" and self.curve_bank == 0:
+            raise ValueError(f"env.params.polygon_share = {self.polygon_share} needs env.params.curve_bank > 0: "
+                             "rectangles are drawn into the training bank only")
         if self.num_points < 1 or self.num_points >= self.curve_points:
             raise ValueError(f"env.params.num_points = {self.num_points}: must be in [1, curve_points)")
 
@@ -153,11 +162,19 @@ def _mjx_model(config: SphericalConfig, dtype_name: str) -> mjx.Model:
 
 
 @functools.lru_cache(maxsize=4)
-def curve_bank(size: int, seed: int, num_points: int) -> Array:
-    """(size, num_points, 2) float32 random curves of eqs. (4.6)-(4.8) from key `seed`, drawn once."""
+def curve_bank(size: int, seed: int, num_points: int, polygon_share: float = 0.0) -> Array:
+    """(size, num_points, 2) float32 training curves from key `seed`, drawn once: the first
+    round(polygon_share x size) are random rectangles (`trajectories.random_rectangle`), the rest
+    random curves of eqs. (4.6)-(4.8). Curve i comes from the i-th key either way, so from index
+    round(polygon_share x size) on the bank is the one without rectangles."""
+    rectangles = round(polygon_share * size)
     with jax.ensure_compile_time_eval():
         keys = jax.random.split(jax.random.key(seed), size)
-        return jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, num_points)))(keys)
+        curves = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, num_points)))(keys[rectangles:])
+        if rectangles == 0:
+            return curves
+        polygons = jax.jit(jax.vmap(lambda k: trajectories.random_rectangle(k, num_points)))(keys[:rectangles])
+        return jnp.concatenate([polygons, curves])
 
 
 @functools.lru_cache(maxsize=8)
@@ -237,7 +254,7 @@ class Spherical:
         """(curve_points, 2) float32: a random curve, or the config's classic one."""
         c = self.config
         if c.curve == "random" and c.curve_bank > 0:
-            bank = curve_bank(c.curve_bank, c.curve_seed, c.curve_points)
+            bank = curve_bank(c.curve_bank, c.curve_seed, c.curve_points, c.polygon_share)
             return bank[jax.random.randint(key, (), 0, c.curve_bank)]
         if c.curve == "random":
             return trajectories.random_curve(key, c.curve_points)

@@ -30,6 +30,9 @@ its curvature at most 2.5 1/m (radius of curvature >= 0.4 m) and it does not cro
 it is drawn again inside the jitted program (`lax.while_loop`). About 85 % of draws are
 accepted (docs/spherical.md gives the measurements).
 
+Random rectangles (`random_rectangle`, ours): training curves with 90 deg corners, which the
+random curves lack; `envs_mjx.spherical`'s `polygon_share` mixes them into the training bank.
+
 Classic curves (Table 2): rectangle 2.1 x 1.4 m (perimeter 7.0 m; sides multiples of the
 0.07 m spacing so that its corners are points), circle of radius 2 m (100-gon perimeter 12.564 m)
 and Bernoulli's lemniscate scaled to a 100-gon length of 13.627 m.
@@ -53,6 +56,8 @@ from envs_mjx.core import Array, Key
 NUM_POINTS = 100  # points of every curve in the paper (section 4)
 TRACK_TOLERANCE_M = 0.1  # h_e below which a point counts as passed (Fig. 7); the episode ends beyond it
 RECTANGLE_SIDES_M = (2.1, 1.4)  # Table 2's rectangle: perimeter 7.0 m, 30 and 20 spacings of 0.07 m
+RANDOM_RECTANGLE_SPACING_M = (0.05, 0.14)  # `random_rectangle`'s point spacing: perimeters 5-14 m
+RANDOM_RECTANGLE_MIN_SIDE_POINTS = 10  # its shortest side, in spacings: aspect ratios up to 4
 CIRCLE_RADIUS_M = 2.0  # Table 2's circle: its 100-gon has perimeter 12.564 m
 LEMNISCATE_LENGTH_M = 13.627  # Table 2's Bernoulli lemniscate, length of the polygon
 _TINY = 1e-12
@@ -204,6 +209,33 @@ def rectangle(num_points: int = NUM_POINTS, sides_m: tuple[float, float] = RECTA
     half_x, half_y = 0.5 * sides_m[0], 0.5 * sides_m[1]
     corners = jnp.asarray([[-half_x, half_y], [half_x, half_y], [half_x, -half_y], [-half_x, -half_y]], jnp.float32)
     return resample(corners, num_points)
+
+
+def random_rectangle(key: Key, num_points: int = NUM_POINTS,
+                     spacing_range_m: tuple[float, float] = RANDOM_RECTANGLE_SPACING_M,
+                     min_side_points: int = RANDOM_RECTANGLE_MIN_SIDE_POINTS) -> Array:
+    """A random rectangle for training, (num_points, 2) float32, m. Per-example.
+
+    Ours, not the paper's: its random curves (eqs. 4.6-4.8) are smooth, so a policy trained on them
+    alone never meets a 90 deg corner before Table 2's rectangle. Like that rectangle, the corners
+    are points: the long and short sides are n and num_points / 2 - n spacings, n drawn uniformly
+    from [min_side_points, num_points / 2 - min_side_points], the spacing uniformly from
+    `spacing_range_m` (perimeter num_points x spacing: 5-14 m at the defaults, Table 2's rectangle
+    7.0 m, the random curves 12.5-14.6 m). Centred on the origin, turned by a uniform angle,
+    clockwise from a corner.
+    """
+    key_side, key_spacing, key_angle = jax.random.split(key, 3)
+    half = num_points // 2
+    n = jax.random.randint(key_side, (), min_side_points, half - min_side_points + 1)
+    spacing = jax.random.uniform(key_spacing, (), jnp.float32, *spacing_range_m)
+    half_x = 0.5 * spacing * n.astype(jnp.float32)
+    half_y = 0.5 * spacing * (half - n).astype(jnp.float32)
+    corners = jnp.stack([jnp.stack([-half_x, half_y]), jnp.stack([half_x, half_y]),
+                         jnp.stack([half_x, -half_y]), jnp.stack([-half_x, -half_y])])
+    angle = jax.random.uniform(key_angle, (), jnp.float32, 0.0, 2 * math.pi)
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    rotation = jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+    return resample(corners @ rotation.T, num_points)
 
 
 def circle(num_points: int = NUM_POINTS, radius_m: float = CIRCLE_RADIUS_M) -> Array:

@@ -43,7 +43,7 @@ def checkpoint_laps(run_dir: Path, curve: str, every: int) -> tuple[list[dict], 
     cfg, trainer, _ = run.load_policy(run_dir)
     if cfg.env.name != "spherical":
         raise SystemExit(f"{run_dir}: env {cfg.env.name!r}, not a spherical run")
-    env = Spherical(dataclasses.replace(trainer.env.env.config, curve=curve, curve_bank=0))
+    env = Spherical(dataclasses.replace(trainer.env.env.config, curve=curve, curve_bank=0, polygon_share=0.0))
     points = trajectories.classic_curves(env.config.curve_points)[curve][None]
     states = jax.tree.map(lambda *xs: jnp.stack(xs), *[s for _, s in history])
     act = trainer.agent.greedy

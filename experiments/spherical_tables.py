@@ -139,7 +139,7 @@ def follow_greedy(env: Spherical, agent, agent_state, curves: jax.Array) -> dict
 def eval_env(trainer) -> Spherical:
     """The env of a trained run, on random curves drawn by the caller (no training bank)."""
     base = trainer.env.env if hasattr(trainer.env, "env") else trainer.env  # inside AutoReset
-    return Spherical(dataclasses.replace(base.config, curve="random", curve_bank=0))
+    return Spherical(dataclasses.replace(base.config, curve="random", curve_bank=0, polygon_share=0.0))
 
 
 def table3(result: dict) -> dict:

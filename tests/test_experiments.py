@@ -25,3 +25,23 @@ def test_experiment_config_builds(path):
     # The header comment's command names this file (copied configs keep their source's name).
     commands = [line for line in path.read_text().splitlines() if line.startswith("#") and "jaxrl-robots " in line]
     assert commands and all(f"experiments/{path.name}" in line for line in commands), commands
+
+
+def test_derived_experiments_differ_from_their_source_only_where_their_header_says():
+    import dataclasses
+
+    h16, h32 = config.load("experiments/explorer_dqn_h16.toml"), config.load("experiments/explorer_dqn_h32.toml")
+    assert h32.env_params == {**h16.env_params, "history": 32}
+    assert dataclasses.replace(h32, env=h16.env) == h16
+    bays = config.load("experiments/explorer_dqn_bays.toml")
+    assert bays.env_params == {**h16.env_params, "pocket_prob": 0.25, "pocket_bay_share": 1.0}
+    assert dataclasses.replace(bays, env=h16.env, train=h16.train) == h16
+    assert bays.train == dataclasses.replace(h16.train, keep_best=False)
+    assert run.build(bays)[0].env.env.config.pocket_bay_share == 1.0  # inside AutoReset
+
+    base = config.load("experiments/spherical_ddpg.toml")
+    corners = config.load("experiments/spherical_ddpg_corners.toml")
+    assert corners.env_params == {**base.env_params, "polygon_share": 0.25}
+    assert corners.train == dataclasses.replace(base.train, total_env_steps=1_179_648, eval_envs=256, keep_best=True)
+    assert dataclasses.replace(corners, env=base.env, train=base.train) == base
+    assert run.build(corners)[0].env.env.config.polygon_share == 0.25  # inside AutoReset

@@ -301,6 +301,24 @@ def test_leaving_the_curve_ends_the_episode_with_the_penalty(rollout):
     assert final.metrics["path_pct"][i] < 20.0
 
 
+def test_a_polygon_share_puts_random_rectangles_first_in_the_bank():
+    plain = np.asarray(spherical.curve_bank(8, 0, 100))
+    mixed = np.asarray(spherical.curve_bank(8, 0, 100, 0.25))
+    np.testing.assert_array_equal(mixed[2:], plain[2:])  # from index 2 on, the bank without rectangles
+    keys = jax.random.split(jax.random.key(0), 8)[:2]
+    np.testing.assert_allclose(mixed[:2], np.asarray(jax.vmap(trajectories.random_rectangle)(keys)), atol=1e-6)
+    env = Spherical(SphericalConfig(curve_bank=8, polygon_share=0.25))
+    draws = np.asarray(jax.jit(jax.vmap(env.draw_curve))(jax.random.split(jax.random.key(5), 64)))
+    which = [int(np.flatnonzero(np.all(np.abs(mixed - d) < 1e-7, axis=(1, 2)))[0]) for d in draws]
+    assert {0, 1} <= set(which)  # both rectangles are drawn, alongside random curves
+    assert len(set(which) - {0, 1}) >= 4
+    with pytest.raises(ValueError, match="polygon_share = 0.25 needs env.params.curve_bank > 0"):
+        SphericalConfig(polygon_share=0.25)
+    with pytest.raises(ValueError, match=r"polygon_share = 1.5: must be in \[0, 1\]"):
+        SphericalConfig(curve_bank=8, polygon_share=1.5)
+    assert SphericalConfig(curve="rectangle", polygon_share=0.25).polygon_share == 0.25  # no bank drawn
+
+
 def test_reward_reading_of_eqs_4_3_to_4_5():
     c = SphericalConfig()
     full = c.speed_scale

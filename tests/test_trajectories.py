@@ -3,7 +3,7 @@ checks (closure, no self-intersection by a parametric segment test, lengths of T
 the rejection loop against a Python loop), the classic curves' lengths of Table 2, `track` and
 `nearest_segment` against a brute-force numpy search, walks along the curve (no jump at the
 lemniscate's crossing, %path of a lap and of half a lap), and Error (5.1) of a path at a constant
-offset. Everything under jax.jit and jax.vmap; few compiled shapes.
+offset, random rectangles' corners and spacing. Everything under jax.jit and jax.vmap; few compiled shapes.
 """
 
 from __future__ import annotations
@@ -192,6 +192,35 @@ def test_rectangle_corners_are_points_and_lemniscate_crosses_at_points():
     # (x^2 + y^2)^2 = a^2 (x^2 - y^2), a the right tip's x.
     x, y, a = lemniscate[:, 0], lemniscate[:, 1], lemniscate[0, 0]
     np.testing.assert_allclose((x**2 + y**2) ** 2, a**2 * (x**2 - y**2), atol=1e-4)
+
+
+random_rectangles = jax.jit(jax.vmap(T.random_rectangle))
+
+
+def test_random_rectangles_have_four_right_corners_that_are_points():
+    rectangles = np.asarray(random_rectangles(jax.random.split(jax.random.key(1), 64)), np.float64)
+    assert rectangles.shape == (64, N, 2)
+    edge = np.roll(rectangles, -1, axis=1) - rectangles
+    spacing = np.linalg.norm(edge, axis=-1)
+    np.testing.assert_allclose(spacing, np.broadcast_to(spacing[:, :1], spacing.shape), rtol=1e-4)  # evenly spaced
+    low, high = T.RANDOM_RECTANGLE_SPACING_M
+    assert np.all((spacing[:, 0] >= low - 1e-6) & (spacing[:, 0] <= high + 1e-6))
+    # Turning angle at each point (edge before to edge after): -90 deg at exactly 4 points, 0 elsewhere.
+    before = np.roll(edge, 1, axis=1)
+    turn = np.arctan2(_cross(before, edge), np.sum(before * edge, axis=-1))
+    corners = np.abs(turn) > 1e-3
+    assert np.all(corners.sum(axis=1) == 4)
+    np.testing.assert_allclose(turn[corners], -np.pi / 2, atol=1e-3)  # clockwise, right angles
+    np.testing.assert_allclose(turn[~corners], 0.0, atol=1e-3)
+    for rectangle, is_corner in zip(rectangles, corners, strict=True):
+        index = np.flatnonzero(is_corner)
+        assert index[0] == 0 and index[2] == N // 2 and index[3] - index[2] == index[1]  # opposite sides equal
+        assert T.RANDOM_RECTANGLE_MIN_SIDE_POINTS <= index[1] <= N // 2 - T.RANDOM_RECTANGLE_MIN_SIDE_POINTS
+        np.testing.assert_allclose(rectangle[index].mean(axis=0), 0.0, atol=1e-5)  # centred
+    # The draws differ in shape and orientation.
+    first_side = edge[:, 0]
+    assert np.ptp(np.arctan2(first_side[:, 1], first_side[:, 0])) > np.pi
+    assert len({int(np.flatnonzero(c)[1]) for c in corners}) > 10
 
 
 def test_segment_projection_on_a_square():
