@@ -99,7 +99,8 @@ class SphericalConfig:
     RANGES = setting_ranges(positive="timestep_s substeps solver_iterations ls_iterations fork_torque_nm "
                                      "wheel_torque_nm fork_slew num_points curve_points lose_distance_m band_m "
                                      "speed_scale track_window max_steps",
-                            non_negative="fork_damping wheel_damping curve_bank curve_seed min_speed speed_weight")
+                            non_negative="fork_damping wheel_damping curve_bank curve_seed min_speed speed_weight",
+                            unit="polygon_share")
 
     timestep_s: float = 0.005  # physics step, s
     substeps: int = 10  # physics steps per action (20 Hz control)
