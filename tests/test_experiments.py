@@ -42,6 +42,6 @@ def test_derived_experiments_differ_from_their_source_only_where_their_header_sa
     base = config.load("experiments/spherical_ddpg.toml")
     corners = config.load("experiments/spherical_ddpg_corners.toml")
     assert corners.env_params == {**base.env_params, "polygon_share": 0.25}
-    assert corners.train == dataclasses.replace(base.train, total_env_steps=1_179_648, eval_envs=256, keep_best=True)
+    assert corners.train == dataclasses.replace(base.train, total_env_steps=1_179_648, keep_best=True)
     assert dataclasses.replace(corners, env=base.env, train=base.train) == base
     assert run.build(corners)[0].env.env.config.polygon_share == 0.25  # inside AutoReset
