@@ -48,8 +48,8 @@ bottom wall between boxes 0.42 m apart), each box a gap uniform in [0, 2 robot_r
 wall, which the disc cannot pass, its depth into the room uniform in [0.25, 0.4] m and its width
 along the wall in [`obstacle_min_m`, `obstacle_max_m`], the bay's centre uniform along the wall
 where both fit. They replace the first two boxes. The start disc is centred across the bay, its
-distance from the wall uniform between `pocket_margin_m` clear of the wall and the shallower box's
-depth, with a uniform heading (`bay_boxes`).
+distance from the wall uniform between `pocket_margin_m` clear of the wall and the nearer of the
+boxes' far sides, at most `obstacle_max_m` from the wall, with a uniform heading (`bay_boxes`).
 
 Sensors ("an array of four time-of-flight (ToF) distance sensors on the front of the chassis,
 splayed out slightly such that the outer two sensors can detect objects diagonally in front of
@@ -359,31 +359,40 @@ def reward_product(tof: Array, motors: Array, alpha: float) -> Array:
     return alpha * (2.0 * jnp.min(tof, axis=-1) - 1.0) + (1.0 - alpha) * motion
 
 
+def wall_frame_point(half_size_m: float, corner: Array, along_x: Array, u: Array, v: Array) -> Array:
+    """The room point (2,) x, y of (u, v) in a corner's wall frame. Per-example.
+
+    corner (2,): the corner's signs (+-1, +-1); along_x: the wall is the corner's horizontal one
+    (y = corner_y L/2) if true, else its vertical one. u runs along that wall from the corner's
+    other wall, v away from the wall, both into the room.
+    """
+    def coord(sign, d):  # the room coordinate d in from the wall at sign L/2
+        return sign * (half_size_m - d)
+
+    as_x = jnp.stack([coord(corner[0], u), coord(corner[1], v)])
+    as_y = jnp.stack([coord(corner[0], v), coord(corner[1], u)])
+    return jnp.where(along_x, as_x, as_y).astype(jnp.float32)
+
+
+def wall_frame_box(half_size_m: float, corner: Array, along_x: Array, u: tuple, v: tuple) -> Array:
+    """The room box (4,) x_min, y_min, x_max, y_max of u in [u[0], u[1]], v in [v[0], v[1]] in a
+    corner's wall frame (`wall_frame_point`). Per-example."""
+    a = wall_frame_point(half_size_m, corner, along_x, u[0], v[0])
+    b = wall_frame_point(half_size_m, corner, along_x, u[1], v[1])
+    return jnp.concatenate([jnp.minimum(a, b), jnp.maximum(a, b)])
+
+
 def pocket_box(half_size_m: float, corner: Array, along_x: Array, width_m: Array, length_m: Array,
                thickness_m: Array, end_gap_m: Array, depth_m: Array) -> tuple[Array, Array]:
     """A dead-end alcove at a room corner: the box (4,) x_min, y_min, x_max, y_max and a point (2,). Per-example.
 
-    corner (2,): the corner's signs (+-1, +-1); along_x: the channel runs along the corner's
-    horizontal wall (y = corner_y L/2) if true, else along its vertical one. In the corner's own
-    frame (u along the channel from the other wall, v across it from the channel's wall, both
-    pointing into the room) the box spans u in [end_gap, end_gap + length], v in [width, width +
-    thickness], and the point is (depth, width / 2).
+    In the corner's wall frame (`wall_frame_point`: u along the channel from the other wall, v
+    across it from the channel's wall) the box spans u in [end_gap, end_gap + length], v in
+    [width, width + thickness], and the point is (depth, width / 2).
     """
-    u0, u1, v0, v1 = end_gap_m, end_gap_m + length_m, width_m, width_m + thickness_m
-
-    def coord(sign, d):  # the room coordinate d in from the wall at sign L/2
-        return sign * (half_size_m - d)
-
-    ux0, ux1 = coord(corner[0], u0), coord(corner[0], u1)  # u as x
-    vy0, vy1 = coord(corner[1], v0), coord(corner[1], v1)  # v as y
-    uy0, uy1 = coord(corner[1], u0), coord(corner[1], u1)  # u as y
-    vx0, vx1 = coord(corner[0], v0), coord(corner[0], v1)  # v as x
-    box_x = jnp.stack([jnp.minimum(ux0, ux1), jnp.minimum(vy0, vy1), jnp.maximum(ux0, ux1), jnp.maximum(vy0, vy1)])
-    box_y = jnp.stack([jnp.minimum(vx0, vx1), jnp.minimum(uy0, uy1), jnp.maximum(vx0, vx1), jnp.maximum(uy0, uy1)])
-    point_x = jnp.stack([coord(corner[0], depth_m), coord(corner[1], 0.5 * width_m)])
-    point_y = jnp.stack([coord(corner[0], 0.5 * width_m), coord(corner[1], depth_m)])
-    return (jnp.where(along_x, box_x, box_y).astype(jnp.float32),
-            jnp.where(along_x, point_x, point_y).astype(jnp.float32))
+    box = wall_frame_box(half_size_m, corner, along_x, (end_gap_m, end_gap_m + length_m),
+                         (width_m, width_m + thickness_m))
+    return box, wall_frame_point(half_size_m, corner, along_x, depth_m, 0.5 * width_m)
 
 
 def bay_boxes(half_size_m: float, corner: Array, along_x: Array, centre_m: Array, width_m: Array,
@@ -391,20 +400,16 @@ def bay_boxes(half_size_m: float, corner: Array, along_x: Array, centre_m: Array
     """A bay between two boxes at a wall: the boxes (2, 4) x_min, y_min, x_max, y_max and a point (2,).
     Per-example.
 
-    The wall and the frame are `pocket_box`'s: u along the wall from the corner's other wall, v
-    into the room from the wall (the horizontal wall y = corner_y L/2 if `along_x`, else the
-    vertical one). The bay is centred at u = centre_m, its boxes' facing sides width_m apart;
-    box i (i = 0 below u, 1 above) has width sides_m[i] along u and spans v in [gaps_m[i],
+    In the wall frame of `wall_frame_point` the bay is centred at u = centre_m, its boxes' facing
+    sides width_m apart; box 0 spans u in [centre - width / 2 - sides_m[0], centre - width / 2],
+    box 1 u in [centre + width / 2, centre + width / 2 + sides_m[1]], box i v in [gaps_m[i],
     gaps_m[i] + depths_m[i]]; the point is (centre_m, start_m).
     """
-    inner = jnp.stack([centre_m - 0.5 * width_m, centre_m + 0.5 * width_m])
-    outer = jnp.stack([inner[0] - sides_m[0], inner[1] + sides_m[1]])
-    boxes = [pocket_box(half_size_m, corner, along_x, gaps_m[i], jnp.abs(outer[i] - inner[i]), depths_m[i],
-                        jnp.minimum(inner[i], outer[i]), jnp.zeros(()))[0] for i in range(2)]
-    # pocket_box's point is (depth, width / 2) in (u, v): ask for (centre_m, start_m).
-    _, point = pocket_box(half_size_m, corner, along_x, 2.0 * start_m, jnp.zeros(()), jnp.zeros(()),
-                          jnp.zeros(()), centre_m)
-    return jnp.stack(boxes), point
+    low, high = centre_m - 0.5 * width_m, centre_m + 0.5 * width_m
+    spans = ((low - sides_m[0], low), (high, high + sides_m[1]))
+    boxes = jnp.stack([wall_frame_box(half_size_m, corner, along_x, spans[i], (gaps_m[i], gaps_m[i] + depths_m[i]))
+                       for i in range(2)])
+    return boxes, wall_frame_point(half_size_m, corner, along_x, centre_m, start_m)
 
 
 def delta_table(speed_delta: float) -> np.ndarray:
