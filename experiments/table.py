@@ -30,8 +30,10 @@ A result.toml reads:
     # or, one source per seed:  sources = [{file = "...", key = [...]}, ...]
     # once = true: one value for all the seeds together (a sweep's wall time, a baseline policy)
     # passes = {below = 0.05, what = "below the hand-coded 0.05"}: after the measure, how many
-    #   seeds pass, "9 of 10 seeds below the hand-coded 0.05"; `below`, `above` (strictly) or `at_least`, a
-    #   number or a source {file = "...", key = [...]} (the bound read from a committed file)
+    #   seeds pass, "9 of 10 seeds below the hand-coded 0.05"; `below`, `above` (strictly), `at_least`
+    #   or `at_most`, a number or a source {file = "...", key = [...]} (the bound read from a file)
+    # missing = "never": what a JSON null at the key means (a seed that never reached the
+    #   criterion); such seeds are left out of the mean, named after it, and never pass
 
     [time]                                   # the same fields as one [[ours]] measure
     label = "to the stop, compile included"
@@ -81,24 +83,30 @@ class Row:
     cells: tuple
 
 
-def _lookup(data, key: list, seed: int, index: int, where: str):
-    """The value at `key` (a path of dict keys and list indices) in parsed JSON."""
+def _lookup(data, key: list, seed: int, index: int, where: str, missing_ok: bool = False):
+    """The value at `key` (a path of dict keys and list indices) in parsed JSON; None for a null
+    there where `missing_ok`."""
     value = data
     for part in key:
         part = str(part).format(seed=seed, i=index)
+        if value is None and missing_ok:  # a null on the way: the whole record is missing
+            return None
         if isinstance(value, list):
             value = value[int(part)]
         elif isinstance(value, dict) and part in value:
             value = value[part]
         else:
             raise KeyError(f"{where}: no key {part!r} on the path {key}")
+    if value is None and missing_ok:
+        return None
     if not isinstance(value, (int, float)):
         raise TypeError(f"{where}: {key} is {value!r}, not a number")
     return float(value)
 
 
 def _values(measure: dict, directory: Path, seeds: list) -> list:
-    """One value per seed of a measure ([[ours]] or [time]), or one value if it has `once = true`."""
+    """One value per seed of a measure ([[ours]] or [time]), or one value if it has `once = true`;
+    None for a seed whose value is null where the measure names what that means (`missing`)."""
     if measure.get("once", False):
         seeds = seeds[:1]
     if "sources" in measure:
@@ -113,8 +121,8 @@ def _values(measure: dict, directory: Path, seeds: list) -> list:
         if not any(root.resolve() in path.parents for root in SOURCE_ROOTS):
             raise ValueError(f"{directory.name}: {source['file']} is outside experiments/results and bench/results")
         where = str(path.relative_to(ROOT))
-        values.append(_lookup(json.loads(path.read_text()), source["key"], seed, index, where))
-    return [v * float(measure.get("scale", 1.0)) for v in values]
+        values.append(_lookup(json.loads(path.read_text()), source["key"], seed, index, where, "missing" in measure))
+    return [None if v is None else v * float(measure.get("scale", 1.0)) for v in values]
 
 
 def _bound(bound, directory: Path) -> float:
@@ -126,12 +134,13 @@ def _bound(bound, directory: Path) -> float:
 
 def _passing_text(values: list, passes: dict, directory: Path) -> str:
     """How many of the seeds' values pass a measure's `passes`: "k of n seeds <what>"."""
-    tests = {"below": lambda v, b: v < b, "above": lambda v, b: v > b, "at_least": lambda v, b: v >= b}
+    tests = {"below": lambda v, b: v < b, "above": lambda v, b: v > b, "at_least": lambda v, b: v >= b,
+             "at_most": lambda v, b: v <= b}
     given = [name for name in tests if name in passes]
     if len(given) != 1:
-        raise ValueError(f"{directory.name}: passes needs one of below, above, at_least")
+        raise ValueError(f"{directory.name}: passes needs one of {', '.join(tests)}")
     bound = _bound(passes[given[0]], directory)
-    passed = sum(tests[given[0]](v, bound) for v in values)
+    passed = sum(v is not None and tests[given[0]](v, bound) for v in values)
     return f"{passed} of {len(values)} seeds {passes['what']}"
 
 
@@ -161,7 +170,12 @@ def _cell(text: str) -> str:
 
 def _ours_text(measure: dict, directory: Path, seeds: list) -> str:
     values = _values(measure, directory, seeds)
-    text = _measure_text(values, measure.get("format", "{:.3g}"), measure["label"])
+    present = [v for v in values if v is not None]
+    fmt, label = measure.get("format", "{:.3g}"), measure["label"]
+    text = _measure_text(present, fmt, label) if present else f"{measure.get('missing')} {label}".strip()
+    absent = [seed for seed, v in zip(seeds[:len(values)], values, strict=True) if v is None]  # once: one value
+    if absent and present:
+        text += f" (seed{'s' if len(absent) > 1 else ''} {', '.join(map(str, absent))}: {measure['missing']})"
     if "passes" in measure:
         text += ", " + _passing_text(values, measure["passes"], directory)
     return text

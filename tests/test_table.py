@@ -80,7 +80,27 @@ def test_passes_counts_the_seeds_past_a_bound_read_from_a_file_or_given(tmp_path
                                    "99 (97 to 100) % path, 3 of 4 seeds lap it")
     bad = (directory / "result.toml").read_text().replace("at_least = 100, ", "")
     (directory / "result.toml").write_text(bad)
-    with pytest.raises(ValueError, match="x: passes needs one of below, above, at_least"):
+    with pytest.raises(ValueError, match="x: passes needs one of below, above, at_least, at_most"):
+        table.read_row(directory)
+
+
+def test_a_missing_value_is_named_left_out_of_the_mean_and_never_passes(tmp_path, monkeypatch):
+    spec = ('system = "s"\npaper = "p"\npaper_figure = "f"\nseeds = [0, 1, 2, 3]\ndevice = "d"\ncommand = "c"\n'
+            '[[ours]]\nlabel = "episodes"\nformat = "{:.0f}"\nfile = "s.json"\nkey = ["e", "{i}"]\n'
+            'missing = "never"\npasses = {at_most = 520, what = "within 520"}\n'
+            '[time]\nlabel = "t"\nfile = "s.json"\nkey = ["t"]\nonce = true\n')
+    directory = _results_dir(tmp_path, monkeypatch, '{"e": [132, null, 520, 521], "t": 1.0}', spec)
+    # 520 is at most 520, 521 is not; the null seed is named, not averaged, and does not pass.
+    assert table.read_row(directory).cells[3].startswith(
+        "391 (132 to 521) episodes (seed 1: never), 2 of 4 seeds within 520")
+    (directory / "s.json").write_text('{"e": [{"n": 132}, null, {"n": null}, {"n": 7}], "t": 1.0}')
+    (directory / "result.toml").write_text(spec.replace('key = ["e", "{i}"]', 'key = ["e", "{i}", "n"]'))
+    assert table.read_row(directory).cells[3].startswith("70 (7 to 132) episodes (seeds 1, 2: never), 2 of 4")
+    (directory / "result.toml").write_text(spec)
+    (directory / "s.json").write_text('{"e": [null, null, null, null], "t": 1.0}')
+    assert table.read_row(directory).cells[3].startswith("never episodes, 0 of 4 seeds within 520")
+    (directory / "result.toml").write_text(spec.replace('missing = "never"\n', ""))
+    with pytest.raises(TypeError, match="is None, not a number"):  # a null is an error unless named
         table.read_row(directory)
 
 
