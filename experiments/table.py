@@ -168,10 +168,12 @@ def _cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def _ours_text(measure: dict, directory: Path, seeds: list) -> str:
+def _measure_cell_text(measure: dict, directory: Path, seeds: list, default_format: str = "{:.3g}") -> str:
+    """One measure ([[ours]], [time] or [[efficiency]]) as text: its values over the seeds, the
+    seeds it is missing for, and how many pass its `passes`."""
     values = _values(measure, directory, seeds)
     present = [v for v in values if v is not None]
-    fmt, label = measure.get("format", "{:.3g}"), measure["label"]
+    fmt, label = measure.get("format", default_format), measure["label"]
     text = _measure_text(present, fmt, label) if present else f"{measure.get('missing')} {label}".strip()
     absent = [seed for seed, v in zip(seeds[:len(values)], values, strict=True) if v is None]  # once: one value
     if absent and present:
@@ -185,12 +187,9 @@ def read_row(directory: Path) -> Row:
     """The row of one results directory, from its result.toml and the files it names."""
     spec = tomllib.loads((directory / "result.toml").read_text())
     seeds = [int(s) for s in spec["seeds"]]
-    ours = "; ".join(_ours_text(m, directory, seeds) for m in spec["ours"])
-    timing = spec["time"]
-    time_text = "; ".join(
-        [_measure_text(_values(timing, directory, seeds), timing.get("format", "{:.0f} s"), timing["label"])]
-        + [_measure_text(_values(m, directory, seeds), m.get("format", "{:.3g}"), m["label"])
-           for m in spec.get("efficiency", [])])
+    ours = "; ".join(_measure_cell_text(m, directory, seeds) for m in spec["ours"])
+    time_text = "; ".join([_measure_cell_text(spec["time"], directory, seeds, "{:.0f} s")]
+                          + [_measure_cell_text(m, directory, seeds) for m in spec.get("efficiency", [])])
     cells = (
         spec["system"],
         spec["paper"],

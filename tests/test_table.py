@@ -88,8 +88,11 @@ def test_a_missing_value_is_named_left_out_of_the_mean_and_never_passes(tmp_path
     spec = ('system = "s"\npaper = "p"\npaper_figure = "f"\nseeds = [0, 1, 2, 3]\ndevice = "d"\ncommand = "c"\n'
             '[[ours]]\nlabel = "episodes"\nformat = "{:.0f}"\nfile = "s.json"\nkey = ["e", "{i}"]\n'
             'missing = "never"\npasses = {at_most = 520, what = "within 520"}\n'
-            '[time]\nlabel = "t"\nfile = "s.json"\nkey = ["t"]\nonce = true\n')
+            '[time]\nlabel = "t"\nfile = "s.json"\nkey = ["t"]\nonce = true\n'
+            '[[efficiency]]\nlabel = "to it"\nformat = "{:.0f}"\nfile = "s.json"\nkey = ["e", "{i}"]\n'
+            'missing = "never"\n')
     directory = _results_dir(tmp_path, monkeypatch, '{"e": [132, null, 520, 521], "t": 1.0}', spec)
+    assert table.read_row(directory).cells[6] == "1 s t; 391 (132 to 521) to it (seed 1: never)"
     # 520 is at most 520, 521 is not; the null seed is named, not averaged, and does not pass.
     assert table.read_row(directory).cells[3].startswith(
         "391 (132 to 521) episodes (seed 1: never), 2 of 4 seeds within 520")
