@@ -18,7 +18,9 @@ For each directory, from the per-chunk rows the loop writes (a run's `metrics.js
     train_window_reached_*, exact to the iteration). With `train.train_window` = `train.num_envs`
     and `stop_train_success` = 1 / num_envs (the balancer_*_thesis.toml configs), that is the
     first iteration with a successful training episode: the thesis's count, to within the episodes
-    that ended in that one iteration.
+    that ended in that one iteration;
+  * `kept`: the chunk whose policy the run keeps (the last, or with `train.keep_best` the best by
+    its greedy check) and the episodes and env steps through it: what the committed policy cost.
 
 Prints one JSON document {directory name: {"stop_success", "members": [...]}} (a run is one
 member) and writes it to --out.
@@ -38,14 +40,23 @@ def _at_least(value: float, threshold: float) -> bool:
     return value >= threshold - 1e-5 * max(1.0, abs(threshold))
 
 
-def efficiency(rows: list[dict], stop_success: float) -> dict:
+def _check_score(row: dict) -> tuple[float, float]:
+    # jaxrl_robots.run.check_score, without importing JAX: greedy success, then greedy mean return
+    return float(row["eval_success_rate"]), float(row.get("eval_mean_return", 0.0))
+
+
+def efficiency(rows: list[dict], stop_success: float, keep_best: bool = False) -> dict:
     """Episodes and env steps to the criterion from per-chunk rows (each with env_steps, episodes
-    (that chunk's), train_success_rate, eval_success_rate), in chunk order."""
+    (that chunk's), train_success_rate, eval_success_rate, with keep_best eval_mean_return), in
+    chunk order."""
     episodes = 0.0
-    first = to_stop = None
+    first = to_stop = kept = None
     for row in rows:
         before = episodes
         episodes += float(row["episodes"])
+        if kept is None or not keep_best or _check_score(row) > _check_score(kept[0]):  # the earliest of equals
+            kept = (row, {"chunk": int(row.get("chunk", rows.index(row))), "episodes": episodes,
+                          "env_steps": float(row["env_steps"])})
         successes = float(row["train_success_rate"]) * float(row["episodes"])
         if first is None and successes >= 0.5:
             first = {"chunk": int(row.get("chunk", rows.index(row))), "episodes_before": before,
@@ -56,15 +67,16 @@ def efficiency(rows: list[dict], stop_success: float) -> dict:
     window = next(({"chunk": int(row.get("chunk", i)), "episodes": float(row["train_window_reached_episodes"]),
                     "env_steps": float(row["train_window_reached_env_steps"])}
                    for i, row in enumerate(rows) if float(row.get("train_window_reached_episodes", -1.0)) >= 0), None)
-    return {"to_stop": to_stop, "first_success": first, "window_reached": window, "episodes": episodes,
+    return {"to_stop": to_stop, "first_success": first, "window_reached": window,
+            "kept": None if kept is None else kept[1], "episodes": episodes,
             "env_steps": float(rows[-1]["env_steps"]) if rows else 0.0}
 
 
-def _stop_success(directory: Path) -> float:
+def _train_settings(directory: Path) -> tuple[float, bool]:
+    """`train.stop_success` and `train.keep_best` of the directory's config.toml (0 and false without one)."""
     path = directory / "config.toml"
-    if not path.exists():
-        return 0.0
-    return float(tomllib.loads(path.read_text()).get("train", {}).get("stop_success", 0.0))
+    train = tomllib.loads(path.read_text()).get("train", {}) if path.exists() else {}
+    return float(train.get("stop_success", 0.0)), bool(train.get("keep_best", False))
 
 
 def member_rows(metrics: dict, member: int) -> list[dict]:
@@ -76,13 +88,14 @@ def member_rows(metrics: dict, member: int) -> list[dict]:
 
 def of_directory(directory: Path) -> dict:
     """`efficiency` of a run directory (metrics.jsonl) or of each member of a sweep (metrics.json)."""
-    stop = _stop_success(directory)
+    stop, keep_best = _train_settings(directory)
     if (directory / "metrics.jsonl").exists():
         rows = [json.loads(line) for line in (directory / "metrics.jsonl").read_text().splitlines() if line.strip()]
-        return {"stop_success": stop, "members": [efficiency(rows, stop)]}
+        return {"stop_success": stop, "members": [efficiency(rows, stop, keep_best)]}
     metrics = json.loads((directory / "metrics.json").read_text())
     members = len(metrics["metrics"]["env_steps"])
-    return {"stop_success": stop, "members": [efficiency(member_rows(metrics, i), stop) for i in range(members)]}
+    return {"stop_success": stop,
+            "members": [efficiency(member_rows(metrics, i), stop, keep_best) for i in range(members)]}
 
 
 def main(argv: list | None = None) -> dict:

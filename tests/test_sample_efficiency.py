@@ -37,3 +37,16 @@ def test_nothing_reached_is_none_and_a_sweep_is_one_entry_per_member(tmp_path):
     assert report["stop_success"] == 0.95
     assert report["members"][0]["to_stop"] is None and report["members"][0]["first_success"] is None
     assert report["members"][1]["to_stop"] == {"chunk": 0, "episodes": 10.0, "env_steps": 100.0}
+
+
+def test_kept_is_the_last_chunk_or_with_keep_best_the_earliest_best_check():
+    rows = [_row(0, 10, 0.0, 0.5), _row(1, 20, 0.0, 1.0), _row(2, 30, 0.0, 1.0), _row(3, 40, 0.0, 0.9)]
+    for row, ret in zip(rows, (5.0, 1.0, 3.0, 9.0), strict=True):
+        row["eval_mean_return"] = ret
+    assert sample_efficiency.efficiency(rows, 0.95)["kept"] == {"chunk": 3, "episodes": 100.0, "env_steps": 400.0}
+    # success first, then return: chunk 2 (1.0, 3.0) ranks above chunk 1 (1.0, 1.0) and chunk 3 (0.9, 9.0)
+    assert sample_efficiency.efficiency(rows, 0.95, keep_best=True)["kept"] == {
+        "chunk": 2, "episodes": 60.0, "env_steps": 300.0}
+    rows[2]["eval_mean_return"] = 1.0  # equal checks: the earliest is kept
+    assert sample_efficiency.efficiency(rows, 0.95, keep_best=True)["kept"]["chunk"] == 1
+    assert sample_efficiency.efficiency([], 0.95, keep_best=True)["kept"] is None
