@@ -719,7 +719,8 @@ def load_policy(run_dir: str | Path) -> tuple[Config, Trainer, Any]:
     if not all_finite(params):
         raise NonFiniteError(f"{str(rd.policy_file)!r} holds non-finite params (NaN or inf): the run "
                              "diverged; nothing to evaluate or export")
-    agent_state = trainer.agent.init(jax.random.key(0))
+    # One program, not one dispatch per op: the networks' draws are what the params replace.
+    agent_state = jax.jit(trainer.agent.init)(jax.random.key(0))
     return cfg, trainer, dataclasses.replace(agent_state, **{trainer.agent.policy_field: params})
 
 

@@ -231,10 +231,14 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
         return jax.vmap(trainer.chunk_kept, in_axes=(0, 0, None))(carry, member_hparams, chunk)
 
     start = time.perf_counter()
-    # The inputs' sharding propagates through the programs: each device trains its own members, with
-    # no collectives in the compiled programs (checked on CPU with 4 devices). Compiled ahead here
-    # (what compile_s times); the calls below find them in jit's cache.
-    init, step = jax.jit(init_members), jax.jit(chunk_members)
+    # Each device trains its own members, with no collectives in the compiled programs (checked on
+    # CPU with 4 devices). The outputs are placed as the inputs are: left to propagation, a leaf that
+    # no input reaches (a fresh replay buffer) comes out replicated, every device holding all the
+    # members' copies, and the second chunk's carry then differs in layout from the first's, so jit
+    # compiles the chunk again. Compiled ahead here (what compile_s times); the calls below find
+    # them in jit's cache.
+    init = jax.jit(init_members, out_shardings=members_sharding)
+    step = jax.jit(chunk_members, out_shardings=members_sharding)
     init_lowered, init_lower_s = run.timed_lower(init, key_data, member_hparams)
     init_compiled, init_record = run.timed_compile(init_lowered, init_lower_s)
     per_chunk, history = [], []

@@ -186,16 +186,24 @@ def test_to_brax_with_time_limit_under_episode_wrapper_raises():
 # ---- ours -> brax: brax's SAC learns our Pendulum -----------------------------------------------
 
 
-def _pendulum_returns(policy, keys) -> np.ndarray:
-    """Returns of one 200-step Pendulum episode per key under `policy(obs (N, 3)) -> torque (N, 1)`."""
+def _pendulum_returns(policies, keys) -> list[np.ndarray]:
+    """Returns of one 200-step Pendulum episode per key under each of `policies`, `policy(obs (N, 3))
+    -> torque (N, 1)`, from the same start states; one compiled program for all of them."""
     env = Pendulum()
 
-    def body(state, _):
-        state = jax.vmap(env.step)(state, policy(state.obs))
-        return state, state.reward
+    def returns(keys):
+        start = jax.vmap(env.reset)(keys)
+        out = []
+        for policy in policies:
 
-    _, rewards = jax.lax.scan(body, jax.vmap(env.reset)(keys), None, length=env.spec.max_steps)
-    return np.asarray(rewards.sum(0))
+            def body(state, _, policy=policy):
+                state = jax.vmap(env.step)(state, policy(state.obs))
+                return state, state.reward
+
+            out.append(jax.lax.scan(body, start, None, length=env.spec.max_steps)[1].sum(0))
+        return out
+
+    return [np.asarray(r) for r in jax.jit(returns)(keys)]
 
 
 def test_brax_sac_learns_our_pendulum_swing_up():
@@ -215,8 +223,7 @@ def test_brax_sac_learns_our_pendulum_swing_up():
     policy = make_policy(params, deterministic=True)
     greedy = jax.jit(lambda obs: 2.0 * policy(obs, jax.random.PRNGKey(0))[0])  # brax's [-1, 1] -> N m
     keys = jax.random.split(jax.random.key(123), 32)
-    trained = _pendulum_returns(greedy, keys)
-    zero = _pendulum_returns(jnp.zeros_like, keys)
+    trained, zero = _pendulum_returns([greedy, jnp.zeros_like], keys)
     # Measured: about -155 (seeds 0-2) against -1199 without torque; -200 is Pendulum's "solved".
     assert trained.mean() > -300.0, (trained.mean(), zero.mean())
     assert trained.mean() > zero.mean() + 400.0, (trained.mean(), zero.mean())
@@ -267,17 +274,28 @@ def test_from_brax_steps_as_brax_inverted_pendulum():
     assert terminations >= 10 and truncations >= 10, (terminations, truncations)
 
 
-def _random_mean_length(env, num_envs: int = 16, steps: int = 300) -> float:
-    """Mean length of the episodes that end within `steps` under uniform random actions in [-1, 1]."""
-    wrapped = AutoReset(env)
+def _episode_lengths(env, policy, policy_state, keys, uniform) -> np.ndarray:
+    """Length of one episode per key, each from its own start state and run to its termination or
+    the env's time limit: under uniform random actions in [-1, 1] where `uniform` (a bool per key),
+    else under `policy(policy_state, obs (1, d)) -> (1, d)`. One compiled program for both."""
 
-    def body(carry, key):
-        state = jax.vmap(wrapped.step)(carry, jax.random.uniform(key, (num_envs, 1), jnp.float32, -1.0, 1.0))
-        return state, (state.metrics["done"], state.metrics["done_length"])
+    def episode_length(policy_state, key, uniform):
+        key_reset, key = jax.random.split(key)
 
-    state = jax.vmap(wrapped.reset)(jax.random.split(jax.random.key(5), num_envs))
-    _, (done, length) = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(6), steps)))(state)
-    return float(length.sum() / done.sum())
+        def body(carry):
+            state, length, key = carry
+            key, key_action = jax.random.split(key)
+            action = jnp.where(uniform, jax.random.uniform(key_action, (1,), jnp.float32, -1.0, 1.0),
+                               policy(policy_state, state.obs[None])[0])
+            return env.step(state, action), length + 1, key
+
+        carry = (env.reset(key_reset), jnp.int32(0), key)
+        return jax.lax.while_loop(lambda c: ~(c[0].terminated | c[0].truncated), body, carry)[1]
+
+    # One episode after another, unbatched: brax's pipeline compiles faster for one example than
+    # vmapped, and the random episodes are short.
+    run = jax.jit(lambda s, k, u: jax.lax.map(lambda xs: episode_length(s, *xs), (k, u)))
+    return np.asarray(run(policy_state, keys, uniform))
 
 
 # 32 768 env steps: at half that, seeds 0-3 reached greedy lengths 88 / 330 / 1000 / 1000 on an AMD
@@ -287,7 +305,7 @@ TD3_OVERRIDES = (
     'env.name="brax:inverted_pendulum"', 'agent.algo="td3"', "agent.hidden=[64, 64]", "agent.gamma=0.99",
     "agent.max_grad_norm=0.0", 'replay.kind="uniform"', "replay.capacity=50000", "replay.batch_size=128",
     "explore.noise_std=0.2", "train.num_envs=8", "train.total_env_steps=32768", "train.chunk_env_steps=4096",
-    "train.learning_starts=500", "train.updates_per_train=8", "train.eval_envs=10", "train.eval_episodes=1",
+    "train.learning_starts=500", "train.updates_per_train=8",
 )
 
 
@@ -295,8 +313,22 @@ def test_our_td3_balances_brax_inverted_pendulum():
     cfg = config.load(None, TD3_OVERRIDES)
     env = envs_mjx.make(cfg.env.name, **cfg.env_params)
     agent, hparams = make_agent(cfg, env.spec)
-    _, metrics = jax.jit(make_train(env, agent, cfg).train)(jax.random.key(cfg.train.seed), hparams)
-    greedy_length = float(metrics["eval_mean_length"][-1])  # 10 greedy episodes, at most 1000 steps
-    random_length = _random_mean_length(env)
+    trainer = make_train(env, agent, cfg)
+
+    def train(key, hparams):
+        # `trainer.train` less the greedy check after each chunk: the same run, key for key (each
+        # chunk still draws its check's key). The trained policy is checked after the run by the
+        # program that also runs the random episodes, so brax's pipeline compiles once for both.
+        def chunk(state, _):
+            return trainer.run_iterations(state, hparams)[0], None
+
+        return jax.lax.scan(chunk, trainer.init(key, hparams), None, length=cfg.train.num_chunks)[0].agent
+
+    agent_state = jax.jit(train)(jax.random.key(cfg.train.seed), hparams)
+    greedy, random = 10, 64  # episodes; a greedy one lasts at most 1000 steps
+    uniform = np.arange(greedy + random) >= greedy
+    lengths = _episode_lengths(env, trainer.greedy_policy, agent_state,
+                               jax.random.split(jax.random.key(5), greedy + random), uniform)
+    greedy_length, random_length = float(lengths[~uniform].mean()), float(lengths[uniform].mean())
     assert random_length < 20.0, random_length
     assert greedy_length >= 10 * random_length and greedy_length >= 200.0, (greedy_length, random_length)

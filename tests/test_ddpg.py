@@ -46,17 +46,22 @@ def _agent(**changes) -> DDPG:
     return helpers.make_agent_of(DDPG, options, agent=AgentConfig, options=DDPGConfig)
 
 
+# `call(agent, "name", *args)` is `agent.name(*args)` compiled as one program per agent and method
+# (the agent, a frozen dataclass, is static: equal agents share the program) instead of op by op.
+call = jax.jit(lambda agent, method, *args: getattr(agent, method)(*args), static_argnums=(0, 1))
+
+
 # ---- the policy and exploration --------------------------------------------------------------
 
 
 def test_policy_and_noisy_actions_stay_inside_the_bounds():
     agent = _agent()
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     # Big weights push tanh to +-1: the actions reach the bounds but never cross them.
     state = dataclasses.replace(state, actor=jax.tree.map(lambda x: 100.0 * x, state.actor))
     obs = jax.random.normal(jax.random.key(1), (512, 2)) * 10
-    for action in (agent.greedy(state, obs),
-                   agent.act(state, jax.random.key(2), obs, jnp.int32(0), _hparams(noise_std=3.0))):
+    for action in (call(agent, "greedy", state, obs),
+                   call(agent, "act", state, jax.random.key(2), obs, jnp.int32(0), _hparams(noise_std=3.0))):
         a = np.asarray(action)
         assert a.shape == (512, 2)
         assert np.all(a[:, 0] >= -2) and np.all(a[:, 0] <= 2) and np.all(a[:, 1] >= 0) and np.all(a[:, 1] <= 1)
@@ -64,10 +69,10 @@ def test_policy_and_noisy_actions_stay_inside_the_bounds():
 
 def test_exploration_noise_is_scaled_to_each_half_range():
     agent = _agent()
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     # Zero the actor: mu(s) = the centre (0, 0.5); the noise std is 0.1 half-ranges = (0.2, 0.05).
     state = dataclasses.replace(state, actor=jax.tree.map(jnp.zeros_like, state.actor))
-    a = np.asarray(agent.act(state, jax.random.key(3), jnp.zeros((20000, 2)), jnp.int32(0), _hparams()))
+    a = np.asarray(call(agent, "act", state, jax.random.key(3), jnp.zeros((20000, 2)), jnp.int32(0), _hparams()))
     np.testing.assert_allclose(a.mean(0), [0.0, 0.5], atol=0.005)
     np.testing.assert_allclose(a.std(0), [0.2, 0.05], rtol=0.03)
 
@@ -89,22 +94,22 @@ BATCH = Transition(
 @pytest.mark.parametrize("twin", [False, True], ids=["ddpg", "td3"])
 def test_critic_target_takes_the_twin_minimum_and_ignores_terminal_rows(twin):
     agent = _agent(algo="td3" if twin else "ddpg")  # constant critics: the smoothing noise changes nothing
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     targets = (_constant_critic(3.0), _constant_critic(-1.0))[: 2 if twin else 1]
     state = dataclasses.replace(state, target_critics=targets)
-    y = np.asarray(agent.critic_target(state, jax.random.key(1), BATCH, _hparams(gamma=0.5)))
+    y = np.asarray(call(agent, "critic_target", state, jax.random.key(1), BATCH, _hparams(gamma=0.5)))
     # DDPG: 1 + 0.5 * 3 = 2.5; TD3: 1 + 0.5 * min(3, -1) = 0.5; the terminal row is its reward, 2.
     np.testing.assert_allclose(y, [0.5 if twin else 2.5, 2.0], rtol=1e-6)
 
 
 def test_target_smoothing_noise_is_clipped_and_absent_without_td3():
     plain, smooth = _agent(), _agent(algo="td3")
-    state = plain.init(jax.random.key(0))
+    state = call(plain, "init", jax.random.key(0))
     obs = jnp.zeros((4096, 2))
-    base = np.asarray(plain.target_action(state.target_actor, jax.random.key(1), obs, _hparams()))
+    base = np.asarray(call(plain, "target_action", state.target_actor, jax.random.key(1), obs, _hparams()))
     assert np.all(base == base[0])  # no noise: the same action for the same obs
-    noisy = np.asarray(smooth.target_action(state.target_actor, jax.random.key(1), obs,
-                                            _hparams(target_noise=10.0, target_noise_clip=0.25)))
+    noisy = np.asarray(call(smooth, "target_action", state.target_actor, jax.random.key(1), obs,
+                            _hparams(target_noise=10.0, target_noise_clip=0.25)))
     # Noise clipped at 0.25 half-ranges (0.5 and 0.125 here), then the bounds.
     shift = noisy - base
     assert np.abs(shift[:, 0]).max() <= 0.5 + 1e-6 and np.abs(shift[:, 1]).max() <= 0.125 + 1e-6
@@ -113,7 +118,7 @@ def test_target_smoothing_noise_is_clipped_and_absent_without_td3():
 
 def test_actor_moves_only_every_policy_delay_updates_and_critic_every_update():
     agent = _agent(algo="td3", policy_delay=3)
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     batch = dataclasses.replace(BATCH, obs_tm1=jnp.asarray([[1.0, -1.0], [0.5, 2.0]]),
                                 action=jnp.asarray([[0.5, 0.2], [-1.0, 0.9]]))
     update = jax.jit(agent.update)
@@ -134,11 +139,11 @@ def test_critic_gradient_treats_the_target_as_fixed():
     For a linear critic Q = x @ w + b the gradient on b is -mean(td)."""
     agent = _agent()
     critic = [{"w": jnp.asarray([[0.5], [-0.5], [1.0], [0.25]]), "b": jnp.asarray([0.1])}]
-    state = dataclasses.replace(agent.init(jax.random.key(0)), critics=(critic,), target_critics=(critic,))
+    state = dataclasses.replace(call(agent, "init", jax.random.key(0)), critics=(critic,), target_critics=(critic,))
     batch = dataclasses.replace(BATCH, obs_tm1=jnp.asarray([[1.0, 0.0], [0.0, 1.0]]))
-    target = agent.critic_target(state, jax.random.key(1), batch, _hparams(gamma=0.5))
-    grads = jax.grad(lambda c: agent.critic_loss(c, target, batch, jnp.ones((2,)))[0])((critic,))
-    td = np.asarray(target) - np.asarray(agent.q(critic, batch.obs_tm1, batch.action))
+    target = call(agent, "critic_target", state, jax.random.key(1), batch, _hparams(gamma=0.5))
+    grads = jax.jit(jax.grad(lambda c: agent.critic_loss(c, target, batch, jnp.ones((2,)))[0]))((critic,))
+    td = np.asarray(target) - np.asarray(call(agent, "q", critic, batch.obs_tm1, batch.action))
     np.testing.assert_allclose(float(grads[0][0]["b"][0]), -td.mean(), rtol=1e-5)
 
 
@@ -146,44 +151,50 @@ def test_preact_penalty_pulls_a_saturated_actor_back_and_is_nothing_at_zero():
     """An actor whose output bias puts tanh at +-9 (the balancer's collapsed DDPG runs): through the
     critic its gradient has all but vanished; the pre-tanh penalty gives it one towards the middle."""
     agent = _agent()
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     actor = [*state.actor[:-1], {**state.actor[-1], "b": jnp.asarray([9.0, -9.0])}]
     obs = jax.random.normal(jax.random.key(1), (16, 2))
     critic = state.critics[0]
-    q_only = -jnp.mean(agent.q(critic, obs, agent.policy(actor, obs)))
-    assert float(agent.actor_loss(actor, critic, obs, jnp.float32(0.0))) == float(q_only)
-    grad = lambda l2: jax.grad(agent.actor_loss)(actor, critic, obs, jnp.float32(l2))  # noqa: E731
-    bias_grad_q, bias_grad_l2 = grad(0.0)[-1]["b"], grad(0.01)[-1]["b"]
+
+    @jax.jit
+    def q_only_and_loss(actor, critic, obs):  # one program: the two means are the same computation
+        q_only = -jnp.mean(agent.q(critic, obs, agent.policy(actor, obs)))
+        return q_only, agent.actor_loss(actor, critic, obs, jnp.float32(0.0))
+
+    q_only, loss = q_only_and_loss(actor, critic, obs)
+    assert float(loss) == float(q_only)
+    grad = jax.jit(jax.grad(agent.actor_loss))
+    bias_grad_q, bias_grad_l2 = (grad(actor, critic, obs, jnp.float32(l2))[-1]["b"] for l2 in (0.0, 0.01))
     assert float(jnp.max(jnp.abs(bias_grad_q))) < 1e-5  # tanh'(9) = 6e-8
-    pre = agent.actor_out(actor, obs)
+    pre = call(agent, "actor_out", actor, obs)
     # d/db_j of 0.01 mean over (16, 2) of pre^2: 0.01 * 2 * mean_b pre_bj / 2.
-    np.testing.assert_allclose(bias_grad_l2 - bias_grad_q, 0.01 * jnp.mean(pre, axis=0), rtol=1e-4)
+    np.testing.assert_allclose(bias_grad_l2 - bias_grad_q, 0.01 * np.mean(pre, axis=0), rtol=1e-4)
     stepped = [*actor[:-1], {**actor[-1], "b": actor[-1]["b"] - 10.0 * bias_grad_l2}]
-    assert float(jnp.mean(jnp.abs(agent.actor_out(stepped, obs)))) < float(jnp.mean(jnp.abs(pre)))
+    assert np.mean(np.abs(call(agent, "actor_out", stepped, obs))) < np.mean(np.abs(pre))
 
 
 def test_d4pg_target_is_the_projected_shifted_distribution():
     """Support (0, 1, 2); the target critic puts all mass on atom 2 (value 2). Row 0: 0.5 + 0.25 * 2
     = 1, exactly atom 1. Row 1 is terminal: its reward 2 (atom 2), whatever the critic says."""
     agent = _agent(algo="d4pg", num_atoms=3, v_min=0.0, v_max=2.0)
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     peaked = [{"w": jnp.zeros((4, 3)), "b": jnp.asarray([-30.0, -30.0, 30.0])}]
     state = dataclasses.replace(state, target_critics=(peaked,))
     batch = dataclasses.replace(BATCH, reward_t=jnp.asarray([0.5, 2.0]))
-    target = np.asarray(agent.categorical_target(state, jax.random.key(1), batch, _hparams(gamma=0.25)))
+    target = np.asarray(call(agent, "categorical_target", state, jax.random.key(1), batch, _hparams(gamma=0.25)))
     np.testing.assert_allclose(target, [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], atol=1e-6)
-    assert float(agent.q(peaked, jnp.zeros((1, 2)), jnp.zeros((1, 2)))[0]) == pytest.approx(2.0, abs=1e-6)
-    loss, errors = agent.critic_loss(state.critics, jnp.asarray(target), batch, jnp.ones((2,)))
+    assert float(call(agent, "q", peaked, jnp.zeros((1, 2)), jnp.zeros((1, 2)))[0]) == pytest.approx(2.0, abs=1e-6)
+    loss, errors = call(agent, "critic_loss", state.critics, jnp.asarray(target), batch, jnp.ones((2,)))
     assert errors.shape == (2,) and float(loss) == pytest.approx(float(errors.mean()), rel=1e-6)
 
 
 def test_critic_action_layer_one_feeds_the_action_after_the_first_hidden_layer():
     agent = _agent(hidden=(8, 6), critic_action_layer=1)
-    critic = agent.init(jax.random.key(0)).critics[0]
+    critic = call(agent, "init", jax.random.key(0)).critics[0]
     assert critic["obs"]["w"].shape == (2, 8)  # observation only
     assert [layer["w"].shape for layer in critic["joint"]] == [(8 + 2, 6), (6, 1)]
     obs, action = jnp.ones((3, 2)), jnp.zeros((3, 2))
-    dq_da = jax.grad(lambda a: jnp.sum(agent.q(critic, obs, a)))(action)
+    dq_da = jax.jit(jax.grad(lambda a: jnp.sum(agent.q(critic, obs, a))))(action)
     assert dq_da.shape == (3, 2) and np.any(np.asarray(dq_da) != 0)
 
 
@@ -213,7 +224,7 @@ def test_the_spherical_papers_networks_a_branched_normed_actor_and_a_five_layer_
                              "ddpg.actor_layer_norm=true", "ddpg.critic_hidden=[24, 24, 24, 24, 24]",
                              "ddpg.critic_action_layer=1"])
     agent = make_ddpg(cfg, SPEC_2D)
-    state = agent.init(jax.random.key(0))
+    state = call(agent, "init", jax.random.key(0))
     trunk, heads = state.actor["trunk"], state.actor["heads"]
     assert [layer["w"].shape for layer in trunk] == [(6, 32), (32, 32), (32, 32)]
     assert [[layer["w"].shape for layer in head] for head in heads] == [[(32, 16), (16, 1)]] * 2
@@ -222,7 +233,7 @@ def test_the_spherical_papers_networks_a_branched_normed_actor_and_a_five_layer_
     assert critic["obs"]["w"].shape == (6, 24) and "scale" not in critic["obs"]
     assert [layer["w"].shape for layer in critic["joint"]] == [(24 + 2, 24)] + [(24, 24)] * 3 + [(24, 1)]
     assert all(set(layer) == {"w", "b"} for layer in critic["joint"])
-    action = np.asarray(agent.greedy(state, jax.random.normal(jax.random.key(1), (64, 6))))
+    action = np.asarray(call(agent, "greedy", state, jax.random.normal(jax.random.key(1), (64, 6))))
     assert action.shape == (64, 2) and np.all(action[:, 1] >= 0) and np.all(action[:, 1] <= 2)
 
 
@@ -231,10 +242,10 @@ def test_a_zero_low_bound_makes_tanh_the_papers_sigmoid_wheel_output():
     for the non-negative wheel torque, with no activation option."""
     agent = make_ddpg(config.load(None, ["agent.algo=ddpg", "agent.hidden=[8]", "ddpg.actor_branch_layer=1"]),
                       SPEC_2D)
-    actor = agent.init(jax.random.key(0)).actor
+    actor = call(agent, "init", jax.random.key(0)).actor
     obs = 3 * jax.random.normal(jax.random.key(1), (256, 6))
-    pre = np.asarray(agent.actor_out(actor, obs))
-    action = np.asarray(agent.policy(actor, obs))
+    pre = np.asarray(call(agent, "actor_out", actor, obs))
+    action = np.asarray(call(agent, "policy", actor, obs))
     np.testing.assert_allclose(action[:, 1], 2.0 * np.asarray(jax.nn.sigmoid(2 * pre[:, 1])), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(action[:, 0], np.tanh(pre[:, 0]), rtol=1e-5, atol=1e-6)
 
@@ -250,7 +261,7 @@ def test_make_ddpg_refuses_discrete_actions_and_builds_td3_from_config():
     assert (ddpg.twin, ddpg.policy_delay, ddpg.smooth_target, ddpg.distributional) == (False, 1, False, False)
     d4pg = make_ddpg(config.load(None, ["agent.algo=d4pg", "agent.num_atoms=11"]), box)
     assert (d4pg.twin, d4pg.distributional, d4pg.agent.num_atoms) == (False, True, 11)
-    assert d4pg.init(jax.random.key(0)).critics[0][-1]["w"].shape[-1] == 11
+    assert jax.eval_shape(d4pg.init, jax.random.key(0)).critics[0][-1]["w"].shape[-1] == 11
     with pytest.raises(ConfigError, match="discrete"):
         make_agent(config.load(None, ["agent.algo=dqn"]), box)
 
@@ -263,21 +274,24 @@ class ProbeInfo:
     steps: jax.Array
 
 
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class ContinuousProbe:
     """obs (2,) = (x, phase); x ~ U[-1, 1] per episode. With `two_steps`, phase 0 -> 1 with reward
-    0, then one step with reward 1 - (a - x)^2 that terminates; else only that step."""
+    0, then one step with reward 1 - (a - x)^2 that terminates; else only that step. A pytree whose
+    leaf is `two_steps`, so that a program taking the probe as an argument serves both kinds."""
 
-    two_steps: bool
+    two_steps: bool | jax.Array
 
     @property
     def spec(self) -> EnvSpec:
-        return EnvSpec(obs_shape=(2,), action=Box(low=(-1.0,), high=(1.0,)), max_steps=2 if self.two_steps else 1)
+        # A bound on an episode's steps, the same for both kinds (the greedy check stops once all
+        # its episodes have ended).
+        return EnvSpec(obs_shape=(2,), action=Box(low=(-1.0,), high=(1.0,)), max_steps=2)
 
     def reset(self, key: jax.Array) -> State:
         key_x, key_env = jax.random.split(key)
         x = jax.random.uniform(key_x, (), jnp.float32, -1.0, 1.0)
-        obs = jnp.stack([x, jnp.float32(0.0 if self.two_steps else 1.0)])
+        obs = jnp.stack([x, jnp.where(self.two_steps, 0.0, 1.0).astype(jnp.float32)])
         zero = jnp.zeros((), jnp.float32)
         return State(obs=obs, reward=zero, terminated=jnp.zeros((), bool), truncated=jnp.zeros((), bool),
                      final_obs=obs, physics=obs, info=ProbeInfo(steps=jnp.zeros((), jnp.int32)),
@@ -303,21 +317,15 @@ PROBE = (
 X = np.linspace(-0.9, 0.9, 7, dtype=np.float32)
 
 
-def _train(env, *overrides):
-    cfg = config.load(None, [*PROBE, *overrides])
-    agent, hparams = make_agent(cfg, env.spec)
-    trainer = make_train(env, agent, cfg)
-    state, metrics = jax.jit(trainer.train)(jax.random.key(0), hparams)
-    return agent, state.agent, metrics
-
-
 D4PG_SUPPORT = ("agent.num_atoms=31", "agent.v_min=-1.0", "agent.v_max=2.0")
+TD3_RUN = ("agent.algo=td3", "train.total_env_steps=12288")  # the two-step probe's run, longer than the bandit's
 
 
 BANDIT_VARIANTS = {
     "ddpg": ("agent.algo=ddpg",),
-    "td3": ("agent.algo=td3",),
-    "d4pg": ("agent.algo=d4pg",),
+    # The two-step probe's run: the two differ only in the probe's traced `two_steps`.
+    "td3": TD3_RUN,
+    "d4pg": ("agent.algo=d4pg", *D4PG_SUPPORT),
     # The action entering after a ReLU layer learns the parabola more slowly: twice the steps.
     "ddpg_action_at_layer_1": ("agent.algo=ddpg", "ddpg.critic_action_layer=1", "train.total_env_steps=16384"),
     # One-step episodes restart the OU process every step: it explores as Gaussian noise does.
@@ -329,30 +337,67 @@ BANDIT_VARIANTS = {
     "ddpg_branched_actor": ("agent.algo=ddpg", "ddpg.actor_hidden=[32, 32]", "ddpg.actor_branch_layer=1",
                             "ddpg.actor_layer_norm=true", "ddpg.critic_hidden=[32, 32, 32]"),
 }
+# name: (two_steps, overrides) of every learning probe's run.
+PROBE_RUNS = {**{name: (False, overrides) for name, overrides in BANDIT_VARIANTS.items()}, "two_steps": (True, TD3_RUN)}
+LAST_OBS = np.stack([X, np.ones(7, np.float32)], axis=1)  # the rewarded step at the 7 targets
+FIRST_OBS = np.stack([X, np.zeros(7, np.float32)], axis=1)  # the two-step probe's first step
+
+
+@pytree_dataclass
+class ProbeRun:
+    """What the learning tests read of a run, after it."""
+
+    final_return: jax.Array  # () the last chunk's greedy mean return
+    greedy: jax.Array  # (7, 1) greedy actions at LAST_OBS
+    q: jax.Array  # (7,) the first critic's Q at (LAST_OBS, 0)
+    q_first: jax.Array  # (7,) the first critic's Q at (FIRST_OBS, the greedy action there)
+
+
+@pytest.fixture(scope="module")
+def probe_runs() -> dict[str, ProbeRun]:
+    """Every run of `PROBE_RUNS` from key 0, as one program: XLA compiles what the runs share (the
+    probe, the loop, the greedy check, most of each agent) once. The probe's `two_steps` is an
+    argument of the program, so that the two-step run and the TD3 bandit's are the same code."""
+    cfgs = {name: config.load(None, [*PROBE, *overrides]) for name, (_, overrides) in PROBE_RUNS.items()}
+    spec = ContinuousProbe(two_steps=False).spec  # both kinds' (see `spec`)
+    made = {name: make_agent(cfg, spec) for name, cfg in cfgs.items()}
+
+    def train_all(two_steps: dict, hparams: dict) -> dict:
+        out = {}
+        for name, cfg in cfgs.items():
+            agent = made[name][0]
+            env = ContinuousProbe(two_steps=two_steps[name])
+            state, metrics = make_train(env, agent, cfg).train(jax.random.key(0), hparams[name])
+            state = state.agent
+            out[name] = ProbeRun(
+                final_return=metrics["eval_mean_return"][-1], greedy=agent.greedy(state, LAST_OBS),
+                q=agent.q(state.critics[0], LAST_OBS, jnp.zeros((7, 1))),
+                q_first=agent.q(state.critics[0], FIRST_OBS, agent.greedy(state, FIRST_OBS)))
+        return out
+
+    two_steps = {name: np.asarray(flag) for name, (flag, _) in PROBE_RUNS.items()}
+    return jax.device_get(jax.jit(train_all)(two_steps, {name: hp for name, (_, hp) in made.items()}))
 
 
 @pytest.fixture(scope="module", params=list(BANDIT_VARIANTS))
-def bandit_run(request):
-    return _train(ContinuousProbe(two_steps=False), *BANDIT_VARIANTS[request.param], *D4PG_SUPPORT)
+def bandit_run(request, probe_runs) -> ProbeRun:
+    return probe_runs[request.param]
 
 
 def test_bandit_actor_picks_the_observed_target_and_critic_learns_the_parabola(bandit_run):
-    agent, state, metrics = bandit_run
-    obs = jnp.stack([jnp.asarray(X), jnp.ones(7)], axis=1)
-    # Measured over seeds 0-5 of every variant (2-core CPU): the actor's largest error at
-    # the 7 targets 0.007-0.132 (seed 0 of DDPG 0.093, so 0.1 passed or failed with the CPU), the
-    # critic's 0.004-0.085; an untrained actor's largest error is 0.78-1.59 (seeds 0-5).
-    np.testing.assert_allclose(np.asarray(agent.greedy(state, obs))[:, 0], X, atol=0.15)
-    a = jnp.asarray([[0.0]] * 7)
-    np.testing.assert_allclose(np.asarray(agent.q(state.critics[0], obs, a)), 1.0 - X**2, atol=0.1)
-    assert float(metrics["eval_mean_return"][-1]) > 0.98
+    # Measured over seeds 0-5 of every variant (2-core CPU): the actor's largest error at the 7
+    # targets 0.008-0.113 (seed 0 of DDPG 0.089, seed 3 of OU 0.113: 0.1 would pass or fail with
+    # the seed and the CPU), the critic's 0.007-0.086, the greedy return at least 0.993; an
+    # untrained actor's largest error is 0.78-1.59 (seeds 0-5).
+    np.testing.assert_allclose(bandit_run.greedy[:, 0], X, atol=0.15)
+    np.testing.assert_allclose(bandit_run.q, 1.0 - X**2, atol=0.1)
+    assert float(bandit_run.final_return) > 0.98
 
 
-def test_two_steps_bootstrap_through_the_target_actor():
-    agent, state, _ = _train(ContinuousProbe(two_steps=True), "agent.algo=td3", "train.total_env_steps=12288")
-    s0 = jnp.stack([jnp.asarray(X), jnp.zeros(7)], axis=1)
-    q0 = np.asarray(agent.q(state.critics[0], s0, agent.greedy(state, s0)))
-    np.testing.assert_allclose(q0, 0.5, atol=0.1)  # gamma * max_a (1 - (a - x)^2) = gamma
+def test_two_steps_bootstrap_through_the_target_actor(probe_runs):
+    q0 = probe_runs["two_steps"].q_first
+    # gamma * max_a (1 - (a - x)^2) = gamma; measured, seeds 0-5: within 0.017-0.038 of it.
+    np.testing.assert_allclose(q0, 0.5, atol=0.1)
 
 
 def test_a_td3_run_writes_its_branched_actor_as_the_policy_evaluates_and_exports_it(tmp_path):
@@ -406,7 +451,7 @@ def test_ou_state_carries_within_an_episode_and_restarts_at_zero_after_it():
     first, _, done = act_and_step(state, hparams)
     assert not np.any(np.asarray(done)) and np.all(np.asarray(first.noise) != 0)
     # The first step's action is mu(s) + noise * half-range (half-range 1 here).
-    mu = agent.greedy(state.agent, state.env_state.obs)
+    mu = call(agent, "greedy", state.agent, state.env_state.obs)
     taken = np.clip(np.asarray(mu + first.noise), -1, 1)
     _, batch, _ = act_and_step(state, hparams)
     np.testing.assert_allclose(np.asarray(batch.action), taken, atol=1e-6)
@@ -431,8 +476,8 @@ def test_sinusoid_state_is_fixed_within_an_episode_and_redrawn_after_it():
     assert np.all(np.asarray(first.noise.steps) == 1) and int(first.noise.episodes) == 0
     # The action is mu(s) + noise_std * eps, eps of eqs. 3.1-3.4 at t = 0 (half-range 1 here).
     _, key_act, _ = jax.random.split(state.key, 3)
-    eps = explore.sinusoid_noise(noise, key_act, 0.1)
-    mu = agent.greedy(state.agent, state.env_state.obs)
+    eps = jax.jit(explore.sinusoid_noise, static_argnums=2)(noise, key_act, 0.1)
+    mu = call(agent, "greedy", state.agent, state.env_state.obs)
     np.testing.assert_allclose(np.asarray(batch.action), np.clip(np.asarray(mu + 0.3 * eps), -1, 1), atol=1e-6)
     second, _, done = act_and_step(first, hparams)
     assert np.all(np.asarray(done)) and int(second.noise.episodes) == 8 and not np.any(np.asarray(second.noise.steps))

@@ -7,11 +7,11 @@ Exit codes: 2 bad input, 3 non-finite, 4 I/O, 130 / 143 signals (jaxrl_robots/cl
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import json
 import os
-import random
 import re
 import shutil
 import signal
@@ -36,9 +36,6 @@ REPO = Path(__file__).resolve().parent.parent
 START_LINE = "jaxrl-robots: training "  # the run directory, printed on stderr once a run starts
 COMPILE_LINE = "jaxrl-robots: compiled "  # printed once the programs are compiled
 TIMING_FIELDS = {"chunk_s", "iterations_s", "wall_s"}
-# The kill chain's run: 8 envs, chunks of 25 iterations, long enough that 20 kills cannot finish it.
-KILL_SETS = ("--set", "train.total_env_steps=64000", "--set", "train.chunk_env_steps=200")
-NUM_KILLS = 20
 
 
 def message_lines(stderr: str) -> list[str]:
@@ -546,70 +543,199 @@ def metrics_rows(run_dir: Path) -> int:
     return path.read_text().count("\n") if path.is_file() else 0
 
 
-def kill_at(proc: subprocess.Popen, run_dir: Path, moment: tuple[str, float, int]) -> None:
-    """SIGKILL `proc` at `moment`: ("start", delay, cap) `delay` s after spawning, or ("row", delay, k)
-    `delay` s after the k-th metrics row appears (a chunk boundary, its checkpoint still in writing).
-    Either way no later than the row after `cap` / k, so that a fast machine cannot run past the kills."""
-    kind, delay, rows = moment
-    spawned = time.monotonic()
-    reached_at = None
-    deadline = spawned + 120
-    while proc.poll() is None and time.monotonic() < deadline:
-        now, done = time.monotonic(), metrics_rows(run_dir)
-        if reached_at is None and done >= rows and kind == "row":
-            reached_at = now
-        if (kind == "start" and (now - spawned >= delay or done > rows)) or (
-                reached_at is not None and (now - reached_at >= delay or done > rows)):
-            break
-        time.sleep(0.001)
-    proc.kill()
-    proc.wait()
+def freeze(proc: subprocess.Popen) -> None:
+    """SIGSTOP `proc` and wait until every thread of it has stopped: its files then hold still, and
+    what they show is where a SIGKILL sent now lands."""
+    proc.send_signal(signal.SIGSTOP)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        states = []
+        for task in Path(f"/proc/{proc.pid}/task").iterdir():
+            with contextlib.suppress(FileNotFoundError, ProcessLookupError):  # a thread that just ended
+                states.append((task / "stat").read_text().rsplit(")", 1)[1].split()[0])
+        if all(state in "tTZX" for state in states):
+            return
+        time.sleep(0.0005)
+    raise AssertionError("the process did not stop")
 
 
-def test_sigkill_at_20_random_moments_resumes_to_the_uninterrupted_run_bitwise(tmp_path, tiny_toml, proc_env):
+@dataclasses.dataclass(frozen=True)
+class Look:
+    """One look at a training process: seconds since it was spawned, its stderr so far, the names in
+    its run directory, each .tmp file there with its inode, mtime and size, and the rows of
+    metrics.jsonl."""
+
+    elapsed: float
+    stderr: str
+    files: frozenset
+    tmp: frozenset
+    rows: int
+
+
+def look(run_dir: Path, stderr_file: Path, spawned: float) -> Look:
+    files, tmp = set(), set()
+    for path in run_dir.iterdir() if run_dir.is_dir() else ():
+        files.add(path.name)
+        if path.name.endswith(".tmp"):
+            with contextlib.suppress(FileNotFoundError):  # renamed in between
+                stat = path.stat()
+                tmp.add((path.name, stat.st_ino, stat.st_mtime_ns, stat.st_size))
+    return Look(time.monotonic() - spawned, stderr_file.read_text(), frozenset(files), frozenset(tmp),
+                metrics_rows(run_dir))
+
+
+def in_writing(seen: Look, first: Look) -> set[str]:
+    """The .tmp files this process is writing: not those an earlier kill left, as they were when it started."""
+    return {entry[0] for entry in seen.tmp - first.tmp}
+
+
+CHECKPOINT_TMP = run.CHECKPOINT_FILE + ".tmp"
+POLICY_TMP = run.POLICY_FILE + ".tmp"
+
+
+def run_phases(seen: Look, first: Look, run_dir: Path) -> set[str]:
+    """Where a frozen process is in its run, from what it printed and the files it has written."""
+    if START_LINE not in seen.stderr:
+        return {"before the start line"}  # the imports, the build, the checks of the input
+    if COMPILE_LINE not in seen.stderr:
+        return {"compiling or initialising"}  # or loading the checkpoint
+    phases = set()
+    has_checkpoint = run.CHECKPOINT_FILE in seen.files
+    if CHECKPOINT_TMP in in_writing(seen, first):
+        phases.add("replacing checkpoint.npz" if has_checkpoint else "writing the first checkpoint.npz")
+    if POLICY_TMP in in_writing(seen, first):
+        phases.add("writing policy.npz")
+    kept = checkpoint.read_meta(run_dir / run.CHECKPOINT_FILE)["chunk"] if has_checkpoint else -1
+    if seen.rows > kept + 1:  # appended while the chunk's checkpoint is still being written
+        phases.add("a metrics row ahead of checkpoint.npz" if has_checkpoint else "chunk 0's row, no checkpoint")
+    return phases or {"computing a chunk"}
+
+
+def spawn_mode(run_dir: Path) -> str:
+    """How the next process of the chain starts: a fresh run, or a resume of the folder as it is."""
+    if not (run_dir / run.CONFIG_FILE).is_file():
+        return "fresh"
+    return "resumed from a checkpoint" if (run_dir / run.CHECKPOINT_FILE).is_file() else "resumed afresh"
+
+
+def after(seconds: float):
+    return lambda seen, first, previous: seen.elapsed >= seconds
+
+
+def printed(line: str):
+    return lambda seen, first, previous: line in seen.stderr
+
+
+def own_chunks(count: int):
+    return lambda seen, first, previous: COMPILE_LINE in seen.stderr and seen.rows >= first.rows + count
+
+
+def writing(name: str):
+    return lambda seen, first, previous: name in in_writing(seen, first)
+
+
+# How a process of the kill chain starts (`spawn_mode`).
+FRESH, AFRESH, FROM_CHECKPOINT = ("fresh",), ("resumed afresh",), ("resumed from a checkpoint",)
+RESUMED = AFRESH + FROM_CHECKPOINT
+# The kill chain: per kill, the modes its process may start in, the phase of the run to kill it in,
+# when to freeze it and look (given this look, the first and the previous one), whether the phase
+# comes again later in the process (a look that finds the process elsewhere then thaws it to wait
+# for the next time), and whether the kill must land in its phase. A frozen process is killed where
+# it was found: in the phase, or, for a phase that does not come again, wherever it got to (and a
+# required phase is tried in another process while the folder allows one of its modes). A kill is
+# skipped where an earlier one landed in its phase and mode. In order: the folder absent, then
+# config.toml alone (a resume from the beginning), then a checkpoint on disk; each kill leaves the
+# next process the folder to resume.
+KILL_PLAN = (
+    (FRESH, "before the start line", after(0.25), False, True),
+    (FRESH, "compiling or initialising", printed(START_LINE), False, True),
+    (AFRESH, "computing a chunk", printed(COMPILE_LINE), True, True),
+    # A window of milliseconds, once in a run (chunk 0's row may land in it, ahead of the checkpoint):
+    # tried, not required.
+    (AFRESH, "writing the first checkpoint.npz",
+     lambda seen, first, previous: CHECKPOINT_TMP in in_writing(seen, first) or seen.rows > first.rows, False,
+     False),
+    (RESUMED, "replacing checkpoint.npz", writing(CHECKPOINT_TMP), True, True),
+    (FROM_CHECKPOINT, "before the start line", after(0.25), False, True),
+    (FROM_CHECKPOINT, "compiling or initialising", printed(START_LINE), False, True),
+    (FROM_CHECKPOINT, "computing a chunk", own_chunks(2), True, True),
+    (RESUMED, "writing policy.npz", writing(POLICY_TMP), True, True),
+    (RESUMED, "a metrics row ahead of checkpoint.npz", lambda seen, first, previous: seen.rows > previous.rows, True,
+     True),
+)
+TRIES = 3  # processes per required kill, while it misses its phase and the folder still allows its mode
+MAX_OWN_ROWS = 4  # a process is killed after at most this many chunks of its own, its phase found or not
+KILL_CHUNKS = 32  # chunks of the kill chain's run: more than all its processes together run
+
+
+def kill_in_phase(proc: subprocess.Popen, run_dir: Path, stderr_file: Path, spawned: float, phase: str, when,
+                  recurs: bool) -> tuple[set[str], Look]:
+    """Freeze `proc` once `when` holds; SIGKILL it if it is in `phase` (or `phase` does not come
+    again, or it ran MAX_OWN_ROWS chunks of its own), else thaw it and wait for the next time.
+    Returns the phases the kill landed in and the last look."""
+    first = previous = look(run_dir, stderr_file, spawned)
+    deadline = time.monotonic() + 120
+    while True:
+        assert proc.poll() is None, ("the run ended before its kill", phase, stderr_file.read_text())
+        assert time.monotonic() < deadline, ("no kill within 120 s", phase, stderr_file.read_text())
+        seen = look(run_dir, stderr_file, spawned)
+        late = seen.rows >= first.rows + MAX_OWN_ROWS
+        if when(seen, first, previous) or late:
+            freeze(proc)
+            seen = look(run_dir, stderr_file, spawned)
+            landed = run_phases(seen, first, run_dir)
+            if phase in landed or not recurs or late or proc.poll() is not None:
+                proc.kill()
+                proc.wait()
+                return landed, seen
+            proc.send_signal(signal.SIGCONT)
+        previous = seen
+        time.sleep(0.002)  # short against the write of a checkpoint (megabytes, fsynced)
+
+
+def test_sigkill_in_every_phase_of_a_run_resumes_to_the_uninterrupted_run_bitwise(tmp_path, tiny_toml, proc_env):
+    # The tiny run's programs (its chunk), so that every process of the chain loads them from the cache.
+    sets = ("--set", f"train.total_env_steps={KILL_CHUNKS * config.load(tiny_toml).train.chunk_env_steps}")
     reference = tmp_path / "reference"
-    result = call("train", str(tiny_toml), *KILL_SETS, "--out", str(reference), "--no-progress")  # into the cache
+    result = call("train", str(tiny_toml), *sets, "--out", str(reference), "--no-progress")  # into the cache
     assert result.rc == 0, result.stderr
     num_chunks = len(run.read_metrics(reference))
-    probe = tmp_path / "probe"  # how long a process takes to its first checkpoint, its programs cached
-    proc = spawn(proc_env, "train", str(tiny_toml), *KILL_SETS, "--out", str(probe), "--no-progress")
-    spawned = time.monotonic()
-    while not (probe / run.CHECKPOINT_FILE).exists() and proc.poll() is None:
-        time.sleep(0.002)
-    startup_s = time.monotonic() - spawned  # imports, build, compile from the cache, init, chunk 0
-    proc.kill()
-    proc.wait()
+    assert num_chunks == KILL_CHUNKS
 
     run_dir = tmp_path / "killed"
-    fresh = ("train", str(tiny_toml), *KILL_SETS, "--out", str(run_dir), "--no-progress")
-    rng = random.Random(43)
-    seen = {"empty or absent": 0, "config only": 0, "checkpoint": 0}
+    fresh = ("train", str(tiny_toml), *sets, "--out", str(run_dir), "--no-progress")
+    kills = []  # (mode, phases, metrics rows) of every kill
+    landed = lambda modes, phase: any(m in modes and phase in phases for m, phases, _ in kills)  # noqa: E731
     compile_lines = []  # of every process that got past its compile
-    for i in range(NUM_KILLS):
-        resumable = (run_dir / run.CONFIG_FILE).is_file()
-        proc = spawn(proc_env, *(("train", "--resume", str(run_dir), "--no-progress") if resumable else fresh))
-        done_rows = len(run.read_metrics(run_dir)) if resumable else 0
-        if rng.random() < 0.3:  # in the imports, the build, the compile, the init or the first chunk
-            moment = ("start", rng.uniform(0.0, startup_s), done_rows + 2)
-        else:
-            moment = ("row", rng.choice([0.0, 0.0, 0.001, 0.005, 0.02, 0.05]), done_rows + rng.choice([1, 1, 2]))
-        kill_at(proc, run_dir, moment)
-        assert proc.returncode == -signal.SIGKILL, ("the run ended before its kill", i, moment, proc.communicate())
-        compile_lines += [line for line in proc.stderr.read().splitlines() if line.startswith(COMPILE_LINE)]
-        if not run_dir.exists() or all(p.name.endswith(".tmp") for p in run_dir.iterdir()):
-            seen["empty or absent"] += 1
-        elif not (run_dir / run.CHECKPOINT_FILE).exists():
-            seen["config only"] += 1
-        else:
-            seen["checkpoint"] += 1
-    assert seen["checkpoint"] >= NUM_KILLS // 2, seen
+    for modes, phase, when, recurs, required in KILL_PLAN:
+        for _ in range(TRIES if required else 1):
+            mode = spawn_mode(run_dir)
+            if landed(modes, phase) or mode not in modes:
+                break
+            stderr_file = tmp_path / f"kill_{len(kills)}.stderr"
+            with open(stderr_file, "w") as err:
+                proc = subprocess.Popen(cli_argv(*(fresh if mode == "fresh" else
+                                                   ("train", "--resume", str(run_dir), "--no-progress"))),
+                                        cwd=REPO, env=proc_env, stdout=subprocess.DEVNULL, stderr=err, text=True)
+            spawned = time.monotonic()
+            try:
+                phases, seen = kill_in_phase(proc, run_dir, stderr_file, spawned, phase, when, recurs)
+            finally:
+                proc.kill()
+                proc.wait()
+            assert proc.returncode == -signal.SIGKILL, ("the run ended before its kill", mode, phase, seen.stderr)
+            compile_lines += [line for line in seen.stderr.splitlines() if line.startswith(COMPILE_LINE)]
+            kills.append((mode, sorted(phases), seen.rows))
+    missed = [(modes, phase) for modes, phase, _, _, required in KILL_PLAN if required and not landed(modes, phase)]
+    assert not missed, (missed, kills)
     assert len(run.read_metrics(run_dir)) < num_chunks, "the kills came too late to land inside the run"
     last = ("train", "--resume", str(run_dir), "--no-progress") if (run_dir / run.CONFIG_FILE).is_file() else fresh
     result = run_cli(proc_env, *last)
     assert result.rc == 0, result.stderr
     # Every process loads the reference run's programs from the cache instead of compiling them.
     compile_lines += [line for line in result.stderr.splitlines() if line.startswith(COMPILE_LINE)]
-    assert len(compile_lines) > NUM_KILLS // 2, compile_lines
+    past_compile = [k for k in kills if not {"before the start line", "compiling or initialising"} & set(k[1])]
+    assert len(compile_lines) == len(past_compile) + 1, (compile_lines, kills)
     for line in compile_lines:
         assert re.search(r"compiled (\d+) programs in [\d.]+ s \(\1 from the cache\)$", line), line
     assert_bitwise_equal(final_files(run_dir), final_files(reference))
@@ -644,9 +770,10 @@ def test_a_second_process_on_a_run_directory_exits_at_once(tmp_path, tiny_toml, 
 
 # ---- sweeps resume ---------------------------------------------------------------------------
 
-# 80 chunks: with its programs in the compilation cache the sweep runs a chunk in milliseconds, and the
-# SIGTERM sent after its first checkpoint must still land before the last chunk on a loaded machine.
-SWEEP_CHUNKS = 80
+# The SIGTERM is sent while the sweep is frozen (SIGSTOP) at its first checkpoint, so that it stops at
+# the next chunk boundary however fast the sweep runs on; SWEEP_CHUNKS leaves room for the chunks it
+# may finish before this process, on a loaded machine, sees that checkpoint.
+SWEEP_CHUNKS = 24
 SWEEP_ARGS = ("--seeds", "2", "--grid", "agent.lr=0.001,0.003", "--set",
               f"train.total_env_steps={400 * SWEEP_CHUNKS}", "--no-progress")
 
@@ -667,21 +794,27 @@ def test_a_sweep_stopped_by_sigterm_resumes_to_the_uninterrupted_sweep_bitwise(t
     assert result.rc == 0, result.stderr
     stopped = tmp_path / "stopped"
     proc = spawn(proc_env, "sweep", str(tiny_toml), *SWEEP_ARGS, "--out", str(stopped))
+    saved = stopped / "sweep_checkpoint.npz"
     try:
         deadline = time.monotonic() + 120
-        while not (stopped / "sweep_checkpoint.npz").exists():
+        while not (saved.exists() or saved.with_name(saved.name + ".tmp").exists()):  # the first one, or in writing
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.005)
-        proc.send_signal(signal.SIGTERM)
+            time.sleep(0.001)
+        freeze(proc)
+        at_freeze = checkpoint.read_meta(saved)["chunks_done"] if saved.exists() else 0
+        assert at_freeze <= SWEEP_CHUNKS - 2, "the sweep ran to its last chunk before it was frozen"
+        proc.send_signal(signal.SIGTERM)  # pending until the process runs on
+        proc.send_signal(signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert_one_line(SimpleNamespace(rc=proc.returncode, stdout=stdout, stderr=stderr), 143,
                     f"jaxrl-robots sweep --resume {stopped}")
-    done = checkpoint.read_meta(stopped / "sweep_checkpoint.npz")["chunks_done"]
+    done = checkpoint.read_meta(saved)["chunks_done"]
     assert 1 <= done < SWEEP_CHUNKS
+    assert at_freeze <= done <= at_freeze + 1  # stopped at the first chunk boundary after the signal
     assert_one_line(call("sweep", "--resume", str(stopped), "--seeds", "3"), 2, "--resume")
-    resumed = run_cli(proc_env, "sweep", "--resume", str(stopped))
+    resumed = call("sweep", "--resume", str(stopped))  # from the files alone: the sweep's process is gone
     assert resumed.rc == 0, resumed.stderr
     # The resumed carry is placed as a fresh one, so both programs are the uninterrupted sweep's.
     assert json.loads((stopped / "summary.json").read_text())["compile"]["cache_hits"] == 2

@@ -3,7 +3,7 @@
 The networks' weights on the other features start at 0 and must stay exactly 0 through training
 (the replay holds those features as 0, so their gradient and Adam's step are 0), the greedy policy
 must not depend on them, and a sweep over k must give each member what a single run with that k
-gives. Small Pendulum (TD3, DDPG) and CartPole (DQN) runs; one compiled program per case.
+gives. Small Pendulum (TD3, DDPG) and CartPole (DQN) runs, all cases in one compiled program.
 """
 
 from __future__ import annotations
@@ -50,23 +50,39 @@ def first_layers(agent_state) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+@pytest.fixture(scope="module")
+def every_case() -> dict:
+    """name: (config, trainer, k, initial state, trained state) of every case. The initial states and
+    the trained ones come from one program (train starts from that same init), all cases' together:
+    XLA compiles what the runs share once."""
+    built = {}
+    for name, (overrides, k) in CASES.items():
+        cfg = config.load(None, [*TINY, *overrides, f"agent.obs_features={k}"])
+        built[name] = (cfg, k, *build(cfg))
+
+    def start_and_train(key, hparams):
+        return {name: (trainer.init(key, hparams[name]), trainer.train(key, hparams[name])[0])
+                for name, (_, _, trainer, _) in built.items()}
+
+    states = jax.jit(start_and_train)(jax.random.key(0), {name: case[3] for name, case in built.items()})
+    return {name: (cfg, trainer, k, *states[name]) for name, (cfg, k, trainer, _) in built.items()}
+
+
 @pytest.fixture(scope="module", params=list(CASES))
-def trained(request):
-    overrides, k = CASES[request.param]
-    cfg = config.load(None, [*TINY, *overrides, f"agent.obs_features={k}"])
-    trainer, hparams = build(cfg)
-    # The initial state and the trained one from one program (train starts from that same init).
-    start_and_train = jax.jit(lambda key, hp: (trainer.init(key, hp), trainer.train(key, hp)[0]))
-    start, state = start_and_train(jax.random.key(0), hparams)
-    return cfg, trainer, k, start, state
+def trained(request, every_case):
+    return every_case[request.param]
 
 
 # ---- the first layer ---------------------------------------------------------------------------
 
+# A layer drawn, and a first layer restricted, as one program per shape rather than op by op.
+init_layer = jax.jit(lambda key, fan_in, fan_out: nets.init_mlp(key, (fan_in, fan_out))[0], static_argnums=(1, 2))
+restrict_inputs = jax.jit(nets.restrict_inputs, static_argnames="num_obs")
+
 
 def test_restrict_inputs_zeroes_the_hidden_rows_and_rescales_the_rest():
-    layer = nets.init_mlp(jax.random.key(1), (7, 3))[0]  # 5 observation features, then 2 action inputs
-    got = nets.restrict_inputs(layer, jnp.float32(3), num_obs=5)
+    layer = init_layer(jax.random.key(1), 7, 3)  # 5 observation features, then 2 action inputs
+    got = restrict_inputs(layer, jnp.float32(3), num_obs=5)
     np.testing.assert_array_equal(np.asarray(got["w"][3:5]), 0.0)
     scale = np.sqrt(7 / 5)
     np.testing.assert_allclose(np.asarray(got["w"][:3]), np.asarray(layer["w"][:3]) * scale, rtol=1e-6)
@@ -75,8 +91,8 @@ def test_restrict_inputs_zeroes_the_hidden_rows_and_rescales_the_rest():
 
 
 def test_restrict_inputs_to_all_features_is_the_identity():
-    layer = nets.init_mlp(jax.random.key(2), (6, 4))[0]
-    got = nets.restrict_inputs(layer, jnp.float32(6), num_obs=6)
+    layer = init_layer(jax.random.key(2), 6, 4)
+    got = restrict_inputs(layer, jnp.float32(6), num_obs=6)
     for name in ("w", "b"):
         np.testing.assert_array_equal(np.asarray(got[name]), np.asarray(layer[name]))
 
@@ -88,8 +104,8 @@ def test_restricted_weights_are_drawn_as_for_the_smaller_fan_in(num_obs, hidden,
     the bound, and the largest near it (2048 draws per input row)."""
     hidden = min(hidden, num_obs - 1)
     fan_in = num_obs + extra
-    layer = nets.init_mlp(jax.random.key(num_obs * 100 + hidden), (fan_in, 2048))[0]
-    got = np.asarray(nets.restrict_inputs(layer, jnp.float32(num_obs - hidden), num_obs)["w"])
+    layer = init_layer(jax.random.key(num_obs * 100 + hidden), fan_in, 2048)
+    got = np.asarray(restrict_inputs(layer, jnp.float32(num_obs - hidden), num_obs=num_obs)["w"])
     kept = np.delete(got, np.arange(num_obs - hidden, num_obs), axis=0)
     bound = 1.0 / np.sqrt(fan_in - hidden)
     assert np.max(np.abs(kept)) <= bound * (1 + 1e-6)
@@ -116,8 +132,8 @@ def test_greedy_policy_ignores_the_hidden_features(trained):
     obs = state.env_state.obs
     noise = jax.random.normal(jax.random.key(3), obs.shape, obs.dtype) * 10.0
     changed = obs.at[:, k:].add(noise[:, k:])
-    np.testing.assert_array_equal(np.asarray(trainer.agent.greedy(state.agent, obs)),
-                                  np.asarray(trainer.agent.greedy(state.agent, changed)))
+    greedy = jax.jit(trainer.agent.greedy)  # one program for both calls
+    np.testing.assert_array_equal(np.asarray(greedy(state.agent, obs)), np.asarray(greedy(state.agent, changed)))
 
 
 @pytest.mark.parametrize("trained", ["td3_branched_actor_joint_critic"], indirect=True)

@@ -9,6 +9,7 @@ a check on it passed or failed with the seed and the CPU's floating point.
 """
 
 import jax
+import numpy as np
 import pytest
 
 from jaxrl_robots import config
@@ -32,8 +33,10 @@ EASY = [
     "agent.gamma=0.95",
     "agent.target_period=200",
     "explore.eps_decay_steps=36000",
-    "train.eval_envs=200",
-    "train.eval_episodes=2",
+    # One greedy episode in each of 400 envs: with one episode per env the evaluation compiles no
+    # restart (a Panda reset, eight candidate targets each a kinematic chain, is its dearest part).
+    "train.eval_envs=400",
+    "train.eval_episodes=1",
 ]
 
 
@@ -45,23 +48,25 @@ def before_and_after():
     evaluate = jax.jit(trainer.evaluate)
     eval_key = jax.random.key(123)
     before = evaluate(state.agent, eval_key)
-    state, metrics = jax.jit(trainer.run_chunk)(state, hparams)
+    # The chunk's training alone (`run_chunk` less its own greedy evaluation, which would compile
+    # a second evaluation program): its sums hold the chunk's updates and episodes.
+    state, sums, _ = jax.jit(trainer.run_iterations)(state, hparams)
     after = evaluate(state.agent, eval_key)
-    return before, after, metrics
+    return before, after, sums
 
 
 def test_short_panda_run_raises_greedy_success(before_and_after):
     before, after, _ = before_and_after
     assert float(after.episodes) == float(before.episodes) == 400.0
-    # Measured, seeds 0-3 (vmapped): 0.12-0.16 before, 0.80-0.85 after (400 episodes each).
+    # Measured, seeds 0-3: 0.13-0.15 before, 0.69-0.85 after (seed 0: 0.15, 0.79; 400 episodes each).
     assert float(after.success_rate) >= 0.6
     assert float(after.success_rate) >= float(before.success_rate) + 0.4
 
 
 def test_short_panda_run_trained(before_and_after):
-    _, _, metrics = before_and_after
-    assert float(metrics["updates"]) > 2000
-    assert float(metrics["episodes"]) > 1000
+    _, _, sums = before_and_after
+    assert float(sums["updates"]) > 2000
+    assert float(sums["episodes"]) > 1000
 
 
 # The co-author's setting (experiments/panda_ddqn_paper.toml) with every episode from the home pose
@@ -86,13 +91,16 @@ PAPER_SHORT = [
 
 
 def test_short_run_in_the_authors_setting_raises_training_window_success():
-    from jaxrl_robots.sweep import train_seeds
-
-    runs, _ = train_seeds(config.load("experiments/panda_ddqn_paper.toml", PAPER_SHORT), [0, 1, 2])
-    first = [rows[0]["train_window_success"] for rows in runs]
-    last = [rows[-1]["train_window_success"] for rows in runs]
-    # Measured (2-core CPU): first chunk 0.19 / 0.27 / 0.10, last 0.34 / 0.92 / 0.62; a random
-    # policy's window is 0.16 here (docs/envs.md). The mean over three seeds, so that one slow
-    # seed does not decide it.
+    trainer, hparams = build(config.load("experiments/panda_ddqn_paper.toml", PAPER_SHORT))
+    # The seeds one after another through one compiled program (each its own run, as a member of
+    # `sweep.train_seeds` is): unbatched, the program compiles and runs faster on a CPU than
+    # vmapped over the seeds.
+    train = jax.jit(trainer.train)
+    windows = [np.asarray(train(jax.random.key(seed), hparams)[1]["train_window_success"]) for seed in (0, 1, 2)]
+    first = [float(w[0]) for w in windows]
+    last = [float(w[-1]) for w in windows]
+    # Measured (2-core CPU): first chunk 0.26 / 0.27 / 0.09, last 0.49 / 0.83 / 0.61 (seeds 3-5:
+    # 0.13 / 0.43 / 0.14, then 0.95 / 0.84 / 0.40); a random policy's window is 0.16 here
+    # (docs/envs.md). The mean over three seeds, so that one slow seed does not decide it.
     assert sum(last) / 3 >= 0.4
     assert sum(last) / 3 >= sum(first) / 3 + 0.25

@@ -2,8 +2,11 @@
 `Trainer.report`), `run.warm_up`, which compiles them in the background while `init` runs, and
 `run.BackgroundWriter`, which writes a chunk's files while the next one computes.
 
-A tiny cartpole config (8 envs, chunks of 400 steps); no persistent compilation cache here, so a
-compile the run's own calls make shows up in jax's compile events.
+A tiny cartpole config (8 envs, chunks of 400 steps). The module's programs go to a persistent
+compilation cache of its own (`module_cache`), so that a test compiling a program another test
+already compiled loads it instead. jax reports a backend compile for a program it loads from that
+cache as for one it compiles, so every compile a run's own calls make still shows up in jax's
+compile events: the cache makes a compile cheaper, never invisible.
 """
 
 from __future__ import annotations
@@ -47,6 +50,15 @@ class count_compiles:
     def __exit__(self, *exc) -> None:
         global _compiles
         _compiles = None
+
+
+@pytest.fixture(scope="module", autouse=True)
+def module_cache(tmp_path_factory):
+    """A persistent compilation cache in a fresh folder while this module runs (small programs kept
+    too); JAX's previous settings are put back after. The tests start cold, so none passes only on a
+    warm cache: whichever test first needs a program compiles it."""
+    with run.compilation_cache_at(tmp_path_factory.mktemp("xla_cache")):
+        yield
 
 
 @pytest.fixture(scope="module")
@@ -178,8 +190,8 @@ def test_a_failed_checkpoint_write_fails_the_run(tiny_toml, tmp_path, monkeypatc
 
 def test_later_chunks_compile_nothing(tiny_toml, tmp_path):
     """A run of three chunks compiles what a run of one does: nothing recompiles between chunks
-    (the persistent cache is off here, so every compile shows). A first run compiles the
-    process's shared programs too, so the two compared come after one."""
+    (a program loaded from the module's cache counts as a compile too, so every compile shows). A
+    first run compiles the process's shared programs too, so the two compared come after one."""
     seen = []
     for i, chunks in enumerate((1, 1, 3)):
         cfg = config.load(tiny_toml, overrides=[f"train.total_env_steps={400 * chunks}"])

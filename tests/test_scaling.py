@@ -21,6 +21,8 @@ from helpers import forced_devices_env
 
 REPO = Path(__file__).resolve().parent.parent
 PANDA = REPO / "experiments" / "panda_ddqn_strict.toml"
+# One chunk, learning from its middle on: what is compared is the members' results on one and two
+# devices. Sweeps of several chunks over several devices are tests/test_sweep.py's.
 TINY_TOML = """
 [env]
 name = "cartpole"
@@ -34,7 +36,7 @@ batch_size = 32
 
 [train]
 num_envs = 8
-total_env_steps = 2400
+total_env_steps = 800
 chunk_env_steps = 800
 learning_starts = 400
 eval_envs = 2

@@ -1,11 +1,13 @@
-"""`jaxrl-robots sweep` and `jaxrl_robots.sweep` on one tiny Panda config: 3 seeds x 2 learning rates.
+"""`jaxrl-robots sweep` and `jaxrl_robots.sweep` on one tiny CartPole config: 3 seeds x 2 learning rates.
 
 Each program compiles once. In this process: the 6-member sweep on one device (the library call
-and the CLI share it through a persistent compilation cache) and one single `train` run. In
-subprocesses, started before this process compiles so that they compile alongside it: the same
-sweep sharded over 4 forced host devices (padded to 8 members), and the same sweep through the CLI
-on two processes of 2 devices each, joined by `jax.distributed` over localhost with the gloo CPU
-collectives (padded as well). Everything else reuses these runs or fails before compiling.
+and the CLI share it through a persistent compilation cache) and one single `train` run (whose
+programs the keep-best test's run loads from that cache: the two configs differ only in traced
+values and in what the host does between chunks). In subprocesses, started before this process
+compiles so that they compile alongside it: the same sweep sharded over 4 forced host devices
+(padded to 8 members), the same sweep through the CLI on two processes of 2 devices each, joined by
+`jax.distributed` over localhost with the gloo CPU collectives (padded as well), and a process
+whose peer never joins. Everything else reuses these runs or fails before compiling.
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ from helpers import call, forced_devices_env
 
 pytestmark = pytest.mark.usefixtures("jax_cache_dir")
 
+# Two chunks, the second one learning. The shapes and static fields of the keep-best test's config.
 TINY_TOML = """
 [env]
-name = "panda_reach"
+name = "cartpole"
 
 [agent]
 hidden = [16]
@@ -41,8 +44,8 @@ batch_size = 32
 
 [train]
 num_envs = 8
-total_env_steps = 1600
-chunk_env_steps = 800
+total_env_steps = 800
+chunk_env_steps = 400
 learning_starts = 400
 eval_envs = 2
 eval_episodes = 1
@@ -53,6 +56,7 @@ GRID_ARGS = ("--seeds", str(NUM_SEEDS), "--grid", "agent.lr=" + ",".join(map(str
 NUM_MEMBERS = NUM_SEEDS * len(LRS)
 ATOL = 1e-5
 SUBPROCESS_TIMEOUT_S = 300
+RUN_TIMING = {"chunk_s", "iterations_s", "wall_s"}  # of a run's metrics rows, not of a sweep's
 OUT_FILES = {"config.toml", "members.json", "aggregate.json", "metrics.json", "summary.json", "sweep.png",
              "sensitivity.png", "members"}
 
@@ -61,9 +65,14 @@ SHARDED_SCRIPT = """
 import sys
 import jax
 import numpy as np
+from jax import monitoring
 from jaxrl_robots import config, sweep
 from jaxrl_robots.run import build
 
+compiled = []  # the name of every program XLA compiles
+monitoring.register_event_duration_secs_listener(
+    lambda event, _s, fun_name=None, **_: compiled.append(fun_name)
+    if event == "/jax/core/compile/backend_compile_duration" else None)
 toml, num_seeds, lrs, out = sys.argv[1], int(sys.argv[2]), [float(v) for v in sys.argv[3].split(",")], sys.argv[4]
 cfg = config.load(toml)
 trainer, hparams = build(cfg)
@@ -71,7 +80,8 @@ members = sweep.members(cfg, range(num_seeds), {"agent.lr": lrs})
 result = sweep.run_sweep(trainer, *sweep.stack_inputs(cfg, hparams, members))
 params = {f"param_{i}": x for i, x in enumerate(jax.tree.leaves(result.params))}
 metrics = {f"metric_{k}": v for k, v in result.metrics.items()}
-np.savez(out, num_devices=result.num_devices, num_padded=result.num_padded, **params, **metrics)
+np.savez(out, num_devices=result.num_devices, num_padded=result.num_padded, **params, **metrics,
+         init_compiles=compiled.count("jit(init_members)"), chunk_compiles=compiled.count("jit(chunk_members)"))
 """
 
 
@@ -81,9 +91,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait(proc: subprocess.Popen) -> SimpleNamespace:
+def wait(proc: subprocess.Popen, timeout: float = SUBPROCESS_TIMEOUT_S) -> SimpleNamespace:
     try:
-        stdout, stderr = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
+        stdout, stderr = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
         stdout, stderr = proc.communicate()
@@ -108,7 +118,8 @@ def tiny_toml(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def background(tmp_path_factory, tiny_toml):
-    """The sharded sweep (4 devices) and the two-process CLI sweep (2 x 2 devices), started now."""
+    """The sharded sweep (4 devices), the two-process CLI sweep (2 x 2 devices) and a process of two
+    whose peer never joins, started now."""
     root = tmp_path_factory.mktemp("background")
     lrs = ",".join(map(str, LRS))
     pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -122,8 +133,13 @@ def background(tmp_path_factory, tiny_toml):
                          env=forced_devices_env(2), **pipes)
         for i in range(2)
     ]
-    yield SimpleNamespace(root=root, sharded=sharded, hosts=hosts)
-    for proc in (sharded, *hosts):
+    # Process 0 of 2 alone: it waits out its --timeout while the others compile.
+    lonely = subprocess.Popen([sys.executable, "-m", "jaxrl_robots.cli", "sweep", str(tiny_toml), "--seeds", "1",
+                               "--out", str(root / "lonely_out"), "--coordinator", f"127.0.0.1:{free_port()}",
+                               "--num-processes", "2", "--process-id", "0", "--timeout", "2"],
+                              env=forced_devices_env(1), **pipes)
+    yield SimpleNamespace(root=root, sharded=sharded, hosts=hosts, lonely=lonely)
+    for proc in (sharded, *hosts, lonely):
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
@@ -138,11 +154,12 @@ def tiny(tiny_toml) -> SimpleNamespace:
 
 
 @pytest.fixture(scope="module")
-def unsharded(tiny, background) -> sweep.SweepResult:
+def unsharded(tiny, background, jax_cache_dir) -> sweep.SweepResult:
     """The 6 members as one program on one device."""
     del background  # started first, so the subprocesses compile while this process does
     keys, hparams = sweep.stack_inputs(tiny.cfg, tiny.hparams, tiny.members)
-    return sweep.run_sweep(tiny.trainer, keys, hparams, mesh=sweep.member_mesh(jax.devices()[:1]))
+    with run.compilation_cache_at(jax_cache_dir):  # both programs, for the CLI's sweep
+        return sweep.run_sweep(tiny.trainer, keys, hparams, mesh=sweep.member_mesh(jax.devices()[:1]))
 
 
 @pytest.fixture(scope="module")
@@ -286,16 +303,35 @@ def test_a_grid_over_a_ddpg_section_field_reaches_each_members_hparams():
 # ---- a member is a single run ------------------------------------------------------------------
 
 
-def test_a_member_equals_a_single_train_run(tiny, unsharded):
+def test_a_member_equals_a_single_train_run(tiny, unsharded, jax_cache_dir, tmp_path):
     i = 4  # seed 1 at the second learning rate: neither the first seed nor the first grid point
     member = tiny.members[i]
     assert (member.seed, member.values) == (1, (("agent.lr", LRS[1]),))
-    cfg = config.replace(tiny.cfg, agent={"lr": LRS[1]})
-    trainer, hparams = build(cfg)
-    state, metrics = jax.jit(trainer.train)(jax.random.key(member.seed), hparams)
-    assert_metrics_close({k: v[i] for k, v in unsharded.metrics.items()}, jax.device_get(metrics))
-    for got, want in zip(jax.tree.leaves(unsharded.params), jax.tree.leaves(state.agent.params), strict=True):
+    cfg = config.replace(tiny.cfg, agent={"lr": LRS[1]}, train={"seed": member.seed})
+    with run.compilation_cache_at(jax_cache_dir):  # every program, for the keep-best test's run
+        run.train(cfg, tmp_path / "run", progress=False)
+    rows = run.read_metrics(tmp_path / "run")
+    assert [r["chunk"] for r in rows] == list(range(cfg.train.num_chunks))
+    assert {k for r in rows for k in r} == {"chunk", *RUN_TIMING, *unsharded.metrics}
+    assert_metrics_close({k: v[i] for k, v in unsharded.metrics.items()},
+                         {k: [r[k] for r in rows] for k in unsharded.metrics})
+    trainer, _ = build(cfg)
+    params = checkpoint.load(tmp_path / "run" / run.POLICY_FILE, run.policy_template(trainer))  # the last chunk's
+    for got, want in zip(jax.tree.leaves(unsharded.params), jax.tree.leaves(params), strict=True):
         np.testing.assert_allclose(got[i], np.asarray(want), atol=ATOL, rtol=ATOL)
+
+
+def test_train_seeds_gives_each_seed_the_rows_of_its_member(tiny, unsharded):
+    """`sweep.train_seeds` (the figure scripts' seeds of one config in one program): seeds 0 and 1
+    at the first learning rate are members 0 and 1 of the sweep."""
+    first_lr = (("agent.lr", LRS[0]),)
+    assert [(m.seed, m.values) for m in tiny.members[:2]] == [(0, first_lr), (1, first_lr)]
+    runs, wall = sweep.train_seeds(config.replace(tiny.cfg, agent={"lr": LRS[0]}), [0, 1])
+    assert wall > 0 and len(runs) == 2
+    for i, rows in enumerate(runs):
+        assert len(rows) == tiny.cfg.train.num_chunks
+        assert_metrics_close({k: [r[k] for r in rows] for k in rows[0]},
+                             {k: v[i] for k, v in unsharded.metrics.items()})
 
 
 def test_members_differ_by_seed_and_learning_rate(unsharded):
@@ -373,7 +409,7 @@ def test_each_member_directory_is_a_run_directory(cli_sweep, tiny, unsharded):
     assert result.rc == 0, result.stderr
 
 
-def test_keep_best_in_one_program_keeps_the_chunk_a_single_run_keeps(tmp_path):
+def test_keep_best_in_one_program_keeps_the_chunk_a_single_run_keeps(tmp_path, jax_cache_dir):
     """`Trainer.train_kept` with keep_best and policy_history (what a sweep member keeps) against
     `run.train` with both (the chunked runner, which saves from the host): the same chunk, the same
     params, the same history. A tiny CartPole run of six chunks whose greedy return peaks at chunk 3
@@ -393,7 +429,8 @@ def test_keep_best_in_one_program_keeps_the_chunk_a_single_run_keeps(tmp_path):
         for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=ATOL, rtol=ATOL)
 
-    summary = run.train(cfg, tmp_path / "run", progress=False)
+    with run.compilation_cache_at(jax_cache_dir):  # the member test's run compiled these programs
+        summary = run.train(cfg, tmp_path / "run", progress=False)
     assert summary["policy_chunk"] == int(chunk)
     assert_close(params, checkpoint.load(tmp_path / "run" / "policy.npz", run.policy_template(trainer)))
     saved = run.load_history(tmp_path / "run")
@@ -416,11 +453,13 @@ def test_keep_best_in_one_program_keeps_the_chunk_a_single_run_keeps(tmp_path):
 # ---- sharded over devices and hosts ------------------------------------------------------------
 
 
-def test_sharded_sweep_equals_the_unsharded_one(background, unsharded):
+def test_sharded_sweep_equals_the_unsharded_one_and_compiles_each_program_once(background, unsharded):
     result = wait(background.sharded)
     assert result.rc == 0, result.stderr[-3000:]
     saved = np.load(background.root / "sharded.npz")
     assert (int(saved["num_devices"]), int(saved["num_padded"])) == (4, 2)
+    # Each program once: the second chunk's carry is laid out as the first's.
+    assert (int(saved["init_compiles"]), int(saved["chunk_compiles"])) == (1, 1)
     metrics = {k.removeprefix("metric_"): saved[k] for k in saved.files if k.startswith("metric_")}
     assert_metrics_close(metrics, unsharded.metrics)
     for i, want in enumerate(jax.tree.leaves(unsharded.params)):
@@ -449,12 +488,9 @@ def test_two_processes_give_the_results_of_one(background, cli_sweep):
     assert_metrics_close(metrics, cli_sweep.metrics["metrics"])
 
 
-def test_a_process_whose_peer_never_joins_fails_within_the_timeout(tiny_toml, tmp_path):
+def test_a_process_whose_peer_never_joins_fails_within_the_timeout(background):
     """Process 0 of 2 alone: soon after --timeout seconds the JAX distributed service aborts it with a
     message, instead of waiting forever."""
-    cmd = [sys.executable, "-m", "jaxrl_robots.cli", "sweep", str(tiny_toml), "--seeds", "1", "--out",
-           str(tmp_path / "out"), "--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2",
-           "--process-id", "0", "--timeout", "2"]
-    result = subprocess.run(cmd, env=forced_devices_env(1), capture_output=True, text=True, timeout=120)
-    assert result.returncode != 0
+    result = wait(background.lonely, timeout=120)
+    assert result.rc != 0
     assert "distributed service detected fatal errors" in result.stderr
