@@ -162,20 +162,28 @@ def _mjx_model(config: SphericalConfig, dtype_name: str) -> mjx.Model:
         return mjx.put_model(load_model(config))
 
 
-@functools.lru_cache(maxsize=4)
+# keys (K,), num_points -> (K, num_points, 2): one program per shape for every bank of that shape
+# (a fresh jit per bank would trace and compile the rejection loop anew each time).
+_random_curves = jax.jit(jax.vmap(trajectories.random_curve, in_axes=(0, None)), static_argnums=1)
+_random_rectangles = jax.jit(jax.vmap(trajectories.random_rectangle, in_axes=(0, None)), static_argnums=1)
+
+
 def curve_bank(size: int, seed: int, num_points: int, polygon_share: float = 0.0) -> Array:
     """(size, num_points, 2) float32 training curves from key `seed`, drawn once: the first
     round(polygon_share x size) are random rectangles (`trajectories.random_rectangle`), the rest
     random curves of eqs. (4.6)-(4.8). Curve i comes from the i-th key either way, so from index
     round(polygon_share x size) on the bank is the one without rectangles."""
-    rectangles = round(polygon_share * size)
+    return _curve_bank(size, seed, num_points, round(polygon_share * size))
+
+
+@functools.lru_cache(maxsize=4)
+def _curve_bank(size: int, seed: int, num_points: int, rectangles: int) -> Array:
     with jax.ensure_compile_time_eval():
         keys = jax.random.split(jax.random.key(seed), size)
-        curves = jax.jit(jax.vmap(lambda k: trajectories.random_curve(k, num_points)))(keys[rectangles:])
+        curves = _random_curves(keys[rectangles:], num_points)
         if rectangles == 0:
             return curves
-        polygons = jax.jit(jax.vmap(lambda k: trajectories.random_rectangle(k, num_points)))(keys[:rectangles])
-        return jnp.concatenate([polygons, curves])
+        return jnp.concatenate([_random_rectangles(keys[:rectangles], num_points), curves])
 
 
 @functools.lru_cache(maxsize=8)
