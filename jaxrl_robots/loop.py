@@ -203,18 +203,31 @@ class Trainer:
         agent_state, buffer, key, loss_sum = jax.lax.fori_loop(0, self.cfg.train.updates_per_train, one_update, carry)
         return dataclasses.replace(state, agent=agent_state, replay=buffer, key=key), loss_sum
 
-    def maybe_learn(self, state: TrainState, hparams: Any) -> tuple[TrainState, jax.Array, jax.Array]:
+    def maybe_learn(self, state: TrainState, hparams: Any, iteration: jax.Array | None = None
+                    ) -> tuple[TrainState, jax.Array, jax.Array]:
+        """`learn` at the iterations the schedule (`train_every`, `learning_starts`) picks, once
+        the replay can fill a batch; returns the state, the summed loss and whether it learned.
+        `iteration`: () int32, state.iteration, given unbatched where the state is vmapped (a
+        sweep's members, all at the same iteration): vmap turns a `lax.cond` on a batched predicate
+        into both branches and a select, which would compute the learn at every iteration."""
         t = self.cfg.train
-        due = (state.iteration % t.train_every == 0) & (self.env_steps(state) >= t.learning_starts)
-        due = due & self.replay.can_sample(state.replay)
+        iteration = state.iteration if iteration is None else iteration
+        scheduled = (iteration % t.train_every == 0) & (iteration * t.num_envs >= t.learning_starts)
+        can_sample = self.replay.can_sample(state.replay)
         skip = lambda s, h: (s, jnp.zeros((), jnp.float32))  # noqa: E731
-        state, loss_sum = jax.lax.cond(due, self.learn, skip, state, hparams)
-        return state, loss_sum, due
 
-    def train_step(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict]:
+        def learn_if_can(s, h):
+            return jax.lax.cond(can_sample, self.learn, skip, s, h)
+
+        state, loss_sum = jax.lax.cond(scheduled, learn_if_can, skip, state, hparams)
+        return state, loss_sum, scheduled & can_sample
+
+    def train_step(self, state: TrainState, hparams: Any, iteration: jax.Array | None = None
+                   ) -> tuple[TrainState, dict]:
+        """One iteration; `iteration` as `maybe_learn`'s."""
         state, batch, done = self.act_and_step(state, hparams)
         state = self.insert(state, batch, done, hparams)
-        state, loss_sum, learned = self.maybe_learn(state, hparams)
+        state, loss_sum, learned = self.maybe_learn(state, hparams, iteration)
         m = state.env_state.metrics
         episode_window = push_episodes(state.episode_window, m["done"] > 0, m["done_success"] > 0)
         state = dataclasses.replace(state, iteration=state.iteration + 1, episode_window=episode_window)
@@ -237,16 +250,26 @@ class Trainer:
         t = self.cfg.train
         return make_evaluate(self.env, self.greedy_policy, t.eval_envs, t.eval_episodes)(agent_state, key)
 
-    def run_iterations(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict, jax.Array]:
+    def run_iterations(self, state: TrainState, hparams: Any, first_iteration: jax.Array | None = None
+                       ) -> tuple[TrainState, dict, jax.Array]:
         """The training half of `run_chunk`: `chunk_iterations` iterations. Returns the state (its
         key moved on), the chunk's sums of the per-step statistics ({name: () float32}) and the
-        key of the chunk's evaluation."""
+        key of the chunk's evaluation. `first_iteration`: () int32, state.iteration, given
+        unbatched where the state is vmapped (`maybe_learn`); the results are the same."""
+        iterations = self.cfg.train.chunk_iterations
+        if first_iteration is None:
+            first_iteration = state.iteration
+            xs = None
 
-        def body(s, _):
-            return self.train_step(s, hparams)
+            def body(s, _):
+                return self.train_step(s, hparams)
+        else:
+            xs = first_iteration + jnp.arange(iterations, dtype=jnp.int32)
 
-        first_iteration = state.iteration
-        state, per_step = jax.lax.scan(body, state, None, length=self.cfg.train.chunk_iterations)
+            def body(s, iteration):
+                return self.train_step(s, hparams, iteration)
+
+        state, per_step = jax.lax.scan(body, state, xs, length=iterations)
         window = per_step.pop("window")
         sums = {k: jnp.sum(v) for k, v in per_step.items()}
         sums.update(window_statistics(window, first_iteration, self.cfg.train.num_envs,
@@ -274,20 +297,23 @@ class Trainer:
             **{f"eval_{k}": v for k, v in result.as_dict().items()},
         }
 
-    def run_chunk(self, state: TrainState, hparams: Any) -> tuple[TrainState, dict]:
+    def run_chunk(self, state: TrainState, hparams: Any, chunk: jax.Array | None = None) -> tuple[TrainState, dict]:
         """`chunk_iterations` iterations, then a greedy evaluation; returns chunk-level metrics.
-        `run_iterations` then `report`: `jaxrl_robots.run` compiles the two as separate programs."""
-        state, sums, key_eval = self.run_iterations(state, hparams)
+        `run_iterations` then `report`: `jaxrl_robots.run` compiles the two as separate programs.
+        `chunk`: () int32, the chunk's index from the run's start, given unbatched where the state
+        is vmapped (`maybe_learn`)."""
+        first = None if chunk is None else chunk * self.cfg.train.chunk_iterations
+        state, sums, key_eval = self.run_iterations(state, hparams, first)
         return state, self.report(state.agent, state.iteration, sums, key_eval)
 
     def train(self, key: jax.Array, hparams: Any) -> tuple[TrainState, dict]:
         """The whole run as one program: metrics leaves have a leading (num_chunks,) axis."""
         state = self.init(key, hparams)
 
-        def body(s, _):
-            return self.run_chunk(s, hparams)
+        def body(s, chunk):
+            return self.run_chunk(s, hparams, chunk)
 
-        return jax.lax.scan(body, state, None, length=self.cfg.train.num_chunks)
+        return jax.lax.scan(body, state, jnp.arange(self.cfg.train.num_chunks, dtype=jnp.int32))
 
     def train_kept(self, key: jax.Array, hparams: Any) -> tuple[TrainState, Any, jax.Array, dict, Any]:
         """`train`, also keeping the policy that a run directory's policy.npz would hold: the last
@@ -317,7 +343,7 @@ class Trainer:
         """One chunk of `train_kept` at () int32 index `chunk`: the carry after it, and its metrics
         and (with `train.policy_history`) its policy params, else None."""
         state, (params, kept_chunk, kept_success, kept_return) = carry
-        state, metrics = self.run_chunk(state, hparams)
+        state, metrics = self.run_chunk(state, hparams, chunk)
         success, mean_return = metrics["eval_success_rate"], metrics["eval_mean_return"]
         better = (success > kept_success) | ((success == kept_success) & (mean_return > kept_return))
         take = better if self.cfg.train.keep_best else jnp.asarray(True)

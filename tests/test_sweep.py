@@ -334,6 +334,39 @@ def test_train_seeds_gives_each_seed_the_rows_of_its_member(tiny, unsharded):
                              {k: v[i] for k, v in unsharded.metrics.items()})
 
 
+def _inside(eqn):
+    """Every equation of the jaxprs in `eqn`'s params (a loop's body, a cond's branches), at any depth."""
+    for value in eqn.params.values():
+        for sub in value if isinstance(value, tuple | list) else (value,):
+            inner = getattr(sub, "jaxpr", sub)
+            if hasattr(inner, "eqns"):
+                yield from _eqns(inner)
+
+
+def _eqns(jaxpr):
+    """Every equation of `jaxpr`, at any depth."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        yield from _inside(eqn)
+
+
+def test_a_vmapped_chunk_skips_the_learn_between_training_rounds(tiny):
+    """In a sweep's chunk program the learn (a loop of updates, each a matrix product) stays a
+    `cond` on the schedule, which the members share: vmap would turn a cond on a per-member
+    predicate into both branches and a select, the updates computed at every iteration."""
+    cfg = config.replace(tiny.cfg, train={"train_every": 4})
+    trainer, hparams = build(cfg)
+    keys, hps = sweep.stack_inputs(cfg, hparams, sweep.members(cfg, range(2), {}))
+    carry = jax.eval_shape(jax.vmap(trainer.init_kept), keys, hps)
+    chunk = jax.make_jaxpr(jax.vmap(trainer.chunk_kept, in_axes=(0, 0, None)))(carry, hps, np.int32(0))
+
+    def updates(eqn) -> bool:  # a loop whose body multiplies matrices
+        return eqn.primitive.name in ("scan", "while") and any(e.primitive.name == "dot_general" for e in _inside(eqn))
+
+    conds = [e for e in _eqns(chunk.jaxpr) if e.primitive.name == "cond"]
+    assert any(updates(e) for c in conds for e in _inside(c))
+
+
 def test_members_differ_by_seed_and_learning_rate(unsharded):
     first_layer = jax.tree.leaves(unsharded.params)[0]
     assert not np.allclose(first_layer[0], first_layer[1])  # seeds 0 and 1, same lr
