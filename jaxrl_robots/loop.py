@@ -211,15 +211,16 @@ class Trainer:
         sweep's members, all at the same iteration): vmap turns a `lax.cond` on a batched predicate
         into both branches and a select, which would compute the learn at every iteration."""
         t = self.cfg.train
-        iteration = state.iteration if iteration is None else iteration
+        given = iteration is not None
+        iteration = iteration if given else state.iteration
         scheduled = (iteration % t.train_every == 0) & (iteration * t.num_envs >= t.learning_starts)
         can_sample = self.replay.can_sample(state.replay)
         skip = lambda s, h: (s, jnp.zeros((), jnp.float32))  # noqa: E731
-
-        def learn_if_can(s, h):
-            return jax.lax.cond(can_sample, self.learn, skip, s, h)
-
-        state, loss_sum = jax.lax.cond(scheduled, learn_if_can, skip, state, hparams)
+        if given:  # the schedule's cond outside, per member's can_sample inside (a select under vmap)
+            learn = lambda s, h: jax.lax.cond(can_sample, self.learn, skip, s, h)  # noqa: E731
+            state, loss_sum = jax.lax.cond(scheduled, learn, skip, state, hparams)
+        else:  # one cond, the predicate unbatched where state.iteration is
+            state, loss_sum = jax.lax.cond(scheduled & can_sample, self.learn, skip, state, hparams)
         return state, loss_sum, scheduled & can_sample
 
     def train_step(self, state: TrainState, hparams: Any, iteration: jax.Array | None = None
@@ -310,10 +311,11 @@ class Trainer:
         """The whole run as one program: metrics leaves have a leading (num_chunks,) axis."""
         state = self.init(key, hparams)
 
-        def body(s, chunk):
-            return self.run_chunk(s, hparams, chunk)
+        def body(s, _):
+            # state.iteration stays unbatched where this is vmapped: init's zero, plus ones.
+            return self.run_chunk(s, hparams)
 
-        return jax.lax.scan(body, state, jnp.arange(self.cfg.train.num_chunks, dtype=jnp.int32))
+        return jax.lax.scan(body, state, None, length=self.cfg.train.num_chunks)
 
     def train_kept(self, key: jax.Array, hparams: Any) -> tuple[TrainState, Any, jax.Array, dict, Any]:
         """`train`, also keeping the policy that a run directory's policy.npz would hold: the last

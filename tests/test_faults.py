@@ -659,7 +659,10 @@ KILL_PLAN = (
     (FROM_CHECKPOINT, "before the start line", after(0.25), False, True),
     (FROM_CHECKPOINT, "compiling or initialising", printed(START_LINE), False, True),
     (FROM_CHECKPOINT, "computing a chunk", own_chunks(2), True, True),
-    (RESUMED, "writing policy.npz", writing(POLICY_TMP), True, True),
+    # The tiny run's policy.npz is written in microseconds, by the same atomic `checkpoint.save` as
+    # checkpoint.npz, whose replacement (megabytes, a window of milliseconds) is required above: on a
+    # loaded machine the looks can miss it in every chunk, so tried, not required.
+    (RESUMED, "writing policy.npz", writing(POLICY_TMP), True, False),
     (RESUMED, "a metrics row ahead of checkpoint.npz", lambda seen, first, previous: seen.rows > previous.rows, True,
      True),
 )
