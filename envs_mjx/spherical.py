@@ -162,9 +162,10 @@ def _mjx_model(config: SphericalConfig, dtype_name: str) -> mjx.Model:
         return mjx.put_model(load_model(config))
 
 
-# keys (K,), num_points -> (K, num_points, 2): one program per shape for every bank of that shape
-# (a fresh jit per bank would trace and compile the rejection loop anew each time).
-_random_curves = jax.jit(jax.vmap(trajectories.random_curve, in_axes=(0, None)), static_argnums=1)
+# (keys (K,), num_points) -> (K, num_points, 2) float32 random curves of eqs. (4.6)-(4.8) / random
+# rectangles: one program per shape, however often a bank, a command or a test asks (a fresh jit
+# per call would trace and compile the rejection loop anew each time).
+random_curves = jax.jit(jax.vmap(trajectories.random_curve, in_axes=(0, None)), static_argnums=1)
 _random_rectangles = jax.jit(jax.vmap(trajectories.random_rectangle, in_axes=(0, None)), static_argnums=1)
 
 
@@ -180,7 +181,7 @@ def curve_bank(size: int, seed: int, num_points: int, polygon_share: float = 0.0
 def _curve_bank(size: int, seed: int, num_points: int, rectangles: int) -> Array:
     with jax.ensure_compile_time_eval():
         keys = jax.random.split(jax.random.key(seed), size)
-        curves = _random_curves(keys[rectangles:], num_points)
+        curves = random_curves(keys[rectangles:], num_points)
         if rectangles == 0:
             return curves
         return jnp.concatenate([_random_rectangles(keys[:rectangles], num_points), curves])

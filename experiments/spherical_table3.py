@@ -32,6 +32,7 @@ from pathlib import Path
 
 import jax
 
+from envs_mjx import spherical
 from envs_mjx.spherical import SphericalConfig, obs_features
 from experiments import spherical_tables
 from jaxrl_robots import config, run, sweep
@@ -162,7 +163,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     curve_points = SphericalConfig(**base.env_params).curve_points
     out.mkdir(parents=True, exist_ok=True)
     keys = jax.random.split(jax.random.key(args.seed), args.curves)
-    curves = spherical_tables.random_curves(keys, curve_points)
+    curves = spherical.random_curves(keys, curve_points)
     if args.one_program:
         run_dirs = train_one_program(configs[max(points)], points, out)
     else:

@@ -81,13 +81,6 @@ def follow(env: Spherical, policy, curves: jax.Array, stop: bool = True) -> dict
     return to_numpy(*jax.device_get(jax.jit(lambda c: laps(env, lambda _, obs: policy(obs), None, c, stop))(curves)))
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def random_curves(keys: jax.Array, curve_points: int) -> jax.Array:
-    """The random curves (N, curve_points, 2) of eqs. (4.6)-(4.8) drawn from keys (N,): compiled
-    once per shape, however often a command (or a test) asks."""
-    return jax.vmap(lambda k: trajectories.random_curve(k, curve_points))(keys)
-
-
 @jax.jit
 def _readings(curves, positions, lap_end):
     valid = jnp.all(jnp.isfinite(positions), axis=-1)
@@ -262,7 +255,7 @@ def main(argv: list[str] | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     named, config = policies(args.run_dirs, args.baseline)
     keys = jax.random.split(jax.random.key(args.seed), args.curves)
-    random = random_curves(keys, config.curve_points)
+    random = spherical.random_curves(keys, config.curve_points)
     classic = jnp.stack([trajectories.classic_curves(config.curve_points)[name] for name in CLASSIC])
     report, shown = {"seed": args.seed, "policies": {}}, {}
     for name, (env, policy) in named.items():

@@ -257,20 +257,14 @@ class Trainer:
         key moved on), the chunk's sums of the per-step statistics ({name: () float32}) and the
         key of the chunk's evaluation. `first_iteration`: () int32, state.iteration, given
         unbatched where the state is vmapped (`maybe_learn`); the results are the same."""
-        iterations = self.cfg.train.chunk_iterations
-        if first_iteration is None:
-            first_iteration = state.iteration
-            xs = None
+        given = first_iteration is not None
+        first_iteration = first_iteration if given else state.iteration
 
-            def body(s, _):
-                return self.train_step(s, hparams)
-        else:
-            xs = first_iteration + jnp.arange(iterations, dtype=jnp.int32)
+        def body(s, iteration):
+            return self.train_step(s, hparams, iteration if given else None)
 
-            def body(s, iteration):
-                return self.train_step(s, hparams, iteration)
-
-        state, per_step = jax.lax.scan(body, state, xs, length=iterations)
+        iterations = first_iteration + jnp.arange(self.cfg.train.chunk_iterations, dtype=jnp.int32)
+        state, per_step = jax.lax.scan(body, state, iterations)
         window = per_step.pop("window")
         sums = {k: jnp.sum(v) for k, v in per_step.items()}
         sums.update(window_statistics(window, first_iteration, self.cfg.train.num_envs,
