@@ -80,10 +80,16 @@ def field(default: Any, check: Check | None = None, *, traced: bool = False, alg
     return dataclasses.field(default=default, metadata={"check": check, "traced": traced, "algos": algos})
 
 
+# The env section's tables of env settings, stored as sorted (name, value) pairs.
+ENV_TABLES = ("env.params", "env.check_params")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     name: str = "panda_reach"  # registry name, see envs_mjx.make
     params: tuple = ()  # env setting overrides as (name, value) pairs; TOML: a table [env.params]
+    check_params: tuple = ()  # settings over `params` for the in-run greedy check only (a validation
+    #   set apart from the training one, e.g. another curve bank); TOML: a table [env.check_params]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -298,6 +304,11 @@ class Config:
     def env_params(self) -> dict:
         return dict(self.env.params)
 
+    @property
+    def check_env_params(self) -> dict:
+        """The in-run check's env settings: `env.params` with `env.check_params` over them."""
+        return {**dict(self.env.params), **dict(self.env.check_params)}
+
 
 # The algorithms that read each agent-specific section (`traced_fields`, the sweep's per-algo fields).
 SECTION_ALGOS = {"dqn": DQN_ALGOS, "ddpg": DDPG_ALGOS}
@@ -443,7 +454,7 @@ def _coerce(value: Any, annotation: Any, name: str) -> Any:
             raise ConfigError(f"{name} = {value!r}: must be a string")
         return value
     if annotation is tuple:
-        if name == "env.params":
+        if name in ENV_TABLES:
             if not isinstance(value, (dict, tuple)):
                 raise ConfigError(f"{name}: must be a table of env settings")
             return tuple(sorted(dict(value).items()))
@@ -487,7 +498,7 @@ def to_dict(cfg: Config) -> dict:
     for section in dataclasses.fields(cfg):
         values = dataclasses.asdict(getattr(cfg, section.name))
         out[section.name] = {
-            k: (dict(v) if (section.name, k) == ("env", "params") else list(v) if isinstance(v, tuple) else v)
+            k: (dict(v) if f"{section.name}.{k}" in ENV_TABLES else list(v) if isinstance(v, tuple) else v)
             for k, v in values.items()
         }
     return out
@@ -496,13 +507,13 @@ def to_dict(cfg: Config) -> dict:
 def parse_override(text: str) -> tuple[str, str, Any]:
     """'section.field=value' -> (section, field, value); the value is read as TOML, else a string.
 
-    `env.params.NAME=value` sets one env setting.
+    `env.params.NAME=value` sets one env setting (`env.check_params.NAME=value` one of the check's).
     """
     if "=" not in text:
         raise ConfigError(f"--set {text!r}: expected section.field=value")
     dotted, raw = text.split("=", 1)
     parts = dotted.strip().split(".")
-    if len(parts) not in (2, 3) or (len(parts) == 3 and parts[:2] != ["env", "params"]):
+    if len(parts) not in (2, 3) or (len(parts) == 3 and ".".join(parts[:2]) not in ENV_TABLES):
         raise ConfigError(f"--set {text!r}: expected section.field=value (or env.params.NAME=value)")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
@@ -527,11 +538,12 @@ def load(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -
         table = raw.setdefault(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{section}: must be a table")
-        if field.startswith("params."):
-            params = table.setdefault("params", {})
+        if "." in field:  # env.params.NAME or env.check_params.NAME (parse_override)
+            name, key = field.split(".", 1)
+            params = table.setdefault(name, {})
             if not isinstance(params, dict):
-                raise ConfigError(f"{section}.params: must be a table of env settings")
-            params[field.split(".", 1)[1]] = value
+                raise ConfigError(f"{section}.{name}: must be a table of env settings")
+            params[key] = value
         else:
             table[field] = value
     return from_dict(raw)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
-from jaxrl_robots.config import Config, at_least_in_run
+from jaxrl_robots.config import Config, ConfigError, at_least_in_run
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.explore import Exploration, make_exploration
 from jaxrl_robots.hooks import Hooks, make_hooks
@@ -128,6 +128,9 @@ class Trainer:
     replay: Replay = dataclasses.field(compare=False)
     exploration: Exploration = dataclasses.field(compare=False)
     hooks: Hooks = dataclasses.field(compare=False)
+    # The in-run greedy check's env (`env.check_params`; None: the training env). It is part of the
+    # program, so it stays in equality.
+    check_env: AutoReset | None = None
 
     # ---- initial state -------------------------------------------------------------------
     def init(self, key: jax.Array, hparams: Any) -> TrainState:
@@ -249,7 +252,8 @@ class Trainer:
 
     def evaluate(self, agent_state: Any, key: jax.Array):
         t = self.cfg.train
-        return make_evaluate(self.env, self.greedy_policy, t.eval_envs, t.eval_episodes)(agent_state, key)
+        env = self.env if self.check_env is None else self.check_env
+        return make_evaluate(env, self.greedy_policy, t.eval_envs, t.eval_episodes)(agent_state, key)
 
     def run_iterations(self, state: TrainState, hparams: Any, first_iteration: jax.Array | None = None
                        ) -> tuple[TrainState, dict, jax.Array]:
@@ -350,12 +354,18 @@ class Trainer:
 
 
 
-def make_train(env: Env, agent: Agent, cfg: Config) -> Trainer:
+def make_train(env: Env, agent: Agent, cfg: Config, check_env: Env | None = None) -> Trainer:
     """Bind an env (wrapped in auto-reset here), an agent and a config into a `Trainer`, choosing
     the replay, the exploration and the hooks once. A feature the config asks for that the env or
     the agent lacks (a teacher, a goal to relabel, an action mask; see `protocols`) is a one-line
-    `ConfigError` naming the missing method."""
+    `ConfigError` naming the missing method. `check_env` (built from `env.check_params`) runs the
+    in-run greedy check in place of `env`; it must observe and act as `env` does."""
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
     agent, hooks = make_hooks(wrapped, agent, cfg)
+    if check_env is not None:
+        if (check_env.spec.obs_shape, check_env.spec.action) != (env.spec.obs_shape, env.spec.action):
+            raise ConfigError(f"env.check_params {dict(cfg.env.check_params)}: the check's env observes or acts "
+                              f"differently from the training env ({check_env.spec} against {env.spec})")
+        check_env = check_env if isinstance(check_env, AutoReset) else AutoReset(check_env)
     return Trainer(env=wrapped, agent=agent, cfg=cfg, replay=make_replay(cfg), exploration=make_exploration(cfg),
-                   hooks=hooks)
+                   hooks=hooks, check_env=check_env)

@@ -215,8 +215,14 @@ def build(cfg: Config) -> tuple[Trainer, Any]:
         env = envs_mjx.make(cfg.env.name, **cfg.env_params)
     except (envs_mjx.UnknownEnvError, TypeError, ValueError) as err:
         raise ConfigError(str(err)) from None
+    check_env = None
+    if cfg.env.check_params:
+        try:
+            check_env = envs_mjx.make(cfg.env.name, **cfg.check_env_params)
+        except (envs_mjx.UnknownEnvError, TypeError, ValueError) as err:
+            raise ConfigError(str(err).replace("env.params.", "env.check_params.", 1)) from None
     agent, hparams = make_agent(cfg, env.spec)
-    return make_train(env, agent, cfg), hparams
+    return make_train(env, agent, cfg, check_env), hparams
 
 
 def state_template(trainer: Trainer, hparams: Any):

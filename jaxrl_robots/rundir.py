@@ -67,11 +67,11 @@ def dump_toml(cfg: Config) -> str:
     """The config as TOML text that `config.load` reads back to an equal config."""
     lines = []
     for section, values in config.to_dict(cfg).items():
-        params = values.pop("params", None) if section == "env" else None
+        tables = {name: values.pop(name.split(".")[1]) for name in config.ENV_TABLES if section == "env"}
         lines.append(f"[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
-        if params is not None:
-            lines.append(f"\n[{section}.params]")
+        for name, params in tables.items():
+            lines.append(f"\n[{name}]")
             lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
         lines.append("")
     return "\n".join(lines)

@@ -108,6 +108,15 @@ def test_set_env_params_adds_to_the_file_table(tmp_path):
     assert cfg.env_params == {"timeout_steps": 50, "tolerance_m": 0.03}
 
 
+def test_check_params_lay_over_the_env_params_for_the_check_only(tmp_path):
+    cfg = config.load(write(tmp_path, TINY_TOML), ["env.check_params.tolerance_m=0.01", "env.check_params.seed=3"])
+    assert cfg.env_params == {"tolerance_m": 0.05}  # training's settings are the file's
+    assert cfg.check_env_params == {"tolerance_m": 0.01, "seed": 3}
+    assert config.load(write(tmp_path, TINY_TOML)).check_env_params == cfg.env_params
+    assert roundtrip(tmp_path, cfg) == cfg
+    assert "[env.check_params]\nseed = 3\ntolerance_m = 0.01\n" in run.dump_toml(cfg)
+
+
 def test_env_params_are_stored_sorted_so_order_does_not_matter():
     a = config.load(None, ["env.params.tolerance_m=0.03", "env.params.timeout_steps=50"])
     b = config.load(None, ["env.params.timeout_steps=50", "env.params.tolerance_m=0.03"])
@@ -391,6 +400,11 @@ def test_unknown_env_name_raises_config_error_through_build():
 def test_unknown_env_param_raises_config_error_through_build():
     with pytest.raises(ConfigError, match=r"^env\.params\.wingspan: unknown setting"):
         run.build(config.load(None, ["env.params.wingspan=2.0"]))
+
+
+def test_a_bad_check_param_names_the_check_table_through_build():
+    with pytest.raises(ConfigError, match=r"^env\.check_params\.wingspan: unknown setting"):
+        run.build(config.load(None, ["env.check_params.wingspan=2.0"]))
 
 
 @pytest.mark.parametrize(

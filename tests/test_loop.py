@@ -10,8 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_env import PointLine
+from toy_env import PointLine, PointLineConfig
 
+import envs_mjx
 from envs_mjx.core import AutoReset
 from jaxrl_robots import config, explore, hooks, protocols, replay
 from jaxrl_robots.agents import make_agent
@@ -216,6 +217,19 @@ class BareAgent:
 
     def update(self, state, key, batch, hparams, weights):
         return state, {"loss": jnp.zeros(()), "errors": jnp.zeros(batch.reward_t.shape)}
+
+
+def test_the_in_run_check_runs_on_the_check_env_and_refuses_one_of_another_spec():
+    cfg = config.load(None, ["env.name=point_line", "train.eval_envs=16", "train.eval_episodes=1"])
+    agent = BareAgent()  # always "left": from a cell right of the goal it arrives, else the time limit ends it
+    train_env, check_env = PointLine(), PointLine(PointLineConfig(max_steps=2))
+    key = jax.random.key(0)
+    trained_on = make_train(train_env, agent, cfg).evaluate(agent.init(key), key)
+    checked_on = make_train(train_env, agent, cfg, check_env).evaluate(agent.init(key), key)
+    assert float(trained_on.length_sum) > 2 * 16 and float(trained_on.mean_length) > 2  # episodes past step 2
+    assert float(checked_on.mean_length) <= 2 and float(checked_on.episodes) == 16  # every one cut at 2
+    with pytest.raises(ConfigError, match=r"^env\.check_params .*observes or acts differently"):
+        make_train(train_env, agent, cfg, envs_mjx.make("cartpole"))
 
 
 @pytest.mark.parametrize("overrides, message", [
