@@ -47,5 +47,8 @@ def test_derived_experiments_differ_from_their_source_only_where_their_header_sa
     assert run.build(corners)[0].env.env.config.polygon_share == 0.25  # inside AutoReset
     fast = config.load("experiments/spherical_ddpg_fast.toml")
     assert fast.env_params == {**corners.env_params, "speed_weight": 25.0, "speed_scale": 0.7}
-    assert fast.train == dataclasses.replace(corners.train, total_env_steps=917_504, eval_envs=128, stop_success=1.0)
+    assert fast.train == dataclasses.replace(corners.train, total_env_steps=1_310_720, eval_envs=256, stop_success=1.0)
+    assert fast.check_env_params == {**fast.env_params, "curve_seed": 1}  # a validation bank for the check
+    check_env = run.build(fast)[0].check_env.env
+    assert check_env.config == dataclasses.replace(run.build(fast)[0].env.env.config, curve_seed=1)
     assert dataclasses.replace(fast, env=corners.env, train=corners.train) == corners
