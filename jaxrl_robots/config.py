@@ -514,7 +514,8 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     dotted, raw = text.split("=", 1)
     parts = dotted.strip().split(".")
     if len(parts) not in (2, 3) or (len(parts) == 3 and ".".join(parts[:2]) not in ENV_TABLES):
-        raise ConfigError(f"--set {text!r}: expected section.field=value (or env.params.NAME=value)")
+        raise ConfigError(f"--set {text!r}: expected section.field=value (or env.params.NAME=value, "
+                          "env.check_params.NAME=value)")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

@@ -28,7 +28,7 @@ from envs_mjx.core import AutoReset, Env, pytree_dataclass, step_batch
 from jaxrl_robots.config import Config, ConfigError, at_least_in_run
 from jaxrl_robots.evaluate import make_evaluate
 from jaxrl_robots.explore import Exploration, make_exploration
-from jaxrl_robots.hooks import Hooks, make_hooks
+from jaxrl_robots.hooks import Hooks, action_mask_asked, make_hooks
 from jaxrl_robots.protocols import Agent
 from jaxrl_robots.replay import Replay, Transition, make_replay
 
@@ -363,9 +363,14 @@ def make_train(env: Env, agent: Agent, cfg: Config, check_env: Env | None = None
     wrapped = env if isinstance(env, AutoReset) else AutoReset(env)
     agent, hooks = make_hooks(wrapped, agent, cfg)
     if check_env is not None:
+        check = f"env.check_params = {dict(cfg.env.check_params)}"
         if (check_env.spec.obs_shape, check_env.spec.action) != (env.spec.obs_shape, env.spec.action):
-            raise ConfigError(f"env.check_params {dict(cfg.env.check_params)}: the check's env observes or acts "
-                              f"differently from the training env ({check_env.spec} against {env.spec})")
+            raise ConfigError(f"{check}: must keep the training env's observation and action (observation "
+                              f"{check_env.spec.obs_shape} and {check_env.spec.action} against "
+                              f"{env.spec.obs_shape} and {env.spec.action})")
+        if action_mask_asked(cfg):  # make_hooks bound the training env's mask into the agent
+            raise ConfigError(f"{check}: the check would act under the training env's action mask "
+                              "(dqn.action_mask = true); drop one of the two")
         check_env = check_env if isinstance(check_env, AutoReset) else AutoReset(check_env)
     return Trainer(env=wrapped, agent=agent, cfg=cfg, replay=make_replay(cfg), exploration=make_exploration(cfg),
                    hooks=hooks, check_env=check_env)

@@ -209,6 +209,15 @@ def check_memory(cfg: Config, template: Any, members: int = 1, available: tuple[
                       f"(replay {gb(replay_bytes)}, envs {gb(env_bytes)} each), more than the {gb(free)} of {where}")
 
 
+def check_params_message(message: str, cfg: Config) -> str:
+    """An env's error about the check's settings (`env.params` with `env.check_params` over them,
+    the training env's having passed) naming each setting by the table it came from."""
+    for name in dict(cfg.env.check_params):
+        message = message.replace(f"env.params.{name} ", f"env.check_params.{name} ")
+        message = message.replace(f"env.params.{name}:", f"env.check_params.{name}:")
+    return message if "env.check_params" in message else f"env.check_params: {message}"
+
+
 def build(cfg: Config) -> tuple[Trainer, Any]:
     """Env, agent and trainer of a config; bad env names or settings become `ConfigError`s."""
     try:
@@ -220,7 +229,7 @@ def build(cfg: Config) -> tuple[Trainer, Any]:
         try:
             check_env = envs_mjx.make(cfg.env.name, **cfg.check_env_params)
         except (envs_mjx.UnknownEnvError, TypeError, ValueError) as err:
-            raise ConfigError(str(err).replace("env.params.", "env.check_params.", 1)) from None
+            raise ConfigError(check_params_message(str(err), cfg)) from None
     agent, hparams = make_agent(cfg, env.spec)
     return make_train(env, agent, cfg, check_env), hparams
 

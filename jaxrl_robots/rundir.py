@@ -71,6 +71,8 @@ def dump_toml(cfg: Config) -> str:
         lines.append(f"[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
         for name, params in tables.items():
+            if not params and name != "env.params":  # an empty check table is the default: left out
+                continue
             lines.append(f"\n[{name}]")
             lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
         lines.append("")

@@ -377,11 +377,13 @@ env_param_values = st.one_of(
     seed=st.integers(0, 2**62),
     name=st.text(max_size=12),  # not validated by config; must still survive the file
     params=st.dictionaries(st.from_regex(r"[a-z_][a-z0-9_]{0,10}", fullmatch=True), env_param_values, max_size=3),
+    check_params=st.dictionaries(st.from_regex(r"[a-z_][a-z0-9_]{0,10}", fullmatch=True), env_param_values,
+                                 max_size=2),
 )
-def test_dump_toml_round_trip_is_exact(tmp_path, lr, gamma, double, loss, hidden, seed, name, params):
+def test_dump_toml_round_trip_is_exact(tmp_path, lr, gamma, double, loss, hidden, seed, name, params, check_params):
     cfg = config.replace(
         Config(),
-        env={"name": name, "params": params},
+        env={"name": name, "params": params, "check_params": check_params},
         agent={"lr": lr, "gamma": gamma, "loss": loss, "hidden": hidden},
         dqn={"double": double},
         train={"seed": seed},
@@ -405,6 +407,16 @@ def test_unknown_env_param_raises_config_error_through_build():
 def test_a_bad_check_param_names_the_check_table_through_build():
     with pytest.raises(ConfigError, match=r"^env\.check_params\.wingspan: unknown setting"):
         run.build(config.load(None, ["env.check_params.wingspan=2.0"]))
+    # A check setting at odds with a training one: each named by the table it is in.
+    cfg = config.load(None, ["env.name=spherical", "env.params.curve_bank=64", "env.params.polygon_share=0.25",
+                             "env.check_params.curve_bank=0"])
+    message = r"^env\.params\.polygon_share = 0\.25 needs env\.check_params\.curve_bank > 0"
+    with pytest.raises(ConfigError, match=message):
+        run.build(cfg)
+
+
+def test_an_empty_check_table_is_left_out_of_the_file():
+    assert "check_params" not in run.dump_toml(Config())
 
 
 @pytest.mark.parametrize(

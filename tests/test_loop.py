@@ -225,11 +225,20 @@ def test_the_in_run_check_runs_on_the_check_env_and_refuses_one_of_another_spec(
     train_env, check_env = PointLine(), PointLine(PointLineConfig(max_steps=2))
     key = jax.random.key(0)
     trained_on = make_train(train_env, agent, cfg).evaluate(agent.init(key), key)
-    checked_on = make_train(train_env, agent, cfg, check_env).evaluate(agent.init(key), key)
+    trainer = make_train(train_env, agent, cfg, check_env)
+    assert trainer.env.env is train_env and trainer.check_env.env is check_env  # training keeps its env
+    checked_on = trainer.evaluate(agent.init(key), key)
     assert float(trained_on.length_sum) > 2 * 16 and float(trained_on.mean_length) > 2  # episodes past step 2
     assert float(checked_on.mean_length) <= 2 and float(checked_on.episodes) == 16  # every one cut at 2
-    with pytest.raises(ConfigError, match=r"^env\.check_params .*observes or acts differently"):
+    with pytest.raises(ConfigError, match=r"^env\.check_params = \{\}: must keep the training env's observation"):
         make_train(train_env, agent, cfg, envs_mjx.make("cartpole"))
+
+
+def test_a_check_env_under_the_training_envs_action_mask_is_refused():
+    cfg = config.load(None, ["env.name=point_line", "dqn.action_mask=true", "env.check_params.max_steps=2"])
+    agent, _ = make_agent(cfg, MaskedLine().spec)
+    with pytest.raises(ConfigError, match=r"^env\.check_params = \{'max_steps': 2\}: the check would act under"):
+        make_train(MaskedLine(), agent, cfg, MaskedLine(PointLineConfig(max_steps=2)))
 
 
 @pytest.mark.parametrize("overrides, message", [
