@@ -240,6 +240,10 @@ def render_run(run_dir: str | Path, out: str | Path, episodes: int = 1, seed: in
         raise ConfigError(f"--every = {every}: must be >= 1")
     if path.suffix == ".mp4":
         _imageio()
+    unread = [text for text in overrides if text.strip().startswith("env.check_params")]
+    if unread:
+        raise ConfigError(f"--set {unread[0]!r}: a video rolls out the training env; env.check_params only "
+                          "sets the in-run check (use env.params)")
     run_dir = Path(run_dir)
     if not (run_dir / run.CONFIG_FILE).is_file():
         raise ConfigError(f"{str(run_dir)!r} is not a run directory (no {run.CONFIG_FILE}); for a sweep, "

@@ -132,6 +132,9 @@ def test_render_refuses_bad_output_and_missing_extra(tmp_path, monkeypatch):
     assert_one_line_error(call("render", str(run_dir), "--out", str(tmp_path / "x.gif"), "--width", "33"),
                           "--width", "even")
     assert_one_line_error(call("render", str(tmp_path), "--out", str(tmp_path / "x.gif")), "not a run directory")
+    assert_one_line_error(call("render", str(run_dir), "--out", str(tmp_path / "x.gif"), "--set",
+                               "env.check_params.max_steps=5"), "env.check_params only sets the in-run check")
+    assert not (tmp_path / "x.gif").exists()
     monkeypatch.setitem(sys.modules, "imageio", None)  # as if the render extra were not installed
     monkeypatch.setitem(sys.modules, "imageio.v2", None)
     assert_one_line_error(call("render", str(run_dir), "--out", str(tmp_path / "x.mp4")),
