@@ -36,6 +36,7 @@ import dataclasses
 import functools
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -213,8 +214,7 @@ def check_params_message(message: str, cfg: Config) -> str:
     """An env's error about the check's settings (`env.params` with `env.check_params` over them,
     the training env's having passed) naming each setting by the table it came from."""
     for name in dict(cfg.env.check_params):
-        message = message.replace(f"env.params.{name} ", f"env.check_params.{name} ")
-        message = message.replace(f"env.params.{name}:", f"env.check_params.{name}:")
+        message = re.sub(rf"\benv\.params\.{re.escape(name)}\b", f"env.check_params.{name}", message)
     return message if "env.check_params" in message else f"env.check_params: {message}"
 
 

@@ -49,6 +49,6 @@ def test_derived_experiments_differ_from_their_source_only_where_their_header_sa
     assert fast.env_params == {**corners.env_params, "speed_weight": 25.0, "speed_scale": 0.7}
     assert fast.train == dataclasses.replace(corners.train, total_env_steps=1_310_720, eval_envs=256, stop_success=1.0)
     assert fast.check_env_params == {**fast.env_params, "curve_seed": 1}  # a validation bank for the check
-    check_env = run.build(fast)[0].check_env.env
-    assert check_env.config == dataclasses.replace(run.build(fast)[0].env.env.config, curve_seed=1)
+    trainer = run.build(fast)[0]
+    assert trainer.check_env.env.config == dataclasses.replace(trainer.env.env.config, curve_seed=1)
     assert dataclasses.replace(fast, env=corners.env, train=corners.train) == corners
