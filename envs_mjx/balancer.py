@@ -42,6 +42,15 @@ falling step adds -`fall_penalty` (200: at gamma = 0.99 at least the value of -2
 so no fall is better than living); the arriving step adds `flag_bonus` (2000: above the value
 of hovering just before the flag, 16 / (1 - 0.99) = 1600). Both are settings (env.params).
 
+The lying body (`lying_discount`, a setting; 0 by default): the thesis's reading of a fall without
+an end to the episode. With `lying_discount` = d > 0 the falling (or backing-off) step also
+scores eq. (3.1) of the body lying flat there (X = -+90 deg on the side it fell, Y its distance,
+Z = 0: about -102 per step forward, -192 backward, + 2 Y) for each step left to the time limit,
+discounted by d from the next step on (`lying_tail`). With d = the learner's gamma this is the
+value of an absorbing lying state scored to the time limit, folded into one transition, so a
+fall costs what lying there would (about -10 000 to -19 000 at 0.99 near the start) without
+simulating the steps of a body on the ground (the planar model's body cannot touch it).
+
 The thesis's own setting (experiments/balancer_ddpg_thesis.toml, balancer_d4pg_thesis.toml):
 `fall_penalty` = `flag_bonus` = 0 is eq. (3.1) alone (seeds/003 chapter 4.5, the only reward it
 states). Its episode ends where it states one: at the flag, "if the distance is about 9 meters,
@@ -159,7 +168,7 @@ class BalancerConfig:
     RANGES = setting_ranges(positive="timestep_s substeps solver_iterations ls_iterations accel_limit servo_kv "
                                      "torque_limit_nm max_wheel_speed_rad_s flag_distance_m max_steps",
                             non_negative="reset_pitch_rad fall_penalty flag_bonus", finite="back_limit_m",
-                            fall_angle_deg=Range(0.0, 180.0, low_open=True))
+                            fall_angle_deg=Range(0.0, 180.0, low_open=True), lying_discount=Range(0.0, 1.0))
 
     timestep_s: float = 0.005  # physics step, s
     substeps: int = 4  # physics steps per action (50 Hz control)
@@ -175,6 +184,7 @@ class BalancerConfig:
     reset_pitch_rad: float = 0.05  # reset draws the body angle in [-this, this], rad
     fall_penalty: float = 200.0  # subtracted from the reward of a step that falls or backs off
     flag_bonus: float = 2000.0  # added to the reward of the step that reaches the flag
+    lying_discount: float = 0.0  # > 0: a fall also scores the lying body's eq. 3.1 to the time limit (`lying_tail`)
     max_steps: int = 1500  # time limit, actions (30 s)
 
 
@@ -221,6 +231,33 @@ def reward_eq_3_1(obs: Array) -> Array:
     """Thesis eq. (3.1) of an observation: X = -obs[0] (backward lean), Y = obs[4], Z = obs[3]."""
     x_angle, y_distance, z_speed = -obs[0], obs[4], obs[3]
     return -(jnp.exp(2.0 * (x_angle + 0.05) ** 2) + 1.0) + 2.0 * y_distance + 4.0 * z_speed
+
+
+def lying_tail(obs: Array, steps_left: Array, discount: float) -> Array:
+    """The eq. (3.1) reward a body lying flat where `obs` fell would score in each of the
+    `steps_left` steps left to the time limit, summed with `discount` per step from the next step
+    on: sum_{i=1..k} discount^i r_lie (k = steps_left). Lying: X = -+90 deg on the side of the lean
+    (obs[0] >= 0 forward), Y = obs[4], Z = 0. obs (5,), steps_left () int; returns () float32."""
+    x_angle = jnp.where(obs[0] >= 0, -0.5 * math.pi, 0.5 * math.pi)
+    lying = reward_eq_3_1(jnp.stack([-x_angle, 0.0, 0.0, 0.0, obs[4]]))
+    k = steps_left.astype(jnp.float32)
+    total = k if discount == 1.0 else discount * (1.0 - discount**k) / (1.0 - discount)
+    return (lying * total).astype(jnp.float32)
+
+
+def step_reward(config: BalancerConfig, obs: Array, finite: Array, fell: Array, reached: Array,
+                backed_off: Array, steps: Array) -> Array:
+    """The reward of the step that led to `obs`, () float32: eq. (3.1) (0 where the state is not
+    `finite`; obs is then zeros), minus `fall_penalty` on a fall or backing off, plus `flag_bonus`
+    at the flag, plus, where `lying_discount` > 0, the lying body's `lying_tail` on a fall or
+    backing off. steps: () int, actions taken in the episode including this one."""
+    c = config
+    ended_down = fell | backed_off
+    reward = jnp.where(finite, reward_eq_3_1(obs), 0.0) - c.fall_penalty * ended_down + c.flag_bonus * reached
+    if c.lying_discount > 0.0:
+        tail = lying_tail(obs, jnp.maximum(c.max_steps - steps, 0), c.lying_discount)
+        reward = reward + jnp.where(ended_down, tail, 0.0)
+    return reward.astype(jnp.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -280,12 +317,11 @@ class Balancer:
         steps = state.info.steps + 1
         # A blown-up state ends the episode as a fall, with finite numbers for the learner.
         obs = jnp.where(finite, obs, 0.0)
-        reward = jnp.where(finite, reward_eq_3_1(obs), 0.0)
-        reward = reward - c.fall_penalty * (fell | backed_off) + c.flag_bonus * reached
+        reward = step_reward(c, obs, finite, fell, reached, backed_off, steps)
         return dataclasses.replace(
             state,
             obs=obs,
-            reward=reward.astype(jnp.float32),
+            reward=reward,
             terminated=fell | reached | backed_off,
             truncated=steps >= c.max_steps,
             final_obs=obs,

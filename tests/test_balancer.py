@@ -34,6 +34,9 @@ from envs_mjx.balancer import (
     course_vertices,
     flag_x_m,
     load_model,
+    lying_tail,
+    reward_eq_3_1,
+    step_reward,
 )
 
 CONFIG = BalancerConfig()
@@ -273,6 +276,40 @@ def test_reward_is_eq_3_1_plus_the_terminal_terms(rollout):
     expected += -CONFIG.fall_penalty * trace["fell"] + CONFIG.flag_bonus * trace["success"]
     assert (~ended).sum() > 2 * ROLLOUT_STEPS and trace["fell"][~ended].sum() == 2  # envs 2 and 3
     np.testing.assert_allclose(trace["reward"][~ended], expected[~ended], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("lean, lying_x", [(0.9, -math.pi / 2), (-0.9, math.pi / 2)])
+def test_lying_tail_sums_eq_3_1_of_the_body_lying_on_the_side_it_fell(lean, lying_x):
+    distance = 4.0
+    obs = jnp.asarray([lean, 0.3, 1.0, 0.5, distance], jnp.float32)
+    per_step = -(math.exp(2 * (lying_x + 0.05) ** 2) + 1) + 2 * distance  # X = lying_x, Y, Z = 0
+    for steps_left, discount in ((0, 0.99), (1, 0.99), (1400, 0.99), (7, 1.0), (30, 0.5)):
+        expected = sum(discount**i * per_step for i in range(1, steps_left + 1))
+        got = float(lying_tail(obs, jnp.asarray(steps_left, jnp.int32), discount))
+        assert got == pytest.approx(expected, rel=1e-5, abs=1e-6)
+
+
+def test_step_reward_adds_the_lying_tail_only_to_a_fall_or_backing_off_and_only_when_asked():
+    lying = dataclasses.replace(CONFIG, fall_penalty=0.0, flag_bonus=0.0, lying_discount=0.99)
+    obs = jnp.asarray([0.9, 0.0, 0.0, 0.2, 1.5], jnp.float32)
+    steps = jnp.asarray(100, jnp.int32)
+    tail = float(lying_tail(obs, jnp.asarray(CONFIG.max_steps - 100, jnp.int32), 0.99))
+    base = float(reward_eq_3_1(obs))
+    yes, no = jnp.asarray(True), jnp.asarray(False)
+
+    def reward(config, fell=no, reached=no, backed_off=no, finite=yes):
+        return float(step_reward(config, obs, finite, fell, reached, backed_off, steps))
+
+    assert tail < -5000
+    assert reward(lying) == pytest.approx(base)
+    assert reward(lying, fell=yes) == pytest.approx(base + tail, rel=1e-6)
+    assert reward(lying, backed_off=yes) == pytest.approx(base + tail, rel=1e-6)
+    assert reward(lying, reached=yes) == pytest.approx(base)
+    assert reward(CONFIG, fell=yes) == pytest.approx(base - CONFIG.fall_penalty)
+    assert reward(CONFIG, reached=yes) == pytest.approx(base + CONFIG.flag_bonus)
+    assert reward(lying, fell=yes, finite=no) == pytest.approx(tail, rel=1e-6)
+    last = float(step_reward(lying, obs, yes, yes, no, no, jnp.asarray(CONFIG.max_steps, jnp.int32)))
+    assert last == pytest.approx(base)  # no step left to lie in
 
 
 def test_pd_controller_balances_on_the_flat_and_matches_c(rollout, c_model):
