@@ -48,7 +48,7 @@ def rate(x: float | None) -> str:
     if x is None:
         return "-"
     for scale, prefix in ((1e9, " G"), (1e6, " M"), (1e3, " k")):
-        if abs(x) >= scale:
+        if abs(float(f"{x:.3g}")) >= scale:  # rounded first: 999 996 is "1 M", not "1e+03 k"
             return f"{x / scale:.3g}{prefix}"
     return f"{x:.3g}"
 

@@ -43,13 +43,14 @@ so no fall is better than living); the arriving step adds `flag_bonus` (2000: ab
 of hovering just before the flag, 16 / (1 - 0.99) = 1600). Both are settings (env.params).
 
 The lying body (`lying_discount`, a setting; 0 by default): the thesis's reading of a fall without
-an end to the episode. With `lying_discount` = d > 0 the falling (or backing-off) step also
-scores eq. (3.1) of the body lying flat there (X = -+90 deg on the side it fell, Y its distance,
-Z = 0: about -102 per step forward, -192 backward, + 2 Y) for each step left to the time limit,
-discounted by d from the next step on (`lying_tail`). With d = the learner's gamma this is the
-value of an absorbing lying state scored to the time limit, folded into one transition, so a
-fall costs what lying there would (about -10 000 to -19 000 at 0.99 near the start) without
-simulating the steps of a body on the ground (the planar model's body cannot touch it).
+an end to the episode. With `lying_discount` = d > 0 the falling (or backing-off) step also scores
+eq. (3.1) of the body lying flat there (X = -+90 deg on the side it fell, or leans to where it
+backs off upright; Y its distance; Z = 0: about -103 per step forward, -192 backward, + 2 Y) for
+each step left to the time limit, discounted by d from the next step on (`lying_tail`). With d =
+the learner's gamma this is the value of an absorbing lying state scored to the time limit, folded
+into one transition, so a fall costs what lying there would (about -10 000 to -19 000 at 0.99 near
+the start) without simulating the steps of a body on the ground (the planar model's body cannot
+touch it).
 
 The thesis's own setting (experiments/balancer_ddpg_thesis.toml, balancer_d4pg_thesis.toml):
 `fall_penalty` = `flag_bonus` = 0 is eq. (3.1) alone (seeds/003 chapter 4.5, the only reward it
@@ -237,11 +238,13 @@ def lying_tail(obs: Array, steps_left: Array, discount: float) -> Array:
     """The eq. (3.1) reward a body lying flat where `obs` fell would score in each of the
     `steps_left` steps left to the time limit, summed with `discount` per step from the next step
     on: sum_{i=1..k} discount^i r_lie (k = steps_left). Lying: X = -+90 deg on the side of the lean
-    (obs[0] >= 0 forward), Y = obs[4], Z = 0. obs (5,), steps_left () int; returns () float32."""
+    (obs[0] >= 0 forward; a body that backs off the course upright lies on the side it leans to),
+    Y = obs[4], Z = 0. obs (5,), steps_left () int; returns () float32."""
     x_angle = jnp.where(obs[0] >= 0, -0.5 * math.pi, 0.5 * math.pi)
     lying = reward_eq_3_1(jnp.stack([-x_angle, 0.0, 0.0, 0.0, obs[4]]))
     k = steps_left.astype(jnp.float32)
-    total = k if discount == 1.0 else discount * (1.0 - discount**k) / (1.0 - discount)
+    # 1 - d^k as -expm1(k log d): in float32 the plain form loses digits as d nears 1.
+    total = k if discount == 1.0 else -discount * jnp.expm1(k * math.log(discount)) / (1.0 - discount)
     return (lying * total).astype(jnp.float32)
 
 

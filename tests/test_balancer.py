@@ -1,9 +1,10 @@
 """The MJX balancer: model and course, MJX against MuJoCo C, passive and PD-controlled behaviour,
 and the env's layout, reward, termination and discrete actions under vmap and jit.
 
-Compiled functions are shared through module-scoped fixtures (an MJX compile costs 10-20 s on a
-2-core CPU): one float64 scan of raw `mjx.step` (model as an argument, so the passive model reuses
-it) and one float32 vmapped env rollout of N = 4 with a PD policy whose gains are per-env arrays.
+Compiled functions are shared through module-scoped fixtures (MJX compiles are the dearest part
+of the module): one float64 scan of raw `mjx.step` (model as an argument, so the passive model
+reuses it) and one float32 vmapped env rollout of N = 4 (`ENV_CONFIG`) with a PD policy whose
+gains are per-env arrays.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ from envs_mjx.balancer import (
 )
 
 CONFIG = BalancerConfig()
+# The rollout's env: the default terminal terms plus the lying tail, so one compile checks all three;
+# undiscounted, so that the tail (steps left x the lying reward) shows a step miscounted.
+ENV_CONFIG = dataclasses.replace(CONFIG, lying_discount=1.0)
 NUM_ENVS = 4
 ROLLOUT_STEPS = 150  # 3 s at 50 Hz
 # PD gains per env: (K rad^-1 m/s^2, D s m/s^2/rad, C rad/(m/s), v_ref m/s, open-loop a m/s^2).
@@ -105,7 +109,7 @@ def scan_x64():
 
 @pytest.fixture(scope="module")
 def env():
-    return Balancer(CONFIG)
+    return Balancer(ENV_CONFIG)
 
 
 @pytest.fixture(scope="module")
@@ -274,6 +278,12 @@ def test_reward_is_eq_3_1_plus_the_terminal_terms(rollout):
     x_backward_lean, y_distance, z_speed = -obs[..., 0], obs[..., 4], obs[..., 3]
     expected = -(np.exp(2 * (x_backward_lean + 0.05) ** 2) + 1) + 2 * y_distance + 4 * z_speed
     expected += -CONFIG.fall_penalty * trace["fell"] + CONFIG.flag_bonus * trace["success"]
+    # The lying tail on the falling step: the body lies on the side it fell for the steps left.
+    assert ENV_CONFIG.lying_discount == 1.0
+    lying_x = np.where(obs[..., 0] >= 0, -np.pi / 2, np.pi / 2)
+    per_step = -(np.exp(2 * (lying_x + 0.05) ** 2) + 1) + 2 * y_distance
+    steps_left = CONFIG.max_steps - np.arange(1, ROLLOUT_STEPS + 1)[:, None]
+    expected += trace["fell"] * per_step * steps_left
     assert (~ended).sum() > 2 * ROLLOUT_STEPS and trace["fell"][~ended].sum() == 2  # envs 2 and 3
     np.testing.assert_allclose(trace["reward"][~ended], expected[~ended], rtol=1e-5, atol=1e-5)
 
@@ -283,7 +293,7 @@ def test_lying_tail_sums_eq_3_1_of_the_body_lying_on_the_side_it_fell(lean, lyin
     distance = 4.0
     obs = jnp.asarray([lean, 0.3, 1.0, 0.5, distance], jnp.float32)
     per_step = -(math.exp(2 * (lying_x + 0.05) ** 2) + 1) + 2 * distance  # X = lying_x, Y, Z = 0
-    for steps_left, discount in ((0, 0.99), (1, 0.99), (1400, 0.99), (7, 1.0), (30, 0.5)):
+    for steps_left, discount in ((0, 0.99), (1, 0.99), (1400, 0.99), (1499, 0.9999), (7, 1.0), (30, 0.5)):
         expected = sum(discount**i * per_step for i in range(1, steps_left + 1))
         got = float(lying_tail(obs, jnp.asarray(steps_left, jnp.int32), discount))
         assert got == pytest.approx(expected, rel=1e-5, abs=1e-6)
@@ -307,7 +317,10 @@ def test_step_reward_adds_the_lying_tail_only_to_a_fall_or_backing_off_and_only_
     assert reward(lying, reached=yes) == pytest.approx(base)
     assert reward(CONFIG, fell=yes) == pytest.approx(base - CONFIG.fall_penalty)
     assert reward(CONFIG, reached=yes) == pytest.approx(base + CONFIG.flag_bonus)
-    assert reward(lying, fell=yes, finite=no) == pytest.approx(tail, rel=1e-6)
+    zeros = jnp.zeros(5, jnp.float32)  # what `step` observes where the state is not finite
+    zeros_tail = float(lying_tail(zeros, jnp.asarray(CONFIG.max_steps - 100, jnp.int32), 0.99))
+    assert zeros_tail == pytest.approx(-103.068 * 0.99 * (1 - 0.99**1400) / 0.01, rel=1e-4)  # lying forward at 0 m
+    assert float(step_reward(lying, zeros, no, yes, no, no, steps)) == pytest.approx(zeros_tail, rel=1e-6)
     last = float(step_reward(lying, obs, yes, yes, no, no, jnp.asarray(CONFIG.max_steps, jnp.int32)))
     assert last == pytest.approx(base)  # no step left to lie in
 

@@ -336,3 +336,8 @@ def test_nothing_in_bench_names_an_occasion():
              and p.suffix != ".png"]
     assert [p.name for p in files if OCCASION_IN_NAME.search(p.name)] == []
     assert [p.name for p in files if OCCASION.search(p.read_text(encoding="utf-8", errors="replace"))] == []
+
+
+def test_rate_rounds_before_it_picks_the_prefix():
+    assert [report.rate(x) for x in (999_996_277.0, 999.6, 999_499.0, 14_100.0, 88.7e6, 5.0, None)] == [
+        "1 G", "1 k", "999 k", "14.1 k", "88.7 M", "5", "-"]
