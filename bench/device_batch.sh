@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
 # Run a list of bench commands on the GPU machine in one call, most important first, each cut at
-# its own limit and none started past the call's deadline; each writes under $OUT as it finishes,
-# so a call cut short keeps what ran. One step per line of STEPS_FILE: "LIMIT_S NAME COMMAND...";
-# a bench command writes its record where its --out / --results says, e.g. "$OUT/results".
+# its own limit and none started past the call's deadline. One step per line of STEPS_FILE:
+# "LIMIT_S NAME COMMAND..."; the step's command sees OUT=$OUT/NAME, a folder of its own, and
+# writes there (e.g. "--out $OUT/sweep", "--results $OUT/results"). After the step its folder,
+# with the step's log NAME.log, is packed into $OUT/NAME.tgz, so a sweep's members and policies
+# come back whole (the device tool returns at most 8 files, two folders down: at most 6 steps a
+# call, beside gpu.csv and batch.log) and a call cut short keeps the steps that ended.
 #   source .whl/prelude.sh && DEADLINE_S=560 bash bench/device_batch.sh steps.txt   (device tool)
+#   then here: tar xzf NAME.tgz   (a folder NAME/)
 set -u
 OUT=${OUT:-runs/device_batch}
 DEADLINE_S=${DEADLINE_S:-560}
@@ -13,9 +17,13 @@ start=$SECONDS
 while read -r limit name cmd; do
   [ -z "$limit" ] || [ "${limit:0:1}" = "#" ] && continue
   left=$((DEADLINE_S - (SECONDS - start)))
-  if [ "$left" -lt 30 ]; then echo "skip $name: ${left} s left"; continue; fi
+  if [ "$left" -lt 30 ]; then echo "skip $name: ${left} s left" | tee -a "$OUT/batch.log"; continue; fi
   [ "$limit" -gt "$left" ] && limit=$left
+  step_out="$OUT/$name"
+  mkdir -p "$step_out"
   t0=$SECONDS
-  OUT="$OUT" timeout "$limit" bash -c "$cmd" > "$OUT/$name.log" 2>&1
-  echo "$name: rc $? in $((SECONDS - t0)) s (limit $limit)"; grep -v -i warp "$OUT/$name.log" | tail -n 4
+  OUT="$step_out" timeout "$limit" bash -c "$cmd" > "$step_out/$name.log" 2>&1
+  echo "$name: rc $? in $((SECONDS - t0)) s (limit $limit)" | tee -a "$OUT/batch.log"
+  grep -v -i warp "$step_out/$name.log" | tail -n 4
+  tar czf "$OUT/$name.tgz" -C "$OUT" "$name" && rm -rf "$step_out"
 done < "$1"
