@@ -162,11 +162,28 @@ def _mjx_model(config: SphericalConfig, dtype_name: str) -> mjx.Model:
         return mjx.put_model(load_model(config))
 
 
-# (keys (K,), num_points) -> (K, num_points, 2) float32 random curves of eqs. (4.6)-(4.8) / random
-# rectangles: one program per shape, however often a bank, a command or a test asks (a fresh jit
-# per call would trace and compile the rejection loop anew each time).
+# (keys (K,), num_points) -> (K, num_points, 2) float32 random curves of eqs. (4.6)-(4.8): one
+# program per shape, however often a table, a command or a test asks (a fresh jit per call would
+# trace and compile the rejection loop anew each time).
 random_curves = jax.jit(jax.vmap(trajectories.random_curve, in_axes=(0, None)), static_argnums=1)
-_random_rectangles = jax.jit(jax.vmap(trajectories.random_rectangle, in_axes=(0, None)), static_argnums=1)
+
+
+def _run_now(jitted, *static_args):
+    """`jitted(*static_args)`, every argument static, as concrete arrays now, also while a program
+    is being traced (a reset inside `jit`): compiled ahead as one XLA program and run. Under
+    `jax.ensure_compile_time_eval` the function would run op by op instead, each small op compiled
+    on its own (tens of compiles, seconds on a small CPU)."""
+    return jitted.lower(*static_args).compile()()
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _bank_program(size: int, seed: int, num_points: int, rectangles: int) -> Array:
+    keys = jax.random.split(jax.random.key(seed), size)
+    curves = jax.vmap(trajectories.random_curve, in_axes=(0, None))(keys[rectangles:], num_points)
+    if rectangles == 0:
+        return curves
+    boxes = jax.vmap(trajectories.random_rectangle, in_axes=(0, None))(keys[:rectangles], num_points)
+    return jnp.concatenate([boxes, curves])
 
 
 def curve_bank(size: int, seed: int, num_points: int, polygon_share: float = 0.0) -> Array:
@@ -179,20 +196,19 @@ def curve_bank(size: int, seed: int, num_points: int, polygon_share: float = 0.0
 
 @functools.lru_cache(maxsize=4)
 def _curve_bank(size: int, seed: int, num_points: int, rectangles: int) -> Array:
-    with jax.ensure_compile_time_eval():
-        keys = jax.random.split(jax.random.key(seed), size)
-        curves = random_curves(keys[rectangles:], num_points)
-        if rectangles == 0:
-            return curves
-        return jnp.concatenate([_random_rectangles(keys[:rectangles], num_points), curves])
+    return _run_now(_bank_program, size, seed, num_points, rectangles)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _classic_program(num_points: int) -> dict[str, Array]:
+    return trajectories.classic_curves(num_points)
 
 
 @functools.lru_cache(maxsize=8)
 def classic_curve(name: str, num_points: int) -> np.ndarray:
     """(num_points, 2) float32 classic curve of Table 2, computed once: a constant of the program,
     not recomputed at every (auto-)reset."""
-    with jax.ensure_compile_time_eval():
-        return jax.device_get(trajectories.classic_curves(num_points)[name])
+    return jax.device_get(_run_now(_classic_program, num_points)[name])
 
 
 def _physics_dtype_name() -> str:

@@ -319,6 +319,32 @@ def test_a_polygon_share_puts_random_rectangles_first_in_the_bank():
     assert SphericalConfig(curve="rectangle", polygon_share=0.25).polygon_share == 0.25  # no bank drawn
 
 
+def test_the_bank_and_a_classic_curve_compile_as_one_program_each_also_inside_a_trace():
+    """A reset under `jit` draws the bank while the program traces: it is still computed as one
+    XLA program (`spherical._run_now`), not op by op under `ensure_compile_time_eval`, which
+    compiled tens of small programs; and its curves are `random_curves`' bit for bit."""
+    compiled = []
+
+    def listener(event, duration, **kw):
+        if event.endswith("backend_compile_duration"):
+            compiled.append(kw.get("fun_name"))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        env = Spherical(SphericalConfig(curve_bank=3, curve_seed=11))  # a bank no other test draws
+        jax.jit(env.draw_curve).lower(jax.random.key(0))  # traced only: the bank is computed in it
+        circle = spherical.classic_curve("circle", 37)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiled.count("jit(_bank_program)") == 1 and compiled.count("jit(_classic_program)") == 1
+    assert len(compiled) <= 4, compiled  # the two, and at most the eager key ops around them
+    keys = jax.random.split(jax.random.key(11), 3)
+    np.testing.assert_array_equal(np.asarray(spherical.curve_bank(3, 11, env.config.curve_points)),
+                                  np.asarray(spherical.random_curves(keys, env.config.curve_points)))
+    assert circle.shape == (37, 2)
+    np.testing.assert_allclose(circle, np.asarray(trajectories.classic_curves(37)["circle"]), atol=1e-6)
+
+
 def test_reward_reading_of_eqs_4_3_to_4_5():
     c = SphericalConfig()
     full = c.speed_scale
