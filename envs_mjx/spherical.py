@@ -172,8 +172,9 @@ def _run_now(jitted, *static_args):
     """`jitted(*static_args)`, every argument static, as concrete arrays now, also while a program
     is being traced (a reset inside `jit`): compiled ahead as one XLA program and run. Under
     `jax.ensure_compile_time_eval` the function would run op by op instead, each small op compiled
-    on its own (tens of compiles, seconds on a small CPU)."""
-    return jitted.lower(*static_args).compile()()
+    on its own (tens of compiles). Ahead-of-time compiling needs jit on, also under `disable_jit`."""
+    with jax.disable_jit(False):
+        return jitted.lower(*static_args).compile()()
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
@@ -199,16 +200,11 @@ def _curve_bank(size: int, seed: int, num_points: int, rectangles: int) -> Array
     return _run_now(_bank_program, size, seed, num_points, rectangles)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _classic_program(num_points: int) -> dict[str, Array]:
-    return trajectories.classic_curves(num_points)
-
-
 @functools.lru_cache(maxsize=8)
 def classic_curve(name: str, num_points: int) -> np.ndarray:
     """(num_points, 2) float32 classic curve of Table 2, computed once: a constant of the program,
     not recomputed at every (auto-)reset."""
-    return jax.device_get(_run_now(_classic_program, num_points)[name])
+    return jax.device_get(_run_now(trajectories.classic_curves, num_points)[name])
 
 
 def _physics_dtype_name() -> str:

@@ -46,6 +46,7 @@ Error (eq. 5.1) is the mean distance to the curve over the recorded positions di
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -256,8 +257,11 @@ def lemniscate(num_points: int = NUM_POINTS, length_m: float = LEMNISCATE_LENGTH
     return curve * (length_m / curve_length(curve))
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def classic_curves(num_points: int = NUM_POINTS) -> dict[str, Array]:
-    """Table 2's curves by name: "rectangle", "circle", "lemniscate", each (num_points, 2) float32, m."""
+    """Table 2's curves by name: "rectangle", "circle", "lemniscate", each (num_points, 2) float32, m.
+    One compiled program per num_points: called outside a trace, its small ops would otherwise
+    each compile on their own."""
     return {"rectangle": rectangle(num_points), "circle": circle(num_points), "lemniscate": lemniscate(num_points)}
 
 

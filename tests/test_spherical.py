@@ -329,20 +329,22 @@ def test_the_bank_and_a_classic_curve_compile_as_one_program_each_also_inside_a_
         if event.endswith("backend_compile_duration"):
             compiled.append(kw.get("fun_name"))
 
+    env = Spherical(SphericalConfig(curve_bank=3, curve_seed=11))
+    key = jax.random.key(0)
+    spherical._curve_bank.cache_clear()  # computed afresh below, however often this test runs
+    spherical.classic_curve.cache_clear()
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
-        env = Spherical(SphericalConfig(curve_bank=3, curve_seed=11))  # a bank no other test draws
-        jax.jit(env.draw_curve).lower(jax.random.key(0))  # traced only: the bank is computed in it
+        jax.jit(env.draw_curve).lower(key)  # traced only: the bank is computed in it
         circle = spherical.classic_curve("circle", 37)
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
-    assert compiled.count("jit(_bank_program)") == 1 and compiled.count("jit(_classic_program)") == 1
-    assert len(compiled) <= 4, compiled  # the two, and at most the eager key ops around them
+    assert compiled == ["jit(_bank_program)", "jit(classic_curves)"]
     keys = jax.random.split(jax.random.key(11), 3)
     np.testing.assert_array_equal(np.asarray(spherical.curve_bank(3, 11, env.config.curve_points)),
                                   np.asarray(spherical.random_curves(keys, env.config.curve_points)))
     assert circle.shape == (37, 2)
-    np.testing.assert_allclose(circle, np.asarray(trajectories.classic_curves(37)["circle"]), atol=1e-6)
+    np.testing.assert_array_equal(circle, np.asarray(trajectories.classic_curves(37)["circle"]))
 
 
 def test_reward_reading_of_eqs_4_3_to_4_5():
