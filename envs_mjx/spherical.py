@@ -180,7 +180,7 @@ def _run_now(jitted, *static_args):
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def _bank_program(size: int, seed: int, num_points: int, rectangles: int) -> Array:
     keys = jax.random.split(jax.random.key(seed), size)
-    curves = jax.vmap(trajectories.random_curve, in_axes=(0, None))(keys[rectangles:], num_points)
+    curves = random_curves(keys[rectangles:], num_points)  # inlined: the bank is one program
     if rectangles == 0:
         return curves
     boxes = jax.vmap(trajectories.random_rectangle, in_axes=(0, None))(keys[:rectangles], num_points)
