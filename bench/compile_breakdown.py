@@ -1,7 +1,7 @@
 """Where a run's compile time goes: per program, tracing, lowering, XLA's compile and the first call.
 
     python -m bench.compile_breakdown CONFIG [CONFIG ...] [--set section.field=value ...]
-                                      [--cache-dir DIR] [--out DIR]
+                                      [--members K] [--cache-dir DIR] [--out DIR]
     python -m bench.compile_breakdown experiments/cartpole_dqn.toml experiments/acrobot_dqn.toml
 
 For each config, in this one process: the programs `jaxrl_robots.run.compile_steps` builds (`init`,
@@ -14,6 +14,11 @@ first chunk's greedy check), `finite_flags` on its sums. Also per program: the i
 XLA's optimised HLO (`hlo_ops`), its while loops (`hlo_while_loops`), and XLA's cost analysis
 (`flops`, `bytes_accessed`). The programs compile one after another here (a run compiles the
 chunk's programs side by side on 4 or more CPUs), so the sums are the work, not a run's wall time.
+
+With `--members K`, the programs of a K-seed sweep instead (`jaxrl-robots sweep --seeds K`: seeds
+0 .. K-1, one device), as `jaxrl_robots.sweep.run_sweep` builds them: `init_members` on the keys,
+then `chunk_members` on its carry (the first chunk: each member's training, greedy check and kept
+policy). The study is then `compile_breakdown_sweep<K>_<config stem>`.
 
 The persistent compilation cache is on as a run has it (`run.enable_compilation_cache`), by
 default in a fresh temporary folder per config, so every program compiles and is written to it
@@ -39,7 +44,7 @@ import jax
 
 from bench import record
 from bench.timing import versions
-from jaxrl_robots import config, run
+from jaxrl_robots import config, run, sweep
 
 PROGRAMS = ("init", "run_iterations", "report", "finite_flags")
 
@@ -99,6 +104,20 @@ def breakdown(config_path: str, overrides: list[str]) -> list[dict]:
     return [init, iterations, report, finite]
 
 
+def sweep_breakdown(config_path: str, overrides: list[str], num_members: int) -> list[dict]:
+    """The records of a `num_members`-seed sweep's two programs (in a fresh trainer)."""
+    cfg = config.load(config_path, overrides)
+    members = sweep.members(cfg, range(num_members), {})
+    program = sweep.program_config(cfg, members)
+    trainer, hparams = run.build(program)
+    keys, stacked = sweep.stack_inputs(program, hparams, members)
+    init_members, chunk_members = sweep.member_programs(trainer, jax.random.key_impl(keys))
+    key_data = jax.random.key_data(keys)
+    carry, init = stage("init_members", jax.jit(init_members), key_data, stacked)
+    _, chunk = stage("chunk_members", jax.jit(chunk_members), carry, stacked, jax.numpy.zeros((), jax.numpy.int32))
+    return [init, chunk]
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("configs", nargs="+")
@@ -107,23 +126,29 @@ def main(argv: list[str] | None = None) -> list[dict]:
     group.add_argument("--cache-dir", default=None, help="persistent compilation cache folder (default: a fresh "
                        "temporary one per config)")
     group.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.add_argument("--members", type=int, default=0, help="time a sweep of this many seeds (its init_members "
+                   "and chunk_members programs) instead of a single run")
     p.add_argument("--out", default=None, help="results folder; default bench/results")
     args = p.parse_args(argv)
+    if args.members < 0 or args.members == 1:
+        p.error(f"--members {args.members}: give 2 or more seeds (0, the default, times a single run)")
     device = jax.devices()[0].device_kind
     written = []
     for config_path in args.configs:
         with tempfile.TemporaryDirectory() as fresh:
             folder = None if args.no_cache else args.cache_dir or fresh
             with run.compilation_cache_at(folder):
-                programs = breakdown(config_path, args.overrides)
+                programs = (sweep_breakdown(config_path, args.overrides, args.members) if args.members
+                            else breakdown(config_path, args.overrides))
         hits = sum(r["cache_hit"] for r in programs)
         cache = ("none" if folder is None else "cold" if hits == 0 else "warm" if hits == len(programs)
                  else "partly warm")
         totals = {key: sum(r[key] for r in programs) for key in ("trace_s", "lower_s", "compile_s", "first_call_s")}
         data = {"config": config_path, "overrides": args.overrides, "cache": cache, "programs": programs,
-                "totals": totals}
+                "totals": totals, **({"members": args.members} if args.members else {})}
         print(json.dumps({"config": config_path, **totals}), flush=True)
-        rec = record.make_record(f"compile_breakdown_{Path(config_path).stem}", "compile_breakdown", data,
+        study = f"compile_breakdown_{f'sweep{args.members}_' if args.members else ''}{Path(config_path).stem}"
+        rec = record.make_record(study, "compile_breakdown", data,
                                  device=device, command=record.command_line("bench.compile_breakdown", argv),
                                  versions=versions())
         print(f"wrote {record.write_record(rec, args.out)}")

@@ -264,7 +264,8 @@ def compile_breakdown_table(name: str, rec: dict) -> str:
     rows.append(["all", secs2(total("trace_s")), secs2(total("lower_s")), secs2(total("compile_s")),
                  secs2(total("first_call_s")), "", ""])
     overrides = " ".join(f"`{o}`" for o in data["overrides"]) or "none"
-    return "\n\n".join([f"### {data['config']}, {rec['device']}, {data['cache']} cache",
+    members = f", a sweep of {data['members']} seeds" if data.get("members") else ""
+    return "\n\n".join([f"### {data['config']}{members}, {rec['device']}, {data['cache']} cache",
                         table(["program", "trace s", "lower s", "XLA compile s", "first call s", "HLO ops",
                                "from the cache"], rows),
                         f"Overrides {overrides}. {caption(name, rec)}"])

@@ -52,6 +52,16 @@ def _where(cond: jax.Array, a: Any, b: Any) -> Any:
     return jax.tree.map(lambda x, y: jnp.where(cond, x, y), a, b)
 
 
+def computed_from(key: jax.Array, tree: Any) -> Any:
+    """`tree` unchanged, each leaf made a function of `key` (a select of the leaf with itself, which
+    XLA folds away). Under an outer vmap (a sweep's members), a while loop whose whole carry is
+    batched from the start batches its body once; one whose carry turns batched inside the body
+    (a fresh reset's constant fields, zero totals, a counter under a batched predicate) batches the
+    body again for each new pattern, the MJX step and its own loops with it."""
+    pick = jax.random.key_data(key).ravel()[0] == 0
+    return jax.tree.map(lambda x: jax.lax.select(jnp.broadcast_to(pick, x.shape), x, x), tree)
+
+
 def make_evaluate(
     env: AutoReset, policy: Callable[[Any, jax.Array], jax.Array], num_envs: int, episodes_per_env: int
 ) -> Callable[[Any, jax.Array], EvalResult]:
@@ -105,7 +115,7 @@ def make_evaluate(
         totals = EvalResult(episodes=zero, successes=zero, return_sum=zero, length_sum=zero,
                             final_sums={k: zero for k in own}, steps=jnp.zeros((), jnp.int32))
         counted = jnp.zeros((num_envs,), jnp.int32)
-        start = (jnp.zeros((), jnp.int32), state, counted, totals)
+        start = computed_from(key, (jnp.zeros((), jnp.int32), state, counted, totals))
         steps, _, _, totals = jax.lax.while_loop(unfinished, body, start)
         return dataclasses.replace(totals, steps=steps)
 

@@ -33,7 +33,7 @@ import dataclasses
 import itertools
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -202,6 +202,21 @@ def _sweep_bar(t: Any, num_members: int, chunks_done: int):
                 unit_scale=True, desc=f"sweep of {num_members}", dynamic_ncols=True)
 
 
+def member_programs(trainer: Trainer, impl: Any) -> tuple[Callable, Callable]:
+    """A sweep's two programs, to jit: `init_members(key_data (K, ...) uint32, hparams (K,)) -> carry`
+    (`Trainer.init_kept` of each member, the keys' raw data wrapped as `impl` keys) and
+    `chunk_members(carry, hparams, chunk () int32) -> (carry, (metrics, history))`
+    (`Trainer.chunk_kept`, every leaf with a leading (K,) member axis)."""
+
+    def init_members(key_data: jax.Array, member_hparams: Any) -> tuple:
+        return jax.vmap(trainer.init_kept)(jax.random.wrap_key_data(key_data, impl=impl), member_hparams)
+
+    def chunk_members(carry: tuple, member_hparams: Any, chunk: jax.Array) -> tuple:
+        return jax.vmap(trainer.chunk_kept, in_axes=(0, 0, None))(carry, member_hparams, chunk)
+
+    return init_members, chunk_members
+
+
 def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None = None,
               checkpoint_path: Path | None = None, progress: bool = False) -> SweepResult:
     """`vmap(trainer.train_kept)` over the members, the member axis sharded over `mesh`: an init
@@ -224,12 +239,7 @@ def run_sweep(trainer: Trainer, keys: jax.Array, hparams: Any, mesh: Mesh | None
     host_inputs = jax.tree.map(np.asarray, pad_members((jax.random.key_data(keys), hparams), padded))
     key_data, member_hparams = jax.device_put(host_inputs, members_sharding)
 
-    def init_members(key_data: jax.Array, member_hparams: Any) -> tuple:
-        return jax.vmap(trainer.init_kept)(jax.random.wrap_key_data(key_data, impl=impl), member_hparams)
-
-    def chunk_members(carry: tuple, member_hparams: Any, chunk: jax.Array) -> tuple:
-        return jax.vmap(trainer.chunk_kept, in_axes=(0, 0, None))(carry, member_hparams, chunk)
-
+    init_members, chunk_members = member_programs(trainer, impl)
     start = time.perf_counter()
     # Each device trains its own members, with no collectives in the compiled programs (checked on
     # CPU with 4 devices). The outputs are placed as the inputs are: left to propagation, a leaf that

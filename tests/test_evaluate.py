@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from envs_mjx.core import AutoReset, Discrete, EnvSpec, State, pytree_dataclass
-from jaxrl_robots.evaluate import make_evaluate
+from jaxrl_robots.evaluate import computed_from, make_evaluate
 
 
 @pytree_dataclass
@@ -95,3 +95,30 @@ def test_one_episode_per_env_needs_no_restarts_and_gives_the_same_result(name):
     results = [result.as_dict() for result in jax.device_get(both(jax.random.key(3)))]
     assert results[0] == results[1]
     assert results[0]["episodes"] == 16.0
+
+
+def test_computed_from_keeps_values_and_makes_every_leaf_batched_under_vmap():
+    """The check's loop carry starts batched over an outer vmap (a sweep's members), so vmap batches
+    the loop body once; values are untouched, and without a vmap XLA folds the select away."""
+    tree = {"zeros": jnp.zeros((3,), jnp.float32), "flag": jnp.ones((), bool), "count": jnp.arange(2),
+            "key": jax.random.split(jax.random.key(5), 2)}
+    keys = jax.random.split(jax.random.key(0), 4)
+    jax.vmap(lambda k: tree, out_axes=None)(keys)  # constants stay unbatched by themselves ...
+    with pytest.raises(ValueError, match="out_axes"):  # ... and are batched once computed from the key
+        jax.vmap(lambda k: computed_from(k, tree["zeros"]), out_axes=None)(keys)
+    batched = jax.vmap(lambda k: computed_from(k, tree))(keys)
+    for name in ("zeros", "flag", "count"):
+        np.testing.assert_array_equal(batched[name], np.broadcast_to(tree[name], (4, *tree[name].shape)))
+    np.testing.assert_array_equal(jax.random.key_data(batched["key"][2]), jax.random.key_data(tree["key"]))
+    hlo = jax.jit(computed_from).lower(keys[0], tree).compile().as_text()
+    assert " select(" not in hlo
+
+
+def test_a_vmapped_evaluation_is_each_keys_evaluation():
+    always_one = lambda _, obs: jnp.ones((obs.shape[0],), jnp.int32)  # noqa: E731
+    evaluate = make_evaluate(AutoReset(Countdown()), always_one, 3, 2)
+    keys = jax.random.split(jax.random.key(7), 3)
+    together = jax.device_get(jax.jit(jax.vmap(evaluate, in_axes=(None, 0)))(None, keys))
+    for i, key in enumerate(keys):
+        alone = jax.device_get(jax.jit(evaluate)(None, key))
+        assert jax.tree.map(lambda x, i=i: x[i], together).as_dict() == alone.as_dict()
