@@ -9,14 +9,17 @@ from jax.experimental.compilation_cache import compilation_cache
 
 from jaxrl_robots.cli import CACHE_ENV
 
-# Modules whose tests train a learner, compile many programs or run the CLI in subprocesses: the
-# slow tier. The rest (unit and reference tests) is the fast tier, `python -m pytest -m "not slow"`.
+# Modules whose tests train a learner, compile many programs, compile an MJX contact model's step
+# (the balancer, the spherical robot, the explorer: each such program takes many seconds on a CPU)
+# or run the CLI in subprocesses: the slow tier. The rest (unit tests, and reference tests of the
+# classic envs and the Panda's kinematics) is the fast tier, `python -m pytest -m "not slow"`, for
+# the edit-test loop of work on the framework; an env's own module is run by name while it changes.
 SLOW_MODULES = frozenset({
-    "test_action_mask", "test_brax_compat", "test_brax_peers", "test_cli", "test_compile_cache", "test_ddpg",
-    "test_extending", "test_faults", "test_hindsight", "test_imitation", "test_learning", "test_loggers",
-    "test_obs_features", "test_panda_learning", "test_render", "test_results", "test_run_programs",
-    "test_scaling", "test_spherical_tables", "test_sweep", "test_sweep_efficiency",
-    "test_time_to_result", "test_train_window",
+    "test_action_mask", "test_balancer", "test_bench_breakdown", "test_bench_env", "test_brax_compat",
+    "test_brax_peers", "test_cli", "test_compile_cache", "test_ddpg", "test_explorer", "test_extending",
+    "test_faults", "test_hindsight", "test_imitation", "test_learning", "test_loggers", "test_obs_features",
+    "test_panda_learning", "test_render", "test_results", "test_run_programs", "test_scaling", "test_spherical",
+    "test_spherical_tables", "test_sweep", "test_sweep_efficiency", "test_time_to_result", "test_train_window",
 })
 
 
@@ -24,10 +27,19 @@ SLOW_MODULES = frozenset({
 # hands each module whole to one worker in collection order, so these are collected first: started
 # last, one of them would keep a worker busy after the other has run out of modules.
 LONGEST_FIRST = (
-    "test_spherical_tables", "test_faults", "test_results", "test_sweep", "test_run_programs", "test_ddpg",
-    "test_brax_compat", "test_learning", "test_compile_cache", "test_imitation", "test_render", "test_classic",
-    "test_spherical", "test_action_mask", "test_obs_features",
+    "test_spherical_tables", "test_results", "test_faults", "test_cli", "test_sweep", "test_ddpg",
+    "test_compile_cache", "test_explorer", "test_brax_compat", "test_learning", "test_render", "test_spherical",
+    "test_panda", "test_obs_features", "test_imitation", "test_panda_learning", "test_run_programs",
+    "test_export", "test_classic",
 )
+
+
+def pytest_ignore_collect(collection_path, config):
+    """Under exactly `-m "not slow"` (the fast tier) the slow modules are not imported at all: each
+    worker would import them only to deselect every test, and their imports cost seconds."""
+    if config.getoption("markexpr") == "not slow" and collection_path.stem in SLOW_MODULES:
+        return True
+    return None
 
 
 def _module(item) -> str:
