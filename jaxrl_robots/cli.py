@@ -42,9 +42,11 @@ cache hit of each program under `compile`.
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import importlib.metadata
 import json
+import logging
 import os
 import shutil
 import signal
@@ -414,5 +416,29 @@ def _main(argv: list[str] | None) -> int:
         return stop.exit_code
 
 
+def console_main() -> None:
+    """The `jaxrl-robots` command (and `python -m jaxrl_robots.cli`): `main`, then the process ends
+    once the exit handlers have run (JAX's, a logger's), skipping the interpreter's teardown. By then
+    every file is written and closed; the teardown would only free JAX's arrays, compiled programs
+    and thread pools object by object, which a user waits for after every command. A command that
+    raised, or argparse's own exits, end as usual. `main` itself returns, for callers in-process."""
+    exit_code: list[int] = []
+    # Registered before `main` imports jax: exit handlers run last-registered first, so this one
+    # runs after JAX's.
+    atexit.register(_end_process, exit_code)
+    exit_code.append(main())
+    sys.exit(exit_code[0])
+
+
+def _end_process(exit_code: list[int]) -> None:
+    if not exit_code:
+        return
+    logging.shutdown()  # registered before this handler, so it would otherwise run after it
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing more to deliver
+            stream.flush()
+    os._exit(exit_code[0])
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

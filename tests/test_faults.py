@@ -220,6 +220,39 @@ def test_version_prints_one_line_and_exits_0(proc_env):
     assert result.rc == 0 and result.stdout.startswith("jaxrl-robots ") and len(result.stdout.splitlines()) == 1
 
 
+# The command's own process (`cli.console_main`), probed from a script: an object freed only by the
+# interpreter's teardown says whether the teardown ran; a buffered logging record, released only by
+# logging.shutdown, says whether the exit handlers ran.
+TEARDOWN_PROBE = """
+import logging, logging.handlers, os, sys
+from jaxrl_robots import cli
+
+class Teardown:
+    def __del__(self, write=os.write):  # bound now: the teardown clears the module's names first
+        write(2, b"teardown ran\\n")
+
+kept = Teardown()
+logging.getLogger("probe").addHandler(logging.handlers.MemoryHandler(100, target=logging.StreamHandler(sys.stderr)))
+logging.getLogger("probe").warning("logging flushed")
+sys.argv = ["jaxrl-robots", *sys.argv[1:]]
+cli.console_main()
+"""
+
+
+@pytest.mark.parametrize("entry", ["console_main", "main"])
+def test_the_command_ends_after_the_exit_handlers_without_the_interpreters_teardown(proc_env, tmp_path, entry):
+    script = TEARDOWN_PROBE if entry == "console_main" else TEARDOWN_PROBE.replace(
+        "cli.console_main()", "sys.exit(cli.main())")
+    done = subprocess.run([sys.executable, "-c", script, "eval", str(tmp_path / "no_such_run")], cwd=REPO,
+                          env=proc_env, capture_output=True, text=True, timeout=120)
+    result = SimpleNamespace(rc=done.returncode, stdout=done.stdout,
+                             stderr=done.stderr.replace("logging flushed\n", "").replace("teardown ran\n", ""))
+    assert_one_line(result, 2, "is not a run directory")
+    assert "logging flushed" in done.stderr
+    # `main` returns to an interpreter that then tears down; the command skips that.
+    assert ("teardown ran" in done.stderr) == (entry == "main")
+
+
 # ---- export for every agent kind; non-finite policies refused --------------------------------
 
 # Per kind: the env and the config sections' changes.
