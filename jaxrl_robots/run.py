@@ -391,29 +391,30 @@ class WarmUp:
 
 
 def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futures.Future:
-    """Compile a chunk's two programs and the finite check (`finite_flags`) for `template` on a
-    background thread (XLA releases the GIL while it compiles), so that the caller's `init` and
-    the compilation overlap; `jit` then finds them in its cache. With at least
-    `PARALLEL_COMPILE_CPUS` host CPUs the chunk's programs compile side by side. `result()` returns
-    a `WarmUp` or raises what compiling raised."""
+    """Compile a chunk's two programs and the finite check (`finite_flags`) for `template` on
+    background threads (XLA releases the GIL while it compiles), so that the caller's `init` and
+    the compilation overlap; `jit` then finds them in its cache. `run_iterations` starts compiling
+    as soon as it is lowered, while the other two are traced and lowered. With at least
+    `PARALLEL_COMPILE_CPUS` host CPUs the three compile side by side, else one after another.
+    `result()` returns a `WarmUp` or raises what compiling raised."""
 
     if programs.shardings is not None:  # the layout the calls will have, or jit compiles them again
         template = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), template,
                                 programs.shardings)
 
     def work() -> WarmUp:
-        lowered = {"run_iterations": timed_lower(programs.run_iterations, template, hparams)}
-        state, sums, key_eval = lowered["run_iterations"][0].out_info
-        lowered["report"] = timed_lower(programs.report, state.agent, state.iteration, sums, key_eval)
-        lowered["finite_flags"] = timed_lower(_finite_flags, state.agent, sums["loss_sum"])
-        compile_one = lambda name: timed_compile(*lowered[name])[1]  # noqa: E731
-        if (os.cpu_count() or 1) < PARALLEL_COMPILE_CPUS:
-            records = {name: compile_one(name) for name in lowered}
-        else:
-            with concurrent.futures.ThreadPoolExecutor(1) as pool:
-                others = {name: pool.submit(compile_one, name) for name in ("report", "finite_flags")}
-                first = compile_one("run_iterations")
-                records = {"run_iterations": first, **{name: f.result() for name, f in others.items()}}
+        iterations = timed_lower(programs.run_iterations, template, hparams)
+        with concurrent.futures.ThreadPoolExecutor(2) as pool:
+            # The largest program compiles (or loads from the cache) while the others are traced
+            # and lowered here: XLA releases the GIL while it compiles.
+            first = pool.submit(timed_compile, *iterations)
+            state, sums, key_eval = iterations[0].out_info
+            lowered = {"report": timed_lower(programs.report, state.agent, state.iteration, sums, key_eval),
+                       "finite_flags": timed_lower(_finite_flags, state.agent, sums["loss_sum"])}
+            if (os.cpu_count() or 1) < PARALLEL_COMPILE_CPUS:
+                first.result()  # one compile at a time
+            others = {name: pool.submit(timed_compile, *low) for name, low in lowered.items()}
+            records = {"run_iterations": first.result()[1], **{name: f.result()[1] for name, f in others.items()}}
         return WarmUp(records, time.perf_counter())
 
     pool = concurrent.futures.ThreadPoolExecutor(1)

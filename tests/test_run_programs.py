@@ -15,6 +15,7 @@ import functools
 import json
 import subprocess
 import sys
+import threading
 import time
 
 import jax
@@ -106,6 +107,36 @@ def test_warm_up_compiles_what_the_run_then_calls(tiny, monkeypatch, cpus_for_pa
     with count_compiles() as seen:  # the check can fail: a program new to jit does compile
         jax.jit(lambda *args: trainer.report(*args))(state.agent, state.iteration, sums, key_eval)
     assert seen == [BACKEND_COMPILE]
+
+
+def test_warm_up_compiles_run_iterations_while_the_other_programs_are_lowered(tiny, monkeypatch):
+    """`report` is traced and lowered only once `run_iterations`, lowered first, has started to
+    compile: its lowering is not on the way to the largest compile (with every program lowered
+    first, the lowering of `report` waits below for a compile that never starts, and fails)."""
+    trainer, hparams, template = tiny
+    programs = run.compile_steps(trainer, template, shard_envs=False)
+    names = {id(programs.run_iterations): "run_iterations", id(programs.report): "report",
+             id(run._finite_flags): "finite_flags"}
+    lowered_names, started = {}, threading.Event()
+    real_lower, real_compile = run.timed_lower, run.timed_compile
+
+    def lower(jitted, *args):
+        name = names[id(jitted)]
+        if name == "report":
+            assert started.wait(timeout=30), "report was lowered before run_iterations started to compile"
+        lowered, lower_s = real_lower(jitted, *args)
+        lowered_names[id(lowered)] = name
+        return lowered, lower_s
+
+    def compile_(lowered, lower_s):
+        if lowered_names[id(lowered)] == "run_iterations":
+            started.set()
+        return real_compile(lowered, lower_s)
+
+    monkeypatch.setattr(run, "timed_lower", lower)
+    monkeypatch.setattr(run, "timed_compile", compile_)
+    warm = run.warm_up(programs, template, hparams).result()
+    assert list(warm.programs) == ["run_iterations", "report", "finite_flags"]
 
 
 SHARDED_WARM_UP = """
