@@ -411,10 +411,13 @@ def warm_up(programs: Programs, template: Any, hparams: Any) -> concurrent.futur
             state, sums, key_eval = iterations[0].out_info
             lowered = {"report": timed_lower(programs.report, state.agent, state.iteration, sums, key_eval),
                        "finite_flags": timed_lower(_finite_flags, state.agent, sums["loss_sum"])}
-            if (os.cpu_count() or 1) < PARALLEL_COMPILE_CPUS:
-                first.result()  # one compile at a time
-            others = {name: pool.submit(timed_compile, *low) for name, low in lowered.items()}
-            records = {"run_iterations": first.result()[1], **{name: f.result()[1] for name, f in others.items()}}
+            if (os.cpu_count() or 1) < PARALLEL_COMPILE_CPUS:  # one compile at a time
+                first.result()
+                others = {name: timed_compile(*low)[1] for name, low in lowered.items()}
+            else:
+                futures = {name: pool.submit(timed_compile, *low) for name, low in lowered.items()}
+                others = {name: f.result()[1] for name, f in futures.items()}
+            records = {"run_iterations": first.result()[1], **others}
         return WarmUp(records, time.perf_counter())
 
     pool = concurrent.futures.ThreadPoolExecutor(1)
